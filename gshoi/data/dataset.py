@@ -1,0 +1,214 @@
+"""The benchmark dataset directory (DESIGN.md "Dataset"): reading and writing.
+
+Layout::
+
+    DIR/manifest.json                 format, version, seeds, noise protocol, hand model, splits
+    DIR/objects/<oid>/mesh.obj        ground-truth mesh (metres, watertight)
+    DIR/objects/<oid>/gaussians.ply   fitted object Gaussians (2DGS PLY)
+    DIR/objects/<oid>/meta.json       family, seed, size, fit statistics, ...
+    DIR/sequences/<sid>/gt.npz        ground-truth pose track (40 frames)
+    DIR/sequences/<sid>/noisy.npz     the same with the benchmark's noise
+    DIR/sequences/<sid>/<name>.npz    a method's output ("j2gs", "anchor", "j2gs_gdp", ...)
+
+Splits are by object: every sequence of an object is in that object's split, so test
+objects are unseen in training. The builder lives in :mod:`gshoi.data.build`; this module
+is what every reader (training, evaluation, denoising) uses.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gshoi.data.track import PoseTrack
+from gshoi.errors import FileFormatError, GshoiError, MissingFileError
+
+FORMAT = "gshoi-dataset"
+VERSION = 1
+SPLITS = ("train", "val", "test")
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+__all__ = ["FORMAT", "SPLITS", "VERSION", "Dataset", "DatasetWriter", "check_name"]
+
+
+def check_name(name: str, what: str = "name") -> str:
+    """A safe file/directory name (letters, digits, ``_ . -``); raises GshoiError otherwise."""
+    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
+        raise GshoiError(f"invalid {what} {name!r}: use letters, digits, '_', '.', '-' only")
+    return name
+
+
+@dataclass
+class Dataset:
+    """A read-only view of a dataset directory."""
+
+    root: Path
+    manifest: dict[str, Any] = field(repr=False)
+
+    @classmethod
+    def open(cls, root: str | Path) -> Dataset:
+        root = Path(root)
+        path = root / "manifest.json"
+        if not path.is_file():
+            raise MissingFileError(f"{root} is not a gshoi dataset: {path} is missing (make one with "
+                                   f"`gshoi dataset make --out {root}`)")  # fmt: skip
+        try:
+            manifest = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise FileFormatError(f"{path}: not valid JSON ({exc})") from exc
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+            raise FileFormatError(f"{path}: 'format' must be {FORMAT!r}")
+        if int(manifest.get("version", 0)) > VERSION:
+            raise FileFormatError(f"{path}: dataset version {manifest['version']} is newer than this gshoi")
+        for key in ("objects", "sequences"):
+            if not isinstance(manifest.get(key), dict):
+                raise FileFormatError(f"{path}: {key!r} must be an object mapping ids to entries")
+        return cls(root, manifest)
+
+    # --- ids -------------------------------------------------------------------------------
+    def _check_split(self, split: str | None) -> None:
+        if split is not None and split not in SPLITS:
+            raise GshoiError(f"unknown split {split!r}; choose one of {SPLITS}")
+
+    def objects(self, split: str | None = None) -> list[str]:
+        """Object ids (sorted), optionally of one split."""
+        self._check_split(split)
+        objs = self.manifest["objects"]
+        return sorted(o for o, e in objs.items() if split is None or e.get("split") == split)
+
+    def sequences(self, split: str | None = None) -> list[str]:
+        """Sequence ids (sorted), optionally of one split."""
+        self._check_split(split)
+        seqs = self.manifest["sequences"]
+        return sorted(s for s, e in seqs.items() if split is None or e.get("split") == split)
+
+    def object_of(self, sid: str) -> str:
+        try:
+            return str(self.manifest["sequences"][sid]["object"])
+        except KeyError:
+            raise GshoiError(f"{self.root}: no sequence {sid!r} in the manifest") from None
+
+    # --- files -----------------------------------------------------------------------------
+    def object_dir(self, oid: str) -> Path:
+        return self.root / "objects" / check_name(oid, "object id")
+
+    def sequence_dir(self, sid: str) -> Path:
+        return self.root / "sequences" / check_name(sid, "sequence id")
+
+    def object_mesh(self, oid: str):
+        """The ground-truth mesh (trimesh.Trimesh, metres)."""
+        import trimesh
+
+        path = self.object_dir(oid) / "mesh.obj"
+        if not path.is_file():
+            raise MissingFileError(f"{path} is missing")
+        return trimesh.load(path, force="mesh", process=False)
+
+    def object_gaussians(self, oid: str, **kw):
+        """The fitted object Gaussians (:class:`gshoi.gaussians.Gaussians`)."""
+        from gshoi.gaussians.ply import read_ply
+
+        path = self.object_dir(oid) / "gaussians.ply"
+        if not path.is_file():
+            raise MissingFileError(f"{path} is missing")
+        return read_ply(path, **kw)
+
+    def object_meta(self, oid: str) -> dict[str, Any]:
+        path = self.object_dir(oid) / "meta.json"
+        return json.loads(path.read_text()) if path.is_file() else {}
+
+    def track_path(self, sid: str, name: str = "gt") -> Path:
+        return self.sequence_dir(sid) / f"{check_name(name, 'track name')}.npz"
+
+    def has_track(self, sid: str, name: str) -> bool:
+        return self.track_path(sid, name).is_file()
+
+    def load_track(self, sid: str, name: str = "gt") -> PoseTrack:
+        """A sequence's track: ``gt``, ``noisy`` or a method's output."""
+        path = self.track_path(sid, name)
+        if not path.is_file():
+            raise MissingFileError(f"{path} is missing (track {name!r} of sequence {sid!r})")
+        return PoseTrack.load(path)
+
+    def save_track(self, sid: str, name: str, track: PoseTrack) -> Path:
+        """Write a method's output beside the sequence's gt/noisy tracks."""
+        if name in ("gt", "noisy"):
+            raise GshoiError(f"refusing to overwrite the dataset's own {name!r} track of {sid!r}")
+        return track.save(self.track_path(sid, name))
+
+    def pose_pca(self):
+        """The pose PCA the noise was drawn on (``pca.npz``), or None."""
+        from gshoi.data.noise import PosePCA
+
+        path = self.root / "pca.npz"
+        return PosePCA.load(path) if path.is_file() else None
+
+
+class DatasetWriter:
+    """Builds a dataset directory entry by entry; :meth:`write_manifest` makes it readable.
+
+    ``info`` holds the manifest's top-level fields (preset, seeds, noise protocol, hand
+    model, held-out families, command line, ...). Entries written earlier (a resumed build)
+    are kept when the directory already has a manifest.
+    """
+
+    def __init__(self, root: str | Path, **info: Any) -> None:
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        old = self.root / "manifest.json"
+        prev = json.loads(old.read_text()) if old.is_file() else {}
+        self.objects: dict[str, dict] = dict(prev.get("objects", {}))
+        self.sequences: dict[str, dict] = dict(prev.get("sequences", {}))
+        self.info: dict[str, Any] = {k: v for k, v in prev.items() if k not in ("objects", "sequences")}
+        self.info.update(info)
+
+    def add_object(self, oid: str, mesh, gaussians=None, *, split: str, meta: dict | None = None) -> Path:
+        """Write ``objects/<oid>/`` (mesh.obj, gaussians.ply if given, meta.json)."""
+        import json as _json
+
+        from gshoi.gaussians.ply import write_ply
+
+        if split not in SPLITS:
+            raise GshoiError(f"unknown split {split!r}; choose one of {SPLITS}")
+        d = self.root / "objects" / check_name(oid, "object id")
+        d.mkdir(parents=True, exist_ok=True)
+        mesh.export(d / "mesh.obj")
+        if gaussians is not None:
+            write_ply(gaussians, d / "gaussians.ply")
+        entry = {"split": split, **(meta or {})}
+        (d / "meta.json").write_text(_json.dumps(entry, indent=2, default=float))
+        self.objects[oid] = {k: entry[k] for k in ("split", "family", "source") if k in entry}
+        return d
+
+    def add_sequence(
+        self, sid: str, oid: str, gt: PoseTrack, noisy: PoseTrack | None = None, **meta: Any
+    ) -> Path:
+        """Write ``sequences/<sid>/gt.npz`` (and noisy.npz); the split is the object's."""
+        if oid not in self.objects:
+            raise GshoiError(f"add object {oid!r} before its sequence {sid!r}")
+        d = self.root / "sequences" / check_name(sid, "sequence id")
+        gt.save(d / "gt.npz")
+        if noisy is not None:
+            noisy.save(d / "noisy.npz")
+        self.sequences[sid] = {"object": oid, "split": self.objects[oid]["split"], "frames": len(gt), **meta}
+        return d
+
+    def write_manifest(self) -> Path:
+        """(Re)write manifest.json atomically, with per-split id lists."""
+        splits = {s: sorted(k for k, e in self.sequences.items() if e["split"] == s) for s in SPLITS}
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            **self.info,
+            "splits": splits,
+            "objects": dict(sorted(self.objects.items())),
+            "sequences": dict(sorted(self.sequences.items())),
+        }
+        path = self.root / "manifest.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(manifest, indent=2, default=float))
+        tmp.replace(path)
+        return path
