@@ -1,0 +1,360 @@
+"""Geometry-aware de-penetration (GDP, paper Algorithms 1–3): re-bend penetrating fingers.
+
+Per frame the pose is decomposed into bone-local Euler angles (15 joints × 3: twist x,
+abduction y, flexion z; the hand model's frames put flexion on z for every finger,
+the thumb included, and positive z bends towards the palm). For each finger, PeneDepth
+(:mod:`gshoi.gdp_cameras`) gives the penetration depth of its three bones. If any bone
+penetrates (depth > ``eps``), the finger's three z angles are set to 0 (flat) and then
+
+1. the root angle rises in steps of ``delta_z`` until any bone of the finger penetrates
+   (or the joint's flexion limit is reached), and steps back one;
+2. the same for the middle joint (only the middle and tip bones move), then
+3. for the tip joint.
+
+The penetration depth is re-evaluated after every step (UpdatePD). Angles are always the
+grid values ``k · delta_z`` (integer step counts, no accumulated rounding), which is what
+lets the batched variant (:mod:`gshoi.gdp_fast`) reproduce the walk exactly. Only z angles
+change; x and y are kept, and the axis-angle values of every joint that is not re-posed
+are returned bit for bit.
+
+A finger that penetrates even when flat cannot be freed by flexion: it is reported in
+``stats["unfreed"]`` and keeps the less penetrating of its original and flat poses (sum of
+the three bones' depths; ties keep the original).
+
+Joints are the hand model's forward-kinematics keypoints (the paper regresses them from the
+posed hand Gaussians, which for gshoi's hand is the same skeleton).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from gshoi.errors import GshoiError, ShapeError
+from gshoi.gdp_cameras import FINGER_JOINT_IDS, CameraSettings, bone_pene_depth
+from gshoi.hand.topology import FINGERS, NUM_JOINTS
+
+__all__ = ["GDPConfig", "GDPResult", "depenetrate"]
+
+log = logging.getLogger(__name__)
+METHODS = ("fast", "paper")
+
+
+@dataclass
+class GDPConfig:
+    """Settings of GDP (both methods).
+
+    delta_z: flexion step (rad). 0.01 rad (0.57°) moves a 10 cm finger's tip by ≤ 1 mm per
+        root step, so the re-bent finger ends within about a millimetre of the surface; the
+        middle and tip stages refine further (their levers are shorter). The paper does not
+        state its step; ~300 iterations per frame suggests a coarser one (≈ 0.02–0.03 rad).
+    size: bone-camera depth map size (px, square). 8 × 8 suffices: the view cone of a bone
+        is only a few millimetres wide.
+    fov_deg: bone-camera field of view (deg). 4° gives a cone radius of ~1.6 mm at the far
+        end of a 45 mm bone.
+    near: bone-camera near plane (m); small so a joint just inside the surface is seen.
+    eps: a bone penetrates when its J2GS penetration depth exceeds this (m). Depth is
+        exactly 0 when nothing renders; 0.1 mm ignores grazing tails of surfels.
+    max_flexion: cap on every joint's flexion (rad); None uses the hand's joint limits
+        (``hand.limits[:, 2, 1]``), the walk never goes past either.
+    chunk: candidate angles per finger in the first batched render of a stage in the fast
+        method, doubling each further round (the scan stops once every finger has met the
+        surface; any value gives the same result, only the work changes).
+    threads: torch and numba threads during GDP; None leaves both settings alone. The
+        tensors are tiny, and on a loaded 2-core machine 1 thread measured fastest.
+    """
+
+    delta_z: float = 0.01
+    size: int = 8
+    fov_deg: float = 4.0
+    near: float = 1e-4
+    eps: float = 1e-4
+    max_flexion: float | None = None
+    chunk: int = 16
+    threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> GshoiError:
+            return GshoiError(f"GDPConfig.{name} = {getattr(self, name)!r}: {why}")
+
+        if not (math.isfinite(self.delta_z) and 1e-4 <= self.delta_z <= 0.2):
+            raise bad("delta_z", "must be a step in [1e-4, 0.2] rad (default 0.01)")
+        if not (isinstance(self.size, int) and 1 <= self.size <= 64):
+            raise bad("size", "must be an integer depth-map size in [1, 64] px (default 8)")
+        if not (0.0 < self.fov_deg < 90.0):
+            raise bad("fov_deg", "must be in (0, 90) degrees (default 4)")
+        if not (0.0 < self.near < 0.01):
+            raise bad("near", "must be in (0, 0.01) m (default 1e-4)")
+        if not (math.isfinite(self.eps) and self.eps >= 0.0):
+            raise bad("eps", "must be a finite depth >= 0 m (default 1e-4)")
+        if self.max_flexion is not None and not (0.0 < self.max_flexion <= math.pi):
+            raise bad("max_flexion", "must be None (joint limits) or in (0, pi] rad")
+        if not (isinstance(self.chunk, int) and self.chunk >= 1):
+            raise bad("chunk", "must be a positive integer (default 16)")
+        if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
+            raise bad("threads", "must be None or a positive integer")
+
+    @property
+    def cameras(self) -> CameraSettings:
+        return CameraSettings(size=self.size, fov_deg=self.fov_deg, near=self.near)
+
+
+@dataclass
+class GDPResult:
+    """De-penetrated poses and what GDP did."""
+
+    pose: Tensor  # [F, 16, 3] axis-angle, MANO order (input dtype)
+    trans: Tensor  # [F, 3] unchanged
+    stats: dict = field(default_factory=dict)
+
+
+@dataclass
+class Problem:
+    """Everything both methods share, in float64."""
+
+    hand: object
+    pose: Tensor  # [F, 16, 3]
+    trans: Tensor  # [F, 3]
+    shape: Tensor | None  # [F, S] or None
+    euler: Tensor  # [F, 15, 3]
+    steps: np.ndarray  # [5, 3] int: the most flexion steps of each finger joint
+    cfg: GDPConfig
+    gaussians: object
+    renders: int = 0
+    render_calls: int = 0
+    iterations: int = 0
+
+    @property
+    def frames(self) -> int:
+        return int(self.pose.shape[0])
+
+    def candidate_poses(self, frames: Tensor, fingers: Tensor, ks: Tensor) -> Tensor:
+        """Poses of frames [M] with finger [M] flexed to ks [M, 3] steps → [M, 16, 3].
+
+        The finger's three joints are recomposed from its Euler angles with z = k·δz; every
+        other joint keeps its input axis-angle exactly.
+        """
+        M = frames.shape[0]
+        joints = torch.as_tensor(FINGER_JOINT_IDS, device=self.pose.device)[fingers]  # [M, 3]
+        eul = self.euler[frames[:, None], joints - 1].clone()  # [M, 3 joints, 3]
+        eul[..., 2] = ks.to(eul.dtype) * self.cfg.delta_z
+        aa = self.hand.euler_to_pose(eul, self.pose.new_zeros(M, 3))[:, 1:]  # [M, 3, 3]
+        pose = self.pose[frames].clone()
+        pose[torch.arange(M)[:, None], joints] = aa
+        return pose
+
+    def keypoints(self, pose: Tensor, frames: Tensor) -> Tensor:
+        """Forward kinematics of poses [M, 16, 3] that belong to frames [M] → keypoints [M, 21, 3]."""
+        shape = None if self.shape is None else self.shape[frames]
+        return self.hand.forward(pose, self.trans[frames], shape).keypoints
+
+    def pene_depth(self, keypoints: Tensor, fingers: Tensor, bones: tuple[int, ...]) -> Tensor:
+        """[M, len(bones)] bone penetration depths (m); counts the renders."""
+        d = bone_pene_depth(keypoints, fingers, bones, self.gaussians, self.cfg.cameras)
+        self.renders += int(d.numel())
+        self.render_calls += int(d.numel() > 0)
+        return d
+
+
+def _check_inputs(hand, pose: Tensor, trans: Tensor, gaussians, shape, method: str) -> None:
+    if method not in METHODS:
+        raise GshoiError(f"depenetrate: method must be one of {METHODS}, got {method!r}")
+    if not isinstance(pose, Tensor) or pose.dim() != 3 or tuple(pose.shape[1:]) != (NUM_JOINTS, 3):
+        raise ShapeError(f"depenetrate: pose must be [F, 16, 3] axis-angle, got {tuple(np.shape(pose))}")
+    F = pose.shape[0]
+    if not isinstance(trans, Tensor) or tuple(trans.shape) != (F, 3):
+        raise ShapeError(f"depenetrate: trans must be [F, 3] = [{F}, 3], got {tuple(np.shape(trans))}")
+    if not bool(torch.isfinite(pose).all()) or not bool(torch.isfinite(trans).all()):
+        raise GshoiError("depenetrate: pose or trans contains NaN or Inf values; fix the input track")
+    if shape is not None and not bool(torch.isfinite(torch.as_tensor(shape)).all()):
+        raise GshoiError("depenetrate: shape contains NaN or Inf values")
+    for name in ("means", "quats", "scales", "opacities"):
+        if not hasattr(gaussians, name):
+            raise GshoiError(f"depenetrate: gaussians has no field {name!r}; pass gshoi.gaussians.Gaussians")
+    if gaussians.means.dim() != 2:
+        raise ShapeError(
+            f"depenetrate: object gaussians must be unbatched [N, 3], got {tuple(gaussians.means.shape)}"
+        )
+
+
+def _prepare(hand, pose: Tensor, trans: Tensor, shape, gaussians, cfg: GDPConfig) -> Problem:
+    p64 = pose.detach().to(torch.float64)
+    t64 = trans.detach().to(torch.float64)
+    s64 = None
+    if shape is not None:
+        s64 = torch.as_tensor(shape).detach().to(torch.float64)
+        s64 = s64.reshape(1, -1).expand(p64.shape[0], -1) if s64.dim() == 1 else s64
+    euler = hand.pose_to_euler(p64)  # [F, 15, 3]
+    hi = hand.limits[:, 2, 1].detach().double().cpu().numpy()  # [15] flexion upper limits
+    if cfg.max_flexion is not None:
+        hi = np.minimum(hi, cfg.max_flexion)
+    steps = np.floor(np.maximum(hi, 0.0)[FINGER_JOINT_IDS - 1] / cfg.delta_z + 1e-9).astype(np.int64)
+    return Problem(hand, p64, t64, s64, euler, steps, cfg, gaussians)
+
+
+@contextmanager
+def _threads(n: int | None) -> Iterator[None]:
+    """Torch intra-op threads (process-wide) and numba threads (this thread) set to n, then restored."""
+    if n is None:
+        yield
+        return
+    try:
+        import numba
+    except ImportError:  # the renderer reports the missing dependency itself
+        numba = None
+    before = torch.get_num_threads()
+    nb_before = numba.get_num_threads() if numba is not None else None
+    torch.set_num_threads(n)
+    if numba is not None:
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+        if numba is not None:
+            numba.set_num_threads(nb_before)
+
+
+def _initial(prob: Problem) -> Tensor:
+    """Penetration depth of every bone of every finger in the input poses → [F, 5, 3]."""
+    F = prob.frames
+    frames = torch.arange(F)
+    kp = prob.keypoints(prob.pose, frames)  # [F, 21, 3]
+    kp5 = kp.repeat_interleave(5, 0)
+    fingers = torch.arange(5).repeat(F)
+    return prob.pene_depth(kp5, fingers, (0, 1, 2)).reshape(F, 5, 3)
+
+
+def _walk_paper(prob: Problem, f: int, l: int) -> tuple[np.ndarray, Tensor, bool]:
+    """Algorithm 1's walk for one finger of one frame → (steps [3], depths [3], freed)."""
+    eps, K = prob.cfg.eps, prob.steps[l]
+    fr, fi = torch.tensor([f]), torch.tensor([l])
+
+    def update_pd(k: np.ndarray) -> Tensor:  # Algorithm 3: compose, FK, PeneDepth (3 renders)
+        prob.iterations += 1
+        pose = prob.candidate_poses(fr, fi, torch.as_tensor(k)[None])
+        return prob.pene_depth(prob.keypoints(pose, fr), fi, (0, 1, 2))[0]
+
+    k = np.zeros(3, dtype=np.int64)
+    d = update_pd(k)  # flat finger
+    if bool((d > eps).any()):
+        return k, d, False
+    for j in range(3):  # root, then middle, then tip
+        while k[j] < K[j]:
+            k[j] += 1
+            d_new = update_pd(k)
+            if bool((d_new > eps).any()):
+                k[j] -= 1  # step back to the last pose without penetration
+                break
+            d = d_new
+    return k, d, True
+
+
+def _finish(prob: Problem, d0: Tensor, plan: dict, t0: float, method: str) -> tuple[Tensor, dict]:
+    """Compose the re-posed fingers into the output pose and gather the stats.
+
+    plan: (frame, finger) → (steps [3] or None to keep the original, depths [3], freed).
+    """
+    out = prob.pose.clone()
+    final = d0.clone()
+    fixed, unfreed = 0, []
+    for (f, l), (k, d, freed) in sorted(plan.items()):
+        if not freed:
+            unfreed.append((f, l))
+        if k is None:
+            continue
+        pose = prob.candidate_poses(torch.tensor([f]), torch.tensor([l]), torch.as_tensor(k)[None])[0]
+        j = FINGER_JOINT_IDS[l]
+        out[f, j] = pose[j]
+        final[f, l] = d
+        fixed += int(freed)
+    per_finger = final.max(-1).values * 1e3  # [F, 5] mm
+    stats = {
+        "method": method,
+        "frames": prob.frames,
+        "fingers_penetrating": len(plan),
+        "fingers_fixed": fixed,
+        "unfreed": unfreed,
+        "unfreed_names": [(f, FINGERS[l]) for f, l in unfreed],
+        "iterations": prob.iterations,
+        "renders": prob.renders,
+        "render_calls": prob.render_calls,
+        "time_s": time.perf_counter() - t0,
+        "initial_pd_mm": (d0.max(-1).values * 1e3).tolist(),
+        "final_pd_mm": per_finger.tolist(),
+        "steps": {
+            f"{f},{FINGERS[l]}": (None if k is None else [int(x) for x in k])
+            for (f, l), (k, _, _) in plan.items()
+        },
+        "config": asdict(prob.cfg),
+    }
+    return out, stats
+
+
+def _resolve_unfreed(d0: Tensor, f: int, l: int, k: np.ndarray, d_flat: Tensor) -> tuple:
+    """Keep the less penetrating of the original (steps None) and the flat pose (ties: original)."""
+    if float(d_flat.sum()) < float(d0[f, l].sum()):
+        return k, d_flat, False
+    return None, d0[f, l], False
+
+
+def depenetrate(
+    hand,
+    pose: Tensor,  # [F, 16, 3] axis-angle, MANO order
+    trans: Tensor,  # [F, 3]
+    gaussians,  # object Gaussians, unbatched [N]
+    *,
+    shape: Tensor | None = None,  # [S] or [F, S]
+    method: str = "fast",
+    config: GDPConfig | None = None,
+) -> GDPResult:
+    """Re-bend every finger whose bones penetrate the object Gaussians (paper Algorithm 1).
+
+    method "paper" runs the per-finger δz walk with one render of 3 bone cameras per step;
+    "fast" (:func:`gshoi.gdp_fast.run_fast`) finds the same angles with a few batched renders
+    for all frames and fingers at once. Both return the same poses up to renderer rounding.
+    stats: fingers_penetrating, fingers_fixed, unfreed [(frame, finger index)], iterations
+    (poses evaluated), renders (depth maps), render_calls, time_s, initial_pd_mm / final_pd_mm
+    ([F][5] deepest bone of each finger, mm), steps (flexion steps per re-posed finger).
+    """
+    cfg = config or GDPConfig()
+    _check_inputs(hand, pose, trans, gaussians, shape, method)
+    t0 = time.perf_counter()
+    with _threads(cfg.threads), torch.no_grad():
+        prob = _prepare(hand, pose, trans, shape, gaussians, cfg)
+        d0 = _initial(prob)  # [F, 5, 3]
+        todo = [(f, l) for f, l in zip(*np.nonzero((d0 > cfg.eps).any(-1).cpu().numpy()), strict=True)]
+        todo = [(int(f), int(l)) for f, l in todo]
+        if method == "paper":
+            plan = {}
+            for f, l in todo:
+                k, d, freed = _walk_paper(prob, f, l)
+                plan[(f, l)] = (k, d, True) if freed else _resolve_unfreed(d0, f, l, k, d)
+        else:
+            from gshoi.gdp_fast import run_fast
+
+            plan = run_fast(prob, todo)
+            plan = {key: v if v[2] else _resolve_unfreed(d0, *key, v[0], v[1]) for key, v in plan.items()}
+        out, stats = _finish(prob, d0, plan, t0, method)
+    if not todo:
+        out = pose.clone()  # nothing penetrates: the input, bit for bit
+    else:
+        out = out.to(pose.dtype)
+        untouched = torch.ones(pose.shape[:2], dtype=torch.bool)
+        for (f, l), (k, _, _) in plan.items():
+            if k is not None:
+                untouched[f, FINGER_JOINT_IDS[l]] = False
+        out[untouched] = pose[untouched]
+    if stats["unfreed"]:
+        log.info(
+            "GDP: %d finger(s) penetrate even when flat: %s", len(stats["unfreed"]), stats["unfreed_names"]
+        )
+    return GDPResult(pose=out, trans=trans.clone(), stats=stats)
