@@ -1,0 +1,219 @@
+"""Checkpoint directories: safetensors weights + JSON, never pickle.
+
+Layout of a checkpoint directory::
+
+    model.safetensors        weights used for inference (the EMA weights when training kept them)
+    config.json              {"format": "gshoi-diffusion", "version", "model", "representation",
+                              "diffusion", "train", "step", "wall_time_s", "command", ...}
+    train_state.safetensors  (training only) raw weights "model.*" and optimizer tensors "optim.*"
+    state.json               (training only) optimizer param groups and scalar state, step
+
+Every file is written to a temporary name and moved into place, config.json and state.json last,
+so a crash mid-save leaves the previous checkpoint readable. Each file records the step.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from gshoi.errors import FileFormatError, MissingFileError
+
+from .model import DenoiserNet, ModelConfig
+
+__all__ = [
+    "FORMAT",
+    "load_checkpoint",
+    "load_train_state",
+    "read_config",
+    "save_checkpoint",
+]
+
+log = logging.getLogger(__name__)
+
+FORMAT = "gshoi-diffusion"
+VERSION = 1
+
+
+def _module(m: nn.Module) -> nn.Module:
+    return getattr(m, "module", m)
+
+
+def _state(m: nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().to("cpu").contiguous() for k, v in _module(m).state_dict().items()}
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=False))
+    os.replace(tmp, path)
+
+
+def _write_tensors(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str, str]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    os.replace(tmp, path)
+
+
+def _optim_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    """Split an optimizer state_dict into tensors (safetensors) and JSON-able rest."""
+    sd = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, dict[str, Any]] = {}
+    for pid, st in sd["state"].items():
+        for key, val in st.items():
+            if isinstance(val, torch.Tensor):
+                tensors[f"optim.{pid}.{key}"] = val.detach().to("cpu").contiguous()
+            else:
+                scalars.setdefault(str(pid), {})[key] = val
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def save_checkpoint(
+    directory: str | Path,
+    model: nn.Module,
+    *,
+    ema: nn.Module | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+    config: dict,
+    step: int,
+    state: dict | None = None,
+) -> Path:
+    """Write a checkpoint directory (see the module docstring); returns it.
+
+    ``config`` is stored as config.json with ``format``, ``version`` and ``step`` added; it must
+    contain ``"model"`` (a :class:`ModelConfig` dict). ``state`` (JSON-able) joins state.json.
+    """
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    meta = {"format": FORMAT, "step": str(int(step))}
+    _write_tensors(d / "model.safetensors", _state(ema if ema is not None else model), meta)
+    if optimizer is not None or ema is not None:
+        tensors = {f"model.{k}": v for k, v in _state(model).items()}
+        js: dict[str, Any] = {"step": int(step), "has_ema": ema is not None}
+        if optimizer is not None:
+            ot, rest = _optim_tensors(optimizer)
+            tensors.update(ot)
+            js["optimizer"] = rest
+        js.update(state or {})
+        _write_tensors(d / "train_state.safetensors", tensors, meta)
+        _write_json(d / "state.json", js)
+    cfg = {"format": FORMAT, "version": VERSION, **config, "step": int(step), "saved_at": time.time()}
+    _write_json(d / "config.json", cfg)
+    return d
+
+
+def read_config(directory: str | Path) -> dict:
+    """config.json of a checkpoint directory, checked; clear errors for a missing dir/file or bad JSON."""
+    d = Path(directory)
+    if not d.exists():
+        raise MissingFileError(f"checkpoint directory {d} does not exist (train one with `gshoi train`)")
+    if not d.is_dir():
+        raise FileFormatError(f"checkpoint {d} is not a directory: pass the directory holding config.json")
+    path = d / "config.json"
+    if not path.is_file():
+        raise MissingFileError(f"{path} is missing: {d} is not a gshoi diffusion checkpoint")
+    try:
+        cfg = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
+        raise FileFormatError(
+            f"{path}: 'format' must be {FORMAT!r}; this is not a gshoi diffusion checkpoint"
+        )
+    if int(cfg.get("version", 0)) > VERSION:
+        raise FileFormatError(
+            f"{path}: checkpoint version {cfg['version']} is newer than this gshoi ({VERSION})"
+        )
+    if "model" not in cfg:
+        raise FileFormatError(f"{path}: the 'model' section (network sizes) is missing")
+    return cfg
+
+
+def _read_tensors(path: Path, device=None) -> dict[str, torch.Tensor]:
+    if not path.is_file():
+        raise MissingFileError(f"{path} is missing: the checkpoint is incomplete")
+    try:
+        return load_file(str(path), device=str(device) if device is not None else "cpu")
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise FileFormatError(f"{path}: not a readable safetensors file ({exc})") from exc
+
+
+def _load_into(module: nn.Module, sd: dict[str, torch.Tensor], path: Path) -> None:
+    own = module.state_dict()
+    missing = sorted(set(own) - set(sd))
+    unexpected = sorted(set(sd) - set(own))
+    if missing or unexpected:
+        raise FileFormatError(
+            f"{path}: weights do not match the network in config.json "
+            f"(missing {missing[:5]}, unexpected {unexpected[:5]})"
+        )
+    for k, v in own.items():
+        if tuple(sd[k].shape) != tuple(v.shape):
+            raise FileFormatError(
+                f"{path}: tensor {k!r} has shape {tuple(sd[k].shape)} but config.json's model needs "
+                f"{tuple(v.shape)}; the weights and config.json come from different models"
+            )
+    module.load_state_dict(sd)
+
+
+def load_checkpoint(
+    directory: str | Path, device: str | torch.device | None = None
+) -> tuple[DenoiserNet, dict]:
+    """Load the inference network of a checkpoint directory → (model in eval mode, config dict)."""
+    d = Path(directory)
+    cfg = read_config(d)
+    model = DenoiserNet(ModelConfig.from_dict(cfg["model"]))
+    _load_into(model, _read_tensors(d / "model.safetensors"), d / "model.safetensors")
+    if device is not None:
+        model = model.to(device)
+    model.eval()
+    return model, cfg
+
+
+def load_train_state(
+    directory: str | Path,
+    model: nn.Module,
+    *,
+    ema: nn.Module | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+) -> dict:
+    """Restore raw weights, EMA weights and optimizer state in place; returns state.json."""
+    d = Path(directory)
+    sp = d / "state.json"
+    if not sp.is_file():
+        raise MissingFileError(f"{sp} is missing: {d} holds no training state to resume (use --no-resume)")
+    try:
+        state = json.loads(sp.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{sp}: not valid JSON ({exc})") from exc
+    path = d / "train_state.safetensors"
+    tensors = _read_tensors(path)
+    raw = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
+    _load_into(_module(model), raw, path)
+    if ema is not None:
+        src = d / "model.safetensors"
+        _load_into(ema, _read_tensors(src) if state.get("has_ema") else raw, src)
+    if optimizer is not None and "optimizer" in state:
+        rest = state["optimizer"]
+        st: dict[int, dict[str, Any]] = {}
+        for k, v in tensors.items():
+            if k.startswith("optim."):
+                _, pid, key = k.split(".", 2)
+                st.setdefault(int(pid), {})[key] = v
+        for pid, sc in rest.get("scalars", {}).items():
+            st.setdefault(int(pid), {}).update(sc)
+        try:
+            optimizer.load_state_dict({"state": st, "param_groups": rest["param_groups"]})
+        except (KeyError, ValueError) as exc:
+            raise FileFormatError(f"{sp}: optimizer state does not fit this model ({exc})") from exc
+    return state

@@ -1,0 +1,399 @@
+"""Training loop: AdamW, warmup + cosine/constant LR, clipping, EMA, validation, checkpoints,
+resume and DistributedDataParallel (torchrun; gloo on CPU, nccl on CUDA).
+
+Randomness: the batch indices, diffusion steps and noise of step s on rank r come from a
+generator seeded with (seed, r, s), so a resumed run draws exactly what an uninterrupted one
+would, and ranks draw different batches. Validation uses a fixed t grid and a fixed noise seed.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import os
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from gshoi.errors import GshoiError, ShapeError
+
+from .checkpoint import load_train_state, read_config, save_checkpoint
+from .model import DenoiserNet, ModelConfig
+from .schedule import GaussianDiffusion
+
+__all__ = ["TrainConfig", "channel_stats", "lr_at", "param_hash", "train_diffusion", "validation_loss"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings. ``batch`` is the global batch (split across DDP ranks)."""
+
+    steps: int = 10000
+    batch: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup: int = 200
+    schedule: str = "cosine"  # "cosine" | "constant" (both after a linear warmup)
+    min_lr_ratio: float = 0.05
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    val_every: int = 500
+    val_windows: int = 256
+    val_timesteps: int = 8
+    val_seed: int = 1234
+    ckpt_every: int = 1000
+    log_every: int = 50
+    seed: int = 0
+    threads: int | None = None  # None: torch's default alone, cores // world_size under DDP
+    normalize: bool = True
+
+    def __post_init__(self) -> None:
+        if self.schedule not in ("cosine", "constant"):
+            raise GshoiError(f"TrainConfig.schedule must be 'cosine' or 'constant', got {self.schedule!r}")
+        for name in (
+            "steps",
+            "batch",
+            "val_every",
+            "ckpt_every",
+            "log_every",
+            "val_timesteps",
+            "val_windows",
+        ):
+            if int(getattr(self, name)) < 1:
+                raise GshoiError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or not 0 <= self.ema_decay < 1:
+            raise GshoiError(
+                f"TrainConfig needs lr > 0 and 0 <= ema_decay < 1, got {self.lr}, {self.ema_decay}"
+            )
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Learning rate of (0-based) step: linear warmup, then cosine to min_lr_ratio·lr or constant."""
+    warm = min(1.0, (step + 1) / max(cfg.warmup, 1))
+    if cfg.schedule == "constant":
+        return cfg.lr * warm
+    span = max(cfg.steps - cfg.warmup, 1)
+    p = min(max(step - cfg.warmup, 0) / span, 1.0)
+    return cfg.lr * warm * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * p)))
+
+
+def _step_generator(seed: int, rank: int, step: int) -> torch.Generator:
+    return torch.Generator().manual_seed((seed * 1_000_003 + rank * 7_919 + step * 104_729) % (2**63))
+
+
+def channel_stats(x: Tensor, chunk: int = 4096) -> tuple[Tensor, Tensor]:
+    """Per-channel mean and std [C] of x [N, ..., C], accumulated in float64 chunks."""
+    C = x.shape[-1]
+    s = torch.zeros(C, dtype=torch.float64)
+    s2 = torch.zeros(C, dtype=torch.float64)
+    n = 0
+    for i in range(0, x.shape[0], chunk):
+        v = x[i : i + chunk].reshape(-1, C).double().cpu()
+        s += v.sum(0)
+        s2 += (v * v).sum(0)
+        n += v.shape[0]
+    mean = s / n
+    std = (s2 / n - mean * mean).clamp_min(0).sqrt()
+    return mean.float(), std.float()
+
+
+def param_hash(model: nn.Module) -> str:
+    """SHA-256 of a model's parameters and buffers (names, shapes, bytes): equal iff identical."""
+    h = hashlib.sha256()
+    for k, v in sorted(getattr(model, "module", model).state_dict().items()):
+        h.update(k.encode())
+        h.update(str(tuple(v.shape)).encode())
+        h.update(v.detach().to("cpu").contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+@torch.no_grad()
+def validation_loss(
+    model: nn.Module, diffusion: GaussianDiffusion, val_x: Tensor, cfg: TrainConfig, device
+) -> dict:
+    """Mean ε-MSE on up to ``val_windows`` evenly spaced windows × a fixed grid of t, fixed noise."""
+    n = val_x.shape[0]
+    idx = torch.linspace(0, n - 1, min(n, cfg.val_windows)).round().long().unique()
+    ts = torch.linspace(0, diffusion.T - 1, cfg.val_timesteps).round().long()
+    g = torch.Generator().manual_seed(cfg.val_seed)
+    was = model.training
+    model.eval()
+    per_t = torch.zeros(len(ts), dtype=torch.float64)
+    count = 0
+    bs = max(cfg.batch, 16) * 2
+    for i in range(0, len(idx), bs):
+        xb = val_x[idx[i : i + bs]].to(device)
+        for j, t in enumerate(ts.tolist()):
+            tv = torch.full((xb.shape[0],), t, dtype=torch.long, device=xb.device)
+            noise = torch.randn(xb.shape, generator=g).to(xb)
+            per_t[j] += float(diffusion.loss(model, xb, t=tv, noise=noise, reduce=False).double().sum())
+        count += xb.shape[0]
+    model.train(was)
+    per_t /= max(count, 1)
+    return {
+        "val_loss": float(per_t.mean()),
+        "val_loss_by_t": dict(zip(map(str, ts.tolist()), per_t.tolist(), strict=True)),
+    }
+
+
+def _check_data(x: Tensor, name: str, mc: ModelConfig) -> None:
+    if not isinstance(x, Tensor) or x.dim() != 5:
+        raise ShapeError(f"{name} must be a tensor [N, F, 21, A, C], got {getattr(x, 'shape', type(x))}")
+    if x.shape[0] < 1:
+        raise GshoiError(f"{name} is empty: no training windows (check the dataset split)")
+    if x.shape[1] > mc.frames or x.shape[2] != mc.joints or x.shape[4] != mc.channels:
+        raise ShapeError(
+            f"{name} {tuple(x.shape)} does not fit the model (frames<={mc.frames}, joints={mc.joints}, "
+            f"channels={mc.channels})"
+        )
+    if not torch.isfinite(x).all():
+        raise GshoiError(f"{name} contains NaN or inf values: rebuild the representation cache")
+
+
+class _Dist:
+    """torchrun environment: world size, rank, local rank; owns the process group if it made it."""
+
+    def __init__(self, device: torch.device | None) -> None:
+        import torch.distributed as dist
+
+        self.dist = dist
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local = int(os.environ.get("LOCAL_RANK", "0"))
+        self.owned = False
+        if device is None:
+            device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        if device.type == "cuda" and self.world > 1:
+            device = torch.device("cuda", self.local)
+            torch.cuda.set_device(device)
+        self.device = device
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+            self.owned = True
+        if dist.is_available() and dist.is_initialized():
+            self.world, self.rank = dist.get_world_size(), dist.get_rank()
+
+    @property
+    def active(self) -> bool:
+        return self.world > 1
+
+    def close(self) -> None:
+        if self.owned and self.dist.is_initialized():
+            self.dist.barrier()
+            self.dist.destroy_process_group()
+
+
+def _decay_groups(model: nn.Module, wd: float) -> list[dict]:
+    decay, no = [], []
+    for name, p in model.named_parameters():
+        (decay if p.dim() >= 2 and not name.endswith("_emb") else no).append(p)
+    return [{"params": decay, "weight_decay": wd}, {"params": no, "weight_decay": 0.0}]
+
+
+def train_diffusion(
+    train_x: Tensor,
+    val_x: Tensor | None,
+    cfg: TrainConfig,
+    out_dir: str | Path,
+    *,
+    model_cfg: ModelConfig,
+    repr_config: dict,
+    diffusion_cfg: dict | None = None,
+    resume: bool = True,
+    device: str | torch.device | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> dict:
+    """Train a :class:`DenoiserNet` on clean representations train_x [N, F, 21, A, C].
+
+    Writes checkpoints to ``out_dir`` every ``cfg.ckpt_every`` steps and at the end (rank 0 only),
+    resuming from the checkpoint there when ``resume``. Returns a summary dict (steps, losses,
+    wall time, parameter hash, ...). Under torchrun it trains with DDP across the ranks.
+    """
+    _check_data(train_x, "train_x", model_cfg)
+    if val_x is not None:
+        _check_data(val_x, "val_x", model_cfg)
+    out = Path(out_dir)
+    env = _Dist(torch.device(device) if device is not None else None)
+    threads_before = torch.get_num_threads()
+    try:
+        return _train(
+            train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resume, env, progress, command
+        )
+    finally:
+        torch.set_num_threads(threads_before)
+        env.close()
+
+
+def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resume, env, progress, command):
+    from tqdm.auto import tqdm
+
+    dev, rank, world = env.device, env.rank, env.world
+    if dev.type == "cpu" and (cfg.threads or world > 1):
+        torch.set_num_threads(cfg.threads or max(1, _cpu_count() // world))
+    if cfg.batch < world:
+        raise GshoiError(f"--batch {cfg.batch} is smaller than the number of ranks ({world})")
+    local_batch = cfg.batch // world
+    diffusion = GaussianDiffusion.from_config(diffusion_cfg or {})
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        model = DenoiserNet(model_cfg)
+    if cfg.normalize:
+        model.set_normalization(*channel_stats(train_x))
+    model = model.to(dev)
+    ema = copy.deepcopy(model).requires_grad_(False)
+    opt = torch.optim.AdamW(_decay_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.999))
+
+    start, wall_before, history = 0, 0.0, []
+    if resume and (out / "state.json").is_file():
+        old = read_config(out)
+        if old.get("model") != model_cfg.to_dict():
+            raise GshoiError(
+                f"{out} holds a checkpoint of a different network ({old.get('model')}); "
+                "use the same sizes, another --out, or --no-resume"
+            )
+        if old.get("representation") != repr_config:
+            raise GshoiError(f"{out} was trained on another representation ({old.get('representation')}); "
+                             "use another --out or --no-resume")  # fmt: skip
+        state = load_train_state(out, model, ema=ema, optimizer=opt)
+        start, wall_before = int(state["step"]), float(state.get("wall_time_s", 0.0))
+        history = list(state.get("val_history", []))
+        log.info("resuming from %s at step %d", out, start)
+    elif (out / "config.json").exists() and rank == 0:
+        log.warning("%s already holds a checkpoint; starting from scratch and overwriting it", out)
+
+    net: nn.Module = model
+    if env.active:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+    cmd = command if command is not None else shlex.join(sys.argv)
+    base_cfg = {
+        "model": model_cfg.to_dict(),
+        "representation": repr_config,
+        "diffusion": diffusion.config,
+        "train": dataclasses.asdict(cfg),
+        "command": cmd,
+        "world_size": world,
+        "data": {
+            "train_windows": int(train_x.shape[0]),
+            "val_windows": int(val_x.shape[0]) if val_x is not None else 0,
+        },
+        "torch": torch.__version__,
+    }
+    t_start = time.perf_counter()
+    last_val: dict = history[-1] if history else {}
+
+    def wall() -> float:
+        return wall_before + time.perf_counter() - t_start
+
+    def checkpoint(step: int) -> None:
+        if rank != 0:
+            return
+        extra = {"wall_time_s": wall(), "val_loss": last_val.get("val_loss")}
+        save_checkpoint(
+            out, model, ema=ema, optimizer=opt, config={**base_cfg, **extra}, step=step,
+            state={"wall_time_s": wall(), "val_history": history},
+        )  # fmt: skip
+
+    def validate(step: int) -> None:
+        nonlocal last_val
+        if rank != 0 or val_x is None:
+            return
+        v = validation_loss(ema, diffusion, val_x, cfg, dev)
+        last_val = {"step": step, **v}
+        history.append(last_val)
+        _append_log(out, {"step": step, "val_loss": v["val_loss"], "wall_time_s": round(wall(), 2)})
+
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    net.train()
+    losses: list[float] = []
+    recent: list[float] = []
+    bar = tqdm(
+        total=cfg.steps, initial=start, desc="train", disable=not progress or rank != 0, dynamic_ncols=True
+    )
+    step_times: list[float] = []
+    for step in range(start, cfg.steps):
+        t0 = time.perf_counter()
+        g = _step_generator(cfg.seed, rank, step)
+        idx = torch.randint(0, train_x.shape[0], (local_batch,), generator=g)
+        xb = train_x[idx].to(dev, non_blocking=True)
+        lr = lr_at(step, cfg)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        loss = diffusion.loss(net, xb, g)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        decay = min(cfg.ema_decay, (1 + step) / (10 + step))
+        with torch.no_grad():
+            for pe, pm in zip(ema.parameters(), model.parameters(), strict=True):
+                pe.lerp_(pm, 1.0 - decay)
+            for be, bm in zip(ema.buffers(), model.buffers(), strict=True):
+                be.copy_(bm)
+        lv = float(loss.detach())
+        if not math.isfinite(lv):
+            raise GshoiError(f"training diverged at step {step} (loss {lv}); lower --lr or check the data")
+        losses.append(lv)
+        recent.append(lv)
+        step_times.append(time.perf_counter() - t0)
+        done = step + 1
+        if done % cfg.log_every == 0 or done == cfg.steps:
+            mean = sum(recent) / len(recent)
+            bar.set_postfix(loss=f"{mean:.4f}", lr=f"{lr:.2e}")
+            if rank == 0:
+                _append_log(out, {"step": done, "loss": mean, "lr": lr, "wall_time_s": round(wall(), 2)})
+            recent = []
+        bar.update(1)
+        if done % cfg.val_every == 0 or done == cfg.steps:
+            validate(done)
+        if done % cfg.ckpt_every == 0 or done == cfg.steps:
+            checkpoint(done)
+    bar.close()
+    if start >= cfg.steps and rank == 0:
+        log.info("%s is already trained to step %d (>= --steps %d)", out, start, cfg.steps)
+    tail = losses[-min(len(losses), cfg.log_every) :]
+    summary = {
+        "out": str(out),
+        "start_step": start,
+        "step": max(start, cfg.steps),
+        "steps_run": len(losses),
+        "world_size": world,
+        "rank": rank,
+        "parameters": model.num_parameters(),
+        "first_loss": losses[0] if losses else None,
+        "final_loss": sum(tail) / len(tail) if tail else None,
+        "val_loss": last_val.get("val_loss"),
+        "wall_time_s": wall(),
+        "step_time_s": sorted(step_times)[len(step_times) // 2] if step_times else None,
+        "threads": torch.get_num_threads(),
+        "device": str(dev),
+        "param_hash": param_hash(model),
+    }
+    return summary
+
+
+def _cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _append_log(out: Path, rec: dict) -> None:
+    with open(out / "log.jsonl", "a") as fh:
+        fh.write(json.dumps(rec) + "\n")
