@@ -1,0 +1,53 @@
+"""Hand–object representations behind one interface: ``get_representation("j2gs"|"anchor", **cfg)``.
+
+See :mod:`gshoi.reprs.base` for the contract and docs/j2gs.md for the defaults and their
+measured trade-offs. :func:`build_cache` precomputes clean training features.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from gshoi.errors import GshoiError
+from gshoi.reprs.anchor import LENGTH_SCALE, AnchorRepresentation
+from gshoi.reprs.anchors import AnchorSelection, select_anchors, trajectory_distance
+from gshoi.reprs.base import ReprContext, Representation
+from gshoi.reprs.j2gs import J2GSRepresentation
+
+__all__ = [
+    "LENGTH_SCALE",
+    "REPRESENTATIONS",
+    "AnchorRepresentation",
+    "AnchorSelection",
+    "J2GSRepresentation",
+    "ReprContext",
+    "Representation",
+    "build_cache",
+    "get_representation",
+    "select_anchors",
+    "trajectory_distance",
+    "window_starts",
+]
+
+REPRESENTATIONS = {"j2gs": J2GSRepresentation, "anchor": AnchorRepresentation}
+
+
+def get_representation(name: str, **cfg: Any) -> Representation:
+    """The representation ``name`` ("j2gs" or "anchor") with settings ``cfg`` (see each class).
+
+    ``get_representation(**rep.config)`` rebuilds ``rep``.
+    """
+    if name not in REPRESENTATIONS:
+        raise GshoiError(f"unknown representation {name!r}; choose one of {sorted(REPRESENTATIONS)}")
+    try:
+        return REPRESENTATIONS[name](**cfg)
+    except TypeError as exc:
+        raise GshoiError(f"bad settings for representation {name!r}: {exc}") from exc
+
+
+def __getattr__(attr: str):  # the cache pulls in safetensors/tqdm: import it on first use
+    if attr in ("build_cache", "window_starts", "cache_path"):
+        from gshoi.reprs import cache
+
+        return getattr(cache, attr)
+    raise AttributeError(f"module 'gshoi.reprs' has no attribute {attr!r}")

@@ -1,0 +1,189 @@
+"""Training cache: clean-window features precomputed once (rendering is the slow part).
+
+The clean J2GS features of a training window never change between epochs, so they are
+built once — ``draws`` random anchor draws per window as augmentation — and stored as
+``<data_dir>/cache/<repr>-<split>-<hash>.safetensors`` with a JSON sidecar. The hash covers
+everything that changes the result (representation config, split, window, stride, draws,
+seed, the split's sequence ids and the cache format); a file whose sidecar matches is
+reused, anything else is rebuilt.
+
+Tensors: ``x [N, F, 21, A, C]`` float32 features, ``joints [N, F, 21, 3]`` the clean
+window, ``anchor_idx [N, A]``, ``sequence [N]`` (index into the sidecar's ``sequences``),
+``start [N]`` (first frame), ``draw [N]``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from gshoi.errors import FileFormatError, GshoiError
+
+__all__ = ["CACHE_VERSION", "build_cache", "cache_path", "window_starts"]
+
+log = logging.getLogger(__name__)
+
+CACHE_VERSION = 1
+
+
+def window_starts(F: int, window: int = 10, stride: int = 5) -> list[int]:
+    """First frames of the windows of a sequence of F frames: 0, stride, …, plus F − window.
+
+    The last window is always aligned with the sequence end so no frame is left out;
+    a sequence shorter than ``window`` has no windows.
+    """
+    if window < 1 or stride < 1:
+        raise GshoiError(f"window and stride must be ≥ 1, got {window}, {stride}")
+    if F < window:
+        return []
+    starts = list(range(0, F - window + 1, stride))
+    if starts[-1] != F - window:
+        starts.append(F - window)
+    return starts
+
+
+def _key(repr_config: dict, split: str, window: int, stride: int, draws: int, seed: int, sids: list[str]):
+    return {
+        "version": CACHE_VERSION,
+        "repr": repr_config,
+        "split": split,
+        "window": window,
+        "stride": stride,
+        "draws": draws,
+        "seed": seed,
+        "sequences": sids,
+    }
+
+
+def _hash(key: dict) -> str:
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def cache_path(data_dir: str | Path, split: str, repr, *, window=10, stride=5, draws=2, seed=0) -> Path:
+    """Where :func:`build_cache` keeps (or would keep) this cache."""
+    from gshoi.data.dataset import Dataset
+
+    ds = Dataset.open(data_dir)
+    key = _key(repr.config, split, window, stride, draws, seed, ds.sequences(split))
+    return Path(data_dir) / "cache" / f"{repr.name}-{split}-{_hash(key)}.safetensors"
+
+
+def _window_seed(seed: int, sid: str, start: int, draw: int) -> int:
+    h = hashlib.sha256(f"{seed}/{sid}/{start}/{draw}".encode()).digest()
+    return int.from_bytes(h[:8], "little") & ((1 << 63) - 1)
+
+
+def _load(path: Path, key: dict) -> dict[str, Tensor] | None:
+    side = path.with_suffix(".json")
+    if not (path.is_file() and side.is_file()):
+        return None
+    try:
+        meta = json.loads(side.read_text())
+    except (OSError, json.JSONDecodeError):
+        log.warning("cache sidecar %s is unreadable; rebuilding", side)
+        return None
+    if meta.get("key") != key:
+        log.info("cache %s was built with other settings; rebuilding", path)
+        return None
+    from safetensors.torch import load_file
+
+    try:
+        return load_file(str(path))
+    except Exception as exc:  # truncated or foreign file
+        log.warning("cache %s is unreadable (%s); rebuilding", path, exc)
+        return None
+
+
+def build_cache(
+    data_dir: str | Path,
+    split: str,
+    repr,
+    *,
+    window: int = 10,
+    stride: int = 5,
+    draws: int = 2,
+    seed: int = 0,
+    progress: bool = True,
+    device: str | torch.device | None = None,
+) -> dict[str, Tensor]:
+    """Clean features of every window of ``split``, built once and cached (module docstring).
+
+    ``repr``: a representation (``get_representation(...)``). ``device``: where contexts are
+    built (default CPU; "cuda" renders with the torch backend). Returned tensors are on the CPU.
+    """
+    from safetensors.torch import save_file
+    from tqdm.auto import tqdm
+
+    from gshoi.data.dataset import Dataset
+
+    if draws < 1:
+        raise GshoiError(f"draws must be ≥ 1, got {draws}")
+    ds = Dataset.open(data_dir)
+    sids = ds.sequences(split)
+    if not sids:
+        raise GshoiError(f"{data_dir}: split {split!r} has no sequences")
+    key = _key(repr.config, split, window, stride, draws, seed, sids)
+    path = Path(data_dir) / "cache" / f"{repr.name}-{split}-{_hash(key)}.safetensors"
+    hit = _load(path, key)
+    if hit is not None:
+        log.info("using cached %s (%d windows)", path, len(hit["x"]))
+        return hit
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    jobs = []  # (sequence index, sid, start)
+    tracks: dict[str, Tensor] = {}
+    for si, sid in enumerate(sids):
+        kp = torch.as_tensor(ds.load_track(sid, "gt").keypoints, dtype=torch.float32)
+        starts = window_starts(kp.shape[0], window, stride)
+        if not starts:
+            log.warning("sequence %s has %d frames < window %d; skipped", sid, kp.shape[0], window)
+        tracks[sid] = kp
+        jobs += [(si, sid, s) for s in starts]
+    if not jobs:
+        raise GshoiError(f"{data_dir}: no sequence of split {split!r} has ≥ {window} frames")
+    gauss: dict[str, Any] = {}
+    out: dict[str, list[Tensor]] = {k: [] for k in ("x", "joints", "anchor_idx", "sequence", "start", "draw")}
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(jobs) * draws, desc=f"cache {repr.name}/{split}", unit="win", disable=not progress)
+    for si, sid, start in jobs:
+        oid = ds.object_of(sid)
+        if oid not in gauss:
+            gauss.clear()  # sequences are sorted by object mostly; keep one object's Gaussians
+            gauss[oid] = ds.object_gaussians(oid).to(device=dev, dtype=torch.float32)
+        J = tracks[sid][start : start + window].to(dev)
+        for d in range(draws):
+            gen = torch.Generator().manual_seed(_window_seed(seed, sid, start, d))
+            ctx = repr.context(J, gauss[oid], generator=gen)
+            x = repr.encode(J, ctx)
+            out["x"].append(x.float().cpu())
+            out["joints"].append(J.cpu())
+            out["anchor_idx"].append(ctx.anchor_idx.cpu())
+            for k, v in (("sequence", si), ("start", start), ("draw", d)):
+                out[k].append(torch.tensor(v, dtype=torch.long))
+            bar.update(1)
+    bar.close()
+    result = {k: torch.stack(v).contiguous() for k, v in out.items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    save_file(result, str(tmp), metadata={"key_hash": _hash(key)})
+    meta = {"key": key, "windows": len(jobs), "samples": len(result["x"]),
+            "shape": list(result["x"].shape), "build_s": round(time.perf_counter() - t0, 2)}  # fmt: skip
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
+    tmp.replace(path)
+    log.info("wrote %s (%s) in %.1f s", path, meta["shape"], meta["build_s"])
+    return result
+
+
+def load_cache_meta(path: str | Path) -> dict[str, Any]:
+    """The sidecar of a cache file (settings, sequence ids, build time)."""
+    side = Path(path).with_suffix(".json")
+    try:
+        return json.loads(side.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{side}: cache sidecar missing or not JSON ({exc})") from exc
