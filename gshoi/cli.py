@@ -25,6 +25,9 @@ DEMO_POSES = ("open", "fist", "pinch", "grasp")
 COMMAND_MODULES = (
     "gshoi.gaussians.object_cli",
     "gshoi.gaussians.render_cli",
+    "gshoi.diffusion.cli",
+    "gshoi.denoise_cli",
+    "gshoi.evaluate_cli",
     "sim.cli",
     "hardware.servo.cli",
     "hardware.trackers.cli",

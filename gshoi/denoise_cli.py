@@ -1,0 +1,112 @@
+"""``gshoi denoise``: one track near one object, or every sequence of a dataset split."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+from gshoi.errors import GshoiError, MissingFileError
+
+log = logging.getLogger(__name__)
+
+
+def add_denoiser_args(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``gshoi denoise`` and ``gshoi demo``."""
+    from gshoi.pipeline import GDP_METHODS, SAMPLERS, DenoiseConfig
+
+    d = DenoiseConfig()
+    p.add_argument("--checkpoint", help="checkpoint directory (default: the shipped one for --repr)")
+    p.add_argument("--repr", default=None, choices=("j2gs", "anchor"), help="representation (default j2gs)")
+    p.add_argument("--sampler", default=d.sampler, choices=SAMPLERS, help="ddim (few steps) or ddpm")
+    p.add_argument("--steps", type=int, default=d.steps, help="DDIM steps (ignored by ddpm)")
+    p.add_argument("--t0", type=int, default=d.t0, help="diffusion step the noisy input is q-sampled to")
+    p.add_argument("--seeds", type=int, default=d.seeds, help="average over this many noise draws")
+    p.add_argument("--gdp", default=d.gdp, choices=GDP_METHODS, help="geometry-aware de-penetration")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+
+
+def make_denoiser(args: argparse.Namespace):
+    from gshoi.pipeline import DenoiseConfig, Denoiser
+
+    cfg = DenoiseConfig(
+        t0=args.t0, sampler=args.sampler, steps=args.steps, seeds=args.seeds, gdp=args.gdp, seed=args.seed
+    )
+    if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
+        raise MissingFileError(f"--checkpoint {args.checkpoint}: no such directory")
+    return Denoiser(args.checkpoint, repr_name=args.repr, config=cfg, device=args.device)
+
+
+def _cmd_denoise(args: argparse.Namespace) -> int:
+    from gshoi.data.track import PoseTrack
+    from gshoi.gaussians.ply import read_ply
+
+    single = args.input is not None or args.object is not None or args.output is not None
+    if single == (args.data is not None):
+        raise GshoiError("give either --object/--input/--output (one track) or --data DIR (a dataset split)")
+    den = make_denoiser(args)
+    if single:
+        if not (args.input and args.object and args.output):
+            raise GshoiError("one-track mode needs --object OBJ.ply, --input TRACK.npz and --output OUT.npz")
+        track = PoseTrack.load(args.input)
+        gaussians = read_ply(args.object)
+        res = den(track, gaussians)
+        res.track.save(args.output)
+        print(json.dumps({"output": str(args.output), "frames": len(track), "timings_s": res.timings,
+                          "gdp": res.gdp}, indent=1, default=str))  # fmt: skip
+        return 0
+    return denoise_dataset(den, args.data, args.split, args.name, source=args.source, limit=args.limit)
+
+
+def denoise_dataset(
+    den, data: str, split: str, name: str, *, source: str = "noisy", limit: int | None = None
+) -> int:
+    """Denoise every sequence of a split, writing ``sequences/<sid>/<name>.npz``; failures are counted."""
+    from tqdm import tqdm
+
+    from gshoi.data.dataset import Dataset, check_name
+
+    ds = Dataset.open(data)
+    check_name(name, "--name")
+    sids = ds.sequences(split)[: limit or None]
+    if not sids:
+        raise GshoiError(f"{data}: split {split!r} has no sequences")
+    cache: dict[str, object] = {}
+    failed: dict[str, str] = {}
+    times = []
+    for sid in tqdm(sids, desc=f"denoise {split} → {name}", unit="seq"):
+        try:
+            oid = ds.object_of(sid)
+            if oid not in cache:
+                cache.clear()
+                cache[oid] = ds.object_gaussians(oid)
+            t = time.perf_counter()
+            res = den(ds.load_track(sid, source), cache[oid])
+            times.append(time.perf_counter() - t)
+            ds.save_track(sid, name, res.track)
+        except GshoiError as exc:
+            failed[sid] = str(exc)
+            log.warning("sequence %s: %s", sid, exc)
+    summary = {
+        "split": split, "name": name, "sequences": len(sids), "failed": failed,
+        "mean_s_per_sequence": sum(times) / max(len(times), 1), "denoiser": den.describe(),
+    }  # fmt: skip
+    print(json.dumps(summary, indent=1, default=str))
+    return 0 if not failed else 1
+
+
+def register(sub) -> None:
+    p = sub.add_parser("denoise", help="denoise a hand pose track near an object (J2GS + diffusion + GDP)")
+    p.add_argument("--object", help="object Gaussians (.ply, 2DGS/3DGS/gsplat)")
+    p.add_argument("--input", help="noisy pose track (.npz), in the object's frame")
+    p.add_argument("--output", help="where to write the denoised track (.npz)")
+    p.add_argument("--data", help="dataset directory: denoise every sequence of --split instead")
+    p.add_argument("--split", default="test", help="dataset split (with --data)")
+    p.add_argument("--name", default="denoised", help="output track name in the dataset (with --data)")
+    p.add_argument("--source", default="noisy", help="input track name in the dataset (with --data)")
+    p.add_argument("--limit", type=int, default=None, help="at most this many sequences (with --data)")
+    add_denoiser_args(p)
+    p.set_defaults(func=_cmd_denoise)

@@ -1,0 +1,278 @@
+"""The denoiser (paper Eq. 1): noisy hand poses near object Gaussians → clean, penetration-free poses.
+
+Steps, per 10-frame window of the input track (windows overlap; joints are averaged where
+they do):
+
+1. representation (:mod:`gshoi.reprs`): anchors near the noisy joints, then J2GS (or the
+   anchor-offset baseline) features of the noisy joints;
+2. diffusion (:mod:`gshoi.diffusion`): q-sample the features to step t0 and run the
+   reverse chain back to 0 (DDIM few-step by default, or the full DDPM chain);
+3. decode the denoised features into joints (surface points plus predicted offsets,
+   averaged over anchors);
+4. fit the hand pose to the denoised joints (:func:`gshoi.hand.fit.fit_pose`), warm-started
+   from the input pose, with a small temporal-smoothness term;
+5. geometry-aware de-penetration (:mod:`gshoi.gdp`), ``gdp="fast"`` by default.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from gshoi.data.track import PoseTrack
+from gshoi.errors import GshoiError, MissingFileError, ShapeError
+
+log = logging.getLogger(__name__)
+
+GDP_METHODS = ("off", "paper", "fast")
+SAMPLERS = ("ddim", "ddpm")
+#: A track whose nearest keypoint is farther than this from every object Gaussian is refused.
+MAX_OBJECT_DISTANCE = 0.10
+
+__all__ = ["DenoiseConfig", "DenoiseResult", "Denoiser", "shipped_checkpoint"]
+
+
+@dataclass
+class DenoiseConfig:
+    """Inference settings (defaults measured on the benchmark; see docs/denoise.md)."""
+
+    t0: int = 200
+    sampler: str = "ddim"
+    steps: int = 10
+    seeds: int = 1
+    window: int = 10
+    stride: int = 5
+    gdp: str = "fast"
+    fit_iterations: int = 30
+    smooth_weight: float = 0.02
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise GshoiError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.gdp not in GDP_METHODS:
+            raise GshoiError(f"gdp must be one of {GDP_METHODS}, got {self.gdp!r}")
+        if not 0 <= self.t0 < 1000:
+            raise GshoiError(f"t0 must be in [0, 1000), got {self.t0}")
+        if self.steps < 1 or self.seeds < 1 or self.fit_iterations < 1:
+            raise GshoiError("steps, seeds and fit_iterations must be >= 1")
+        if not 1 <= self.stride <= self.window:
+            raise GshoiError(f"need 1 <= stride <= window, got stride {self.stride}, window {self.window}")
+
+
+@dataclass
+class DenoiseResult:
+    track: PoseTrack  # the final output (after GDP, if on)
+    diffused: PoseTrack  # the pose fitted to the denoised joints, before GDP
+    joints: np.ndarray  # [F, 21, 3] denoised joints (before the pose fit)
+    timings: dict[str, float] = field(default_factory=dict)
+    gdp: dict[str, Any] = field(default_factory=dict)
+
+
+def shipped_checkpoint(repr_name: str = "j2gs") -> Path:
+    """The checkpoint directory shipped in the package for a representation."""
+    root = resources.files("gshoi.assets") / "denoiser" / repr_name
+    path = Path(str(root))
+    if not (path / "model.safetensors").is_file():
+        raise MissingFileError(
+            f"no shipped {repr_name!r} denoiser checkpoint in {path}; pass --checkpoint DIR "
+            "(train one with `gshoi train`)"
+        )
+    return path
+
+
+def window_starts(F: int, window: int, stride: int) -> list[int]:
+    """Window start frames covering all F frames (the last window ends at F)."""
+    if F <= window:
+        return [0]
+    starts = list(range(0, F - window + 1, stride))
+    if starts[-1] != F - window:
+        starts.append(F - window)
+    return starts
+
+
+class Denoiser:
+    """Representation + diffusion model + pose fit + GDP, loaded from a checkpoint directory.
+
+    >>> den = Denoiser()                       # the shipped J2GS checkpoint
+    >>> out = den(track, object_gaussians)     # PoseTrack in → DenoiseResult out
+    """
+
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        *,
+        repr_name: str | None = None,
+        config: DenoiseConfig | None = None,
+        device: str | torch.device | None = None,
+        hand=None,
+    ) -> None:
+        from gshoi.diffusion import load_diffusion
+        from gshoi.reprs import get_representation
+
+        path = Path(checkpoint) if checkpoint is not None else shipped_checkpoint(repr_name or "j2gs")
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.model, self.diffusion, self.ckpt_config = load_diffusion(path, device=self.device)
+        self.model.eval()
+        rcfg = dict(self.ckpt_config.get("representation", {}))
+        name = rcfg.get("name")
+        if repr_name is not None and name != repr_name:
+            raise GshoiError(
+                f"checkpoint {path} was trained on the {name!r} representation, not {repr_name!r}"
+            )
+        self.repr = get_representation(**rcfg.get("config", {"name": name}))
+        self.config = config or DenoiseConfig()
+        self.checkpoint = path
+        self._hand = hand
+
+    @property
+    def hand(self):
+        if self._hand is None:
+            from gshoi.hand import OpenHand
+
+            self._hand = OpenHand()
+        return self._hand
+
+    def _hand_for(self, track: PoseTrack):
+        hand = self.hand
+        if track.hand_model not in ("openhand", "builtin", "") and self._hand is None:
+            raise GshoiError(
+                f"the track was made with hand model {track.hand_model!r}; "
+                "pass that model as Denoiser(hand=...)"
+            )
+        if getattr(hand, "side", track.side) != track.side:
+            from gshoi.hand import OpenHand
+
+            hand = OpenHand(side=track.side)
+        return hand
+
+    # -------------------------------------------------------------------------------------
+    def check_inputs(self, track: PoseTrack, gaussians) -> None:
+        """Clear errors for inputs the denoiser cannot work with."""
+        kp = np.asarray(track.keypoints)
+        if kp.ndim != 3 or kp.shape[1:] != (21, 3):
+            raise ShapeError(f"track keypoints must be [F, 21, 3], got {kp.shape}")
+        if len(track) < 1:
+            raise GshoiError("the track has no frames")
+        for name in ("global_orient", "finger_pose", "trans", "keypoints"):
+            if not np.isfinite(getattr(track, name)).all():
+                raise GshoiError(f"the track's {name!r} contains NaN or Inf; drop or fill those frames first")
+        if len(gaussians) == 0:
+            raise GshoiError("the object has no Gaussians")
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(gaussians.means.detach().cpu().double().numpy())
+        d, _ = tree.query(kp.reshape(-1, 3).astype(np.float64))
+        if float(d.min()) > MAX_OBJECT_DISTANCE:
+            raise GshoiError(
+                f"the hand is {1e3 * float(d.min()):.0f} mm from the object at its closest (limit "
+                f"{1e3 * MAX_OBJECT_DISTANCE:.0f} mm): is the track in the object's canonical frame, "
+                "in metres?"
+            )
+
+    def denoise_joints(
+        self, joints: Tensor, gaussians, *, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, dict[str, float]]:
+        """Denoised joints [F, 21, 3] for noisy joints [F, 21, 3] (steps 1–3), plus timings (s)."""
+        cfg = self.config
+        gen = generator or torch.Generator().manual_seed(cfg.seed)
+        F = joints.shape[0]
+        W = cfg.window
+        times = {"repr_s": 0.0, "diffusion_s": 0.0, "decode_s": 0.0}
+        acc = torch.zeros(F, 21, 3, dtype=torch.float64)
+        cnt = torch.zeros(F, 1, 1, dtype=torch.float64)
+        for s in window_starts(F, W, cfg.stride):
+            idx = torch.arange(s, s + W).clamp_max(F - 1)  # short tracks: repeat the last frame
+            jw = joints[idx].float()
+            t = time.perf_counter()
+            ctx = self.repr.context(jw, gaussians, generator=gen)
+            x = self.repr.encode(jw, ctx)
+            times["repr_s"] += time.perf_counter() - t
+            t = time.perf_counter()
+            with torch.no_grad():
+                xd = self.diffusion.denoise(
+                    self.model, x[None].to(self.device), t0=cfg.t0, sampler=cfg.sampler,
+                    steps=cfg.steps, seeds=cfg.seeds, generator=gen,
+                )[0].to(x)  # fmt: skip
+            times["diffusion_s"] += time.perf_counter() - t
+            t = time.perf_counter()
+            jd = self.repr.decode(xd, ctx).double()
+            times["decode_s"] += time.perf_counter() - t
+            keep = idx < F
+            uniq = torch.unique(idx[keep])
+            for f in uniq.tolist():
+                rows = (idx == f).nonzero().flatten()
+                acc[f] += jd[rows].mean(0)
+                cnt[f] += 1
+        return (acc / cnt).float(), times
+
+    def fit(self, joints: Tensor, track: PoseTrack) -> PoseTrack:
+        """Fit the track's hand to joints [F, 21, 3], warm-started from the track (step 4)."""
+        from gshoi.hand.fit import fit_pose
+
+        hand = self._hand_for(track)
+        shape = torch.as_tensor(track.shape).float()
+        res = fit_pose(
+            hand, joints.float(), shape=shape,
+            init_pose=track.pose.float(), init_trans=torch.as_tensor(track.trans).float(),
+            smooth_weight=self.config.smooth_weight, iterations=self.config.fit_iterations,
+        )  # fmt: skip
+        return PoseTrack.from_pose(
+            hand, res.pose.detach(), res.trans.detach(), shape,
+            object_id=track.object_id, fps=track.fps, hand_model=track.hand_model,
+        )  # fmt: skip
+
+    def depenetrate(self, track: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
+        """Step 5 (GDP) with the configured method; returns the track unchanged for ``gdp="off"``."""
+        if self.config.gdp == "off":
+            return track, {}
+        from gshoi.gdp import depenetrate
+
+        hand = self._hand_for(track)
+        shape = torch.as_tensor(track.shape).float()
+        res = depenetrate(
+            hand, track.pose.float(), torch.as_tensor(track.trans).float(), gaussians,
+            shape=shape, method=self.config.gdp,
+        )  # fmt: skip
+        out = PoseTrack.from_pose(
+            hand, res.pose.detach(), res.trans.detach(), shape,
+            object_id=track.object_id, fps=track.fps, hand_model=track.hand_model,
+        )  # fmt: skip
+        return out, dict(res.stats)
+
+    def __call__(self, track: PoseTrack, gaussians, *, seed: int | None = None) -> DenoiseResult:
+        """Denoise a pose track near object Gaussians (expressed in the object's frame)."""
+        self.check_inputs(track, gaussians)
+        gen = torch.Generator().manual_seed(self.config.seed if seed is None else seed)
+        t_all = time.perf_counter()
+        joints, times = self.denoise_joints(torch.as_tensor(track.keypoints), gaussians, generator=gen)
+        t = time.perf_counter()
+        fitted = self.fit(joints, track)
+        times["fit_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        out, gstats = self.depenetrate(fitted, gaussians)
+        times["gdp_s"] = time.perf_counter() - t
+        times["total_s"] = time.perf_counter() - t_all
+        return DenoiseResult(out, fitted, joints.numpy(), times, gstats)
+
+    def with_config(self, **changes: Any) -> Denoiser:
+        """A shallow copy with some inference settings changed (same model in memory)."""
+        other = object.__new__(Denoiser)
+        other.__dict__.update(self.__dict__)
+        other.config = replace(self.config, **changes)
+        return other
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "checkpoint": str(self.checkpoint),
+            "representation": self.repr.config,
+            "config": asdict(self.config),
+        }

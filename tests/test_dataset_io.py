@@ -1,0 +1,83 @@
+"""Dataset directory reader/writer: round trip, splits by object, clear errors."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from gshoi.data.dataset import Dataset, DatasetWriter, check_name
+from gshoi.data.shapes import make_shape
+from gshoi.data.track import PoseTrack
+from gshoi.errors import FileFormatError, GshoiError, MissingFileError
+from gshoi.gaussians.synthetic import synthetic_object_gaussians
+from gshoi.hand import OpenHand
+
+
+def _track(F=3, oid="box-0000"):
+    hand = OpenHand()
+    pose = torch.zeros(F, 16, 3)
+    trans = torch.linspace(0, 0.01, F)[:, None].expand(F, 3).contiguous()
+    return PoseTrack.from_pose(hand, pose, trans, object_id=oid)
+
+
+def _write(tmp_path):
+    mesh = make_shape("box")
+    g = synthetic_object_gaussians(mesh, n_surface=200, n_interior=20, seed=0)
+    w = DatasetWriter(tmp_path, preset="tiny", seed=3)
+    w.add_object("box-0000", mesh, g, split="train", meta={"family": "box"})
+    w.add_object("box-0001", mesh, None, split="test", meta={"family": "box"})
+    w.add_sequence("box-0000-s0", "box-0000", _track(), _track(), kind="power")
+    w.add_sequence("box-0001-s0", "box-0001", _track(oid="box-0001"))
+    w.write_manifest()
+    return mesh, g
+
+
+def test_round_trip_and_splits(tmp_path):
+    mesh, g = _write(tmp_path)
+    ds = Dataset.open(tmp_path)
+    assert ds.manifest["preset"] == "tiny" and ds.manifest["seed"] == 3
+    assert ds.objects("train") == ["box-0000"] and ds.objects("test") == ["box-0001"]
+    assert ds.sequences("test") == ["box-0001-s0"]
+    assert ds.manifest["splits"]["train"] == ["box-0000-s0"]
+    assert ds.object_of("box-0000-s0") == "box-0000"
+    np.testing.assert_allclose(ds.object_mesh("box-0000").vertices, mesh.vertices, atol=1e-6)
+    assert torch.allclose(ds.object_gaussians("box-0000").means, g.means, atol=1e-6)
+    gt = ds.load_track("box-0000-s0", "gt")
+    np.testing.assert_allclose(gt.keypoints, _track().keypoints, atol=1e-6)
+    ds.save_track("box-0000-s0", "mine", gt)
+    assert ds.has_track("box-0000-s0", "mine") and not ds.has_track("box-0001-s0", "noisy")
+    with pytest.raises(GshoiError, match="overwrite"):
+        ds.save_track("box-0000-s0", "gt", gt)
+    with pytest.raises(MissingFileError):
+        ds.load_track("box-0001-s0", "noisy")
+    with pytest.raises(MissingFileError):
+        ds.object_gaussians("box-0001")
+
+
+def test_resumed_writer_keeps_entries(tmp_path):
+    _write(tmp_path)
+    w = DatasetWriter(tmp_path, note="second run")
+    assert set(w.objects) == {"box-0000", "box-0001"} and len(w.sequences) == 2
+    w.write_manifest()
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    assert m["preset"] == "tiny" and m["note"] == "second run" and len(m["sequences"]) == 2
+
+
+def test_errors(tmp_path):
+    with pytest.raises(MissingFileError, match="dataset make"):
+        Dataset.open(tmp_path)
+    (tmp_path / "manifest.json").write_text("{not json")
+    with pytest.raises(FileFormatError, match="JSON"):
+        Dataset.open(tmp_path)
+    (tmp_path / "manifest.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(FileFormatError, match="format"):
+        Dataset.open(tmp_path)
+    for bad in ("../x", "a/b", "", ".."):
+        with pytest.raises(GshoiError):
+            check_name(bad)
+    w = DatasetWriter(tmp_path / "d")
+    with pytest.raises(GshoiError, match="split"):
+        w.add_object("o", make_shape("box"), split="holdout")
+    with pytest.raises(GshoiError, match="before"):
+        w.add_sequence("s", "missing", _track())
