@@ -7,8 +7,9 @@ synthetic "as-if-trained" ones (surface surfels pushed slightly inwards plus int
 Times the faithful walk (``method="paper"``) and the batched variant (``method="fast"``, with
 1 thread and with the machine's default threads), reports iterations, depth maps rendered,
 render calls, the agreement of the two (max Euler-angle difference, max per-finger PD
-difference, same fingers fixed) and the skeleton / skin penetration before and after
-(signed distance to the can's mesh).
+difference, same fingers fixed), the skeleton / skin penetration before and after (signed
+distance to the can's mesh) and the keypoint error against the input pose (MPJPE), for the
+default ``cap="input"`` and for the paper's literal ``cap="limit"`` (fast method).
 
     .venv/bin/python bench/gdp.py [--frames 10] [--extra 0.35] [--seed 0] [--repeats 3]
 """
@@ -85,11 +86,13 @@ def main(argv: list[str] | None = None) -> int:
     depenetrate(hand, pose[:1], trans[:1], gauss, method="fast")
     first_call_s = time.perf_counter() - t
 
+    load_start = os.getloadavg()[0]
     paper = depenetrate(hand, pose, trans, gauss, method="paper")
     runs = {}
     for name, cfg in (
         ("fast_1thread", GDPConfig(threads=1)),
         ("fast_default_threads", GDPConfig(threads=None)),
+        ("fast_1thread_cap_limit", GDPConfig(threads=1, cap="limit")),
     ):
         best = None
         for _ in range(args.repeats):
@@ -99,6 +102,14 @@ def main(argv: list[str] | None = None) -> int:
     fast = runs["fast_1thread"]
 
     ea, eb = hand.pose_to_euler(paper.pose.double()), hand.pose_to_euler(fast.pose.double())
+
+    def mpjpe_mm(p, ref) -> float:  # mean keypoint distance (mm) to the reference poses
+        with torch.no_grad():
+            a, b = hand.forward(p, trans).keypoints, hand.forward(ref, trans).keypoints
+        return float((a - b).double().norm(dim=-1).mean() * 1e3)
+
+    grasp = g_pose[None].expand(F, -1, -1)  # the "ground truth" the extra flexion perturbed
+
     pd_a, pd_b = np.array(paper.stats["final_pd_mm"]), np.array(fast.stats["final_pd_mm"])
 
     def summary(r) -> dict:
@@ -112,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
             "render_calls": s["render_calls"],
             "fingers_fixed": s["fingers_fixed"],
             "unfreed": len(s["unfreed"]),
+            "cap": s["config"]["cap"],
+            "mpjpe_vs_input_mm": round(mpjpe_mm(r.pose, pose), 3),
+            "mpjpe_vs_grasp_mm": round(mpjpe_mm(r.pose, grasp), 3),
         }
 
     report = {
@@ -120,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         "object_gaussians": int(gauss.means.shape[0]),
         "config": asdict(GDPConfig()),
         "fingers_penetrating": paper.stats["fingers_penetrating"],
+        "input_mpjpe_vs_grasp_mm": round(mpjpe_mm(pose, grasp), 3),
         "paper": summary(paper),
         **{k: summary(v) for k, v in runs.items()},
         "speedup_fast_vs_paper": round(paper.stats["time_s"] / fast.stats["time_s"], 1),
@@ -137,12 +152,14 @@ def main(argv: list[str] | None = None) -> int:
             "grasp": _penetration(hand, mesh, g_pose[None], g_trans[None]),
             "before": _penetration(hand, mesh, pose, trans),
             "after": _penetration(hand, mesh, fast.pose, trans),
+            "after_cap_limit": _penetration(hand, mesh, runs["fast_1thread_cap_limit"].pose, trans),
         },
         "first_call_s": round(first_call_s, 3),
         "grasp_synthesis_s": round(grasp_s, 2),
         "machine": {
             "cpus": os.cpu_count(),
-            "load_avg_1min": os.getloadavg()[0],
+            "load_avg_1min_start": load_start,
+            "load_avg_1min_end": os.getloadavg()[0],
             "torch": torch.__version__,
             "python": platform.python_version(),
         },

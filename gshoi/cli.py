@@ -122,7 +122,25 @@ def _cmd_hand_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """Until the denoiser lands: build the hand, pose it, render it, print its numbers."""
+    """The README's main job: denoise the bundled sequence, render before/after, report metrics."""
+    from gshoi.demo import run_demo
+    from gshoi.denoise_cli import make_denoiser
+
+    report = run_demo(
+        args.out, denoiser=make_denoiser(args), size=args.size, views=args.views, seed=args.seed
+    )
+    from gshoi.demo import markdown
+
+    print(markdown(report["metrics"]))
+    t = report["timings_s"]
+    print(f"\ndenoised {report['demo'].get('sequence', 'the demo sequence')} in {t['total_s']:.1f} s "
+          f"(demo total {t['demo_total_s']:.1f} s); wrote {report['files']['png']}, metrics.md and "
+          f"report.json to {args.out}/")  # fmt: skip
+    return 0
+
+
+def _cmd_hand_demo(args: argparse.Namespace) -> int:
+    """Build the hand, pose it, render it, print its numbers."""
     import torch
 
     from gshoi.hand import load_hand, named_pose
@@ -161,14 +179,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="build the built-in hand, pose it, render PNGs")
+    demo = sub.add_parser("demo", help="denoise the bundled noisy grasp; before/after PNG, metrics, JSON")
     demo.add_argument("--out", default="out/demo", help="output directory")
-    demo.add_argument("--size", type=int, default=384, help="image size in pixels")
-    _hand_args(demo)
+    demo.add_argument("--size", type=int, default=192, help="render size in pixels")
+    demo.add_argument("--views", type=int, default=3, help="views per row of before_after.png")
+    from gshoi.denoise_cli import add_denoiser_args
+
+    add_denoiser_args(demo)
     demo.set_defaults(func=_cmd_demo)
 
     hand = sub.add_parser("hand", help="inspect and render hand models")
     hsub = hand.add_subparsers(dest="hand_command", required=True)
+    hdemo = hsub.add_parser("demo", help="build the built-in hand, pose it, render PNGs")
+    hdemo.add_argument("--out", default="out/hand_demo", help="output directory")
+    hdemo.add_argument("--size", type=int, default=384, help="image size in pixels")
+    _hand_args(hdemo)
+    hdemo.set_defaults(func=_cmd_hand_demo)
     info = hsub.add_parser("info", help="bone lengths, keypoint names, joint limits")
     info.add_argument("--json", action="store_true", help="machine-readable output")
     _hand_args(info)

@@ -7,7 +7,8 @@ the thumb included, and positive z bends towards the palm). For each finger, Pen
 penetrates (depth > ``eps``), the finger's three z angles are set to 0 (flat) and then
 
 1. the root angle rises in steps of ``delta_z`` until any bone of the finger penetrates
-   (or the joint's flexion limit is reached), and steps back one;
+   (or the joint's cap is reached: by default its input flexion, see ``GDPConfig.cap``),
+   and steps back one;
 2. the same for the middle joint (only the middle and tip bones move), then
 3. for the tip joint.
 
@@ -22,7 +23,11 @@ A finger that penetrates even when flat cannot be freed by flexion: it is report
 the three bones' depths; ties keep the original).
 
 Joints are the hand model's forward-kinematics keypoints (the paper regresses them from the
-posed hand Gaussians, which for gshoi's hand is the same skeleton).
+posed hand Gaussians, which for gshoi's hand is the same skeleton). Candidate poses only
+move one finger, so both methods compute that finger's four keypoints with its own
+three-link chain (:class:`FingerChain`, built once per frame from ``hand.forward`` and
+checked against it); a hand model whose forward kinematics is not such a chain falls back
+to full forward kinematics of every candidate.
 """
 
 from __future__ import annotations
@@ -39,13 +44,20 @@ import torch
 from torch import Tensor
 
 from gshoi.errors import GshoiError, ShapeError
-from gshoi.gdp_cameras import FINGER_JOINT_IDS, CameraSettings, bone_pene_depth
+from gshoi.gdp_cameras import (
+    FINGER_JOINT_IDS,
+    FINGER_KEYPOINT_IDS,
+    CameraSettings,
+    FingerChain,
+    chain_pene_depth,
+)
 from gshoi.hand.topology import FINGERS, NUM_JOINTS
 
 __all__ = ["GDPConfig", "GDPResult", "depenetrate"]
 
 log = logging.getLogger(__name__)
 METHODS = ("fast", "paper")
+CAPS = ("input", "limit")
 
 
 @dataclass
@@ -65,6 +77,13 @@ class GDPConfig:
         exactly 0 when nothing renders; 0.1 mm ignores grazing tails of surfels.
     max_flexion: cap on every joint's flexion (rad); None uses the hand's joint limits
         (``hand.limits[:, 2, 1]``), the walk never goes past either.
+    cap: how far a joint may be raised. "input" (default): at most to its input flexion
+        angle ``max(input z, 0)`` (floored to the grid, and never past the limit above), so
+        a joint that meets nothing returns to (within δz of) where it was instead of curling
+        to its limit; the input pose penetrates, so the re-bent finger stops at or before
+        contact and stays close to the input (less pose error). A hyperextended input joint
+        (z < 0) stays flat (0): the walk only raises joints from the flattened pose.
+        "limit": the paper's literal rule, raise until contact or the joint limit.
     chunk: candidate angles per finger in the first batched render of a stage in the fast
         method, doubling each further round (the scan stops once every finger has met the
         surface; any value gives the same result, only the work changes).
@@ -78,6 +97,7 @@ class GDPConfig:
     near: float = 1e-4
     eps: float = 1e-4
     max_flexion: float | None = None
+    cap: str = "input"
     chunk: int = 16
     threads: int | None = 1
 
@@ -97,6 +117,8 @@ class GDPConfig:
             raise bad("eps", "must be a finite depth >= 0 m (default 1e-4)")
         if self.max_flexion is not None and not (0.0 < self.max_flexion <= math.pi):
             raise bad("max_flexion", "must be None (joint limits) or in (0, pi] rad")
+        if self.cap not in CAPS:
+            raise bad("cap", f"must be one of {CAPS} (default 'input')")
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise bad("chunk", "must be a positive integer (default 16)")
         if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
@@ -125,9 +147,10 @@ class Problem:
     trans: Tensor  # [F, 3]
     shape: Tensor | None  # [F, S] or None
     euler: Tensor  # [F, 15, 3]
-    steps: np.ndarray  # [5, 3] int: the most flexion steps of each finger joint
+    steps: np.ndarray  # [F, 5, 3] int: the most flexion steps of each finger joint (limit and cap)
     cfg: GDPConfig
     gaussians: object
+    chain: FingerChain | None  # None: full forward kinematics for every candidate
     renders: int = 0
     render_calls: int = 0
     iterations: int = 0
@@ -156,9 +179,17 @@ class Problem:
         shape = None if self.shape is None else self.shape[frames]
         return self.hand.forward(pose, self.trans[frames], shape).keypoints
 
-    def pene_depth(self, keypoints: Tensor, fingers: Tensor, bones: tuple[int, ...]) -> Tensor:
-        """[M, len(bones)] bone penetration depths (m); counts the renders."""
-        d = bone_pene_depth(keypoints, fingers, bones, self.gaussians, self.cfg.cameras)
+    def finger_keypoints(self, frames: np.ndarray, fingers: np.ndarray, ks: np.ndarray) -> Tensor:
+        """Keypoints [M, 4, 3] (base to tip) of finger [M] of frame [M] flexed to ks [M, 3] steps."""
+        if self.chain is not None:
+            return torch.from_numpy(self.chain.keypoints(frames, fingers, ks))
+        fr, fi = torch.as_tensor(frames), torch.as_tensor(fingers)
+        kp = self.keypoints(self.candidate_poses(fr, fi, torch.as_tensor(ks)), fr)  # [M, 21, 3]
+        return kp[torch.arange(len(frames))[:, None], torch.as_tensor(FINGER_KEYPOINT_IDS)[fi]]
+
+    def pene_depth(self, chain: Tensor, bones: tuple[int, ...]) -> Tensor:
+        """chain: [M, 4, 3] finger keypoints → [M, len(bones)] bone penetration depths (m); counts renders."""
+        d = chain_pene_depth(chain, bones, self.gaussians, self.cfg.cameras)
         self.renders += int(d.numel())
         self.render_calls += int(d.numel() > 0)
         return d
@@ -197,7 +228,14 @@ def _prepare(hand, pose: Tensor, trans: Tensor, shape, gaussians, cfg: GDPConfig
     if cfg.max_flexion is not None:
         hi = np.minimum(hi, cfg.max_flexion)
     steps = np.floor(np.maximum(hi, 0.0)[FINGER_JOINT_IDS - 1] / cfg.delta_z + 1e-9).astype(np.int64)
-    return Problem(hand, p64, t64, s64, euler, steps, cfg, gaussians)
+    steps = np.broadcast_to(steps, (p64.shape[0], 5, 3))  # [F, 5, 3]
+    if cfg.cap == "input":  # at most the input flexion, 0 for a hyperextended joint; the 1e-6 step
+        z = euler[:, FINGER_JOINT_IDS - 1, 2].cpu().numpy()  # absorbs float32 rounding of the input
+        steps = np.minimum(steps, np.floor(np.maximum(z, 0.0) / cfg.delta_z + 1e-6).astype(np.int64))
+    chain = FingerChain.build(hand, p64, t64, s64, euler, cfg.delta_z, int(steps.max(initial=0)))
+    if chain is None:
+        log.debug("GDP: %s is not a per-finger chain; full forward kinematics per candidate", type(hand))
+    return Problem(hand, p64, t64, s64, euler, steps, cfg, gaussians, chain)
 
 
 @contextmanager
@@ -228,20 +266,17 @@ def _initial(prob: Problem) -> Tensor:
     F = prob.frames
     frames = torch.arange(F)
     kp = prob.keypoints(prob.pose, frames)  # [F, 21, 3]
-    kp5 = kp.repeat_interleave(5, 0)
-    fingers = torch.arange(5).repeat(F)
-    return prob.pene_depth(kp5, fingers, (0, 1, 2)).reshape(F, 5, 3)
+    return prob.pene_depth(kp[:, FINGER_KEYPOINT_IDS].reshape(F * 5, 4, 3), (0, 1, 2)).reshape(F, 5, 3)
 
 
 def _walk_paper(prob: Problem, f: int, l: int) -> tuple[np.ndarray, Tensor, bool]:
     """Algorithm 1's walk for one finger of one frame → (steps [3], depths [3], freed)."""
-    eps, K = prob.cfg.eps, prob.steps[l]
-    fr, fi = torch.tensor([f]), torch.tensor([l])
+    eps, K = prob.cfg.eps, prob.steps[f, l]
+    fr, fi = np.array([f]), np.array([l])
 
     def update_pd(k: np.ndarray) -> Tensor:  # Algorithm 3: compose, FK, PeneDepth (3 renders)
         prob.iterations += 1
-        pose = prob.candidate_poses(fr, fi, torch.as_tensor(k)[None])
-        return prob.pene_depth(prob.keypoints(pose, fr), fi, (0, 1, 2))[0]
+        return prob.pene_depth(prob.finger_keypoints(fr, fi, k[None].copy()), (0, 1, 2))[0]
 
     k = np.zeros(3, dtype=np.int64)
     d = update_pd(k)  # flat finger

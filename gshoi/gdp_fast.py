@@ -3,14 +3,17 @@
 The faithful walk (:func:`gshoi.gdp._walk_paper`) raises one joint's flexion over the grid
 k·δz, k = 1, 2, … and stops at the first k where any bone penetrates. That first index
 only depends on the depths at the grid angles, so here every candidate angle of every
-(frame, finger) that needs it is posed, its bone cameras are built and all of them go to
-the renderer in one call per chunk of ``GDPConfig.chunk`` angles; scanning continues only
+(frame, finger) that needs it is posed (the finger's own chain,
+:class:`gshoi.gdp_cameras.FingerChain`, the same numbers the faithful walk uses), its bone
+cameras are built and all of them go to the renderer in one call per chunk of
+``GDPConfig.chunk`` angles; scanning continues only
 for fingers that have not met the surface yet. The three stages (root, middle, tip) run
 in turn, each batched over all frames and fingers. Only the bones a joint moves are
 rendered (the root bone cannot change while the middle joint turns), and the walk's
 known results are reused, so the stopping indices, and hence the angles, are those of the
-faithful walk (same grid, same cameras; differences can only come from last-bit rounding
-of batched forward kinematics at a bone exactly on the threshold).
+faithful walk (same grid, same cameras, and keypoints that are bit-identical however the
+candidates are batched). Each joint's scan ends at its cap (``GDPConfig.cap``: by default
+its input flexion), which bounds the candidates.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ def _scan_stage(
     """
     n = len(frames)
     eps, chunk, bones = prob.cfg.eps, prob.cfg.chunk, _STAGE_BONES[stage]
-    limit = prob.steps[fingers, stage]  # [n]
+    limit = prob.steps[frames, fingers, stage]  # [n]
     start = np.full(n, first, dtype=np.int64)
     active = start <= limit
     blocked_first = np.zeros(n, dtype=bool)
@@ -46,11 +49,9 @@ def _scan_stage(
         counts = stop - start[items]
         rep = np.repeat(items, counts)
         kval = np.concatenate([np.arange(a, b) for a, b in zip(start[items], stop, strict=True)])
-        ks = torch.as_tensor(k[rep].copy())
-        ks[:, stage] = torch.as_tensor(kval)
-        fr, fi = torch.as_tensor(frames[rep]), torch.as_tensor(fingers[rep])
-        pose = prob.candidate_poses(fr, fi, ks)
-        dep = prob.pene_depth(prob.keypoints(pose, fr), fi, bones)  # [M, nb]
+        ks = k[rep].copy()
+        ks[:, stage] = kval
+        dep = prob.pene_depth(prob.finger_keypoints(frames[rep], fingers[rep], ks), bones)  # [M, nb]
         prob.iterations += len(rep)
         full = d[torch.as_tensor(rep)].clone()
         full[:, list(bones)] = dep

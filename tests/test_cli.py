@@ -51,7 +51,7 @@ def test_hand_render_writes_hand_pictures(tmp_path, capsys):
 
 
 def test_demo_prints_keypoints_and_bones(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--size", "64"]) == 0
+    assert main(["hand", "demo", "--out", str(tmp_path), "--size", "64"]) == 0
     out = capsys.readouterr().out
     assert "bone lengths (mm)" in out and "keypoints of 'pinch'" in out
     record = json.loads((tmp_path / "keypoints_mm.json").read_text())

@@ -213,6 +213,96 @@ def test_finger_inside_is_reported(hand):
         assert res.stats["final_pd_mm"][0][1] <= res.stats["initial_pd_mm"][0][1] + 1e-9
 
 
+def _ball_at_index_tip(hand, flex, inside=0.004, radius=0.008):
+    """Index flexed to ``flex`` with its tip ``inside`` m deep in a small ball on the tip bone's axis."""
+    pose, trans = flexed_pose(hand, {1: flex}), torch.zeros(1, 3)
+    kp = hand.forward(pose, trans).keypoints[0].double().numpy()
+    a, b = BONE_KEYPOINTS[1][2]
+    axis = (kp[b] - kp[a]) / np.linalg.norm(kp[b] - kp[a])
+    centre = kp[b] + axis * (radius - inside)
+    sdf = lambda p: np.linalg.norm(p - centre, axis=-1) - radius  # noqa: E731
+    return pose, trans, sphere_surfels(centre, radius), sdf
+
+
+def test_cap_input_stops_at_input_angle(hand):
+    """Only the tip bone penetrates: with cap="input" the root and middle joints return to their
+    input angles (not beyond), the tip joint stops at the surface, and the pose error is small;
+    with cap="limit" (the paper's literal rule) the straight finger's root keeps rising until the
+    finger hits the ball, past its input angle."""
+    flex = (0.3, 0.3, 0.5)
+    pose, trans, g, sdf = _ball_at_index_tip(hand, flex)
+    pts = bone_points(hand, pose, trans, 1)[0].reshape(3, -1, 3)
+    assert sdf(pts[0]).min() > 0.01 and sdf(pts[1]).min() > 0.01 and sdf(pts[2]).min() < -0.003
+    dz = GDPConfig().delta_z
+    kp0 = hand.forward(pose, trans).keypoints[0].double().numpy()
+    joints = FINGER_JOINT_IDS[1] - 1
+    limits = hand.limits[joints, 2, 1].double().numpy()
+    err = {}
+    for cap in ("input", "limit"):
+        res = {
+            m: depenetrate(hand, pose, trans, g, method=m, config=GDPConfig(cap=cap))
+            for m in ("paper", "fast")
+        }
+        assert res["paper"].stats["steps"] == res["fast"].stats["steps"]
+        assert torch.equal(res["paper"].pose, res["fast"].pose)
+        out = res["fast"]
+        z = hand.pose_to_euler(out.pose.double())[0, joints, 2].numpy()
+        after = sdf(bone_points(hand, out.pose, trans, 1)[0])
+        assert out.stats["fingers_fixed"] == 1 and -1e-3 <= after.min() <= 2e-3, (
+            cap,
+            after.min(),
+        )  # docs: 1–2 mm
+        kp = hand.forward(out.pose, trans).keypoints[0].double().numpy()
+        err[cap] = np.linalg.norm(kp - kp0, axis=-1).mean()
+        if cap == "input":
+            assert (
+                flex[0] - dz - 1e-6 <= z[0] <= flex[0] + 1e-6
+                and flex[1] - dz - 1e-6 <= z[1] <= flex[1] + 1e-6
+            )
+            assert 0.0 <= z[2] < flex[2]  # the tip joint stopped at the ball, short of its input
+            assert (z < limits - 0.1).all()
+        else:
+            assert flex[0] + 5 * dz < z[0] < limits[0]  # the straight finger rose past the input
+    assert err["input"] < 0.5 * err["limit"], err
+
+
+def test_cap_steps(hand):
+    """The walk's step budget: floor(max(input z, 0) / δz), never past the joint limit."""
+    from gshoi.gdp import _prepare
+
+    pose = flexed_pose(hand, {1: (-0.2, 0.255, 1.6)})  # hyperextended, flexed, past the limit (1.396)
+    dz = 0.01
+    for cap in ("input", "limit"):
+        prob = _prepare(hand, pose, torch.zeros(1, 3), None, None, GDPConfig(delta_z=dz, cap=cap))
+        assert prob.chain is not None  # OpenHand's fingers are simple chains
+        lim = np.floor(hand.limits[FINGER_JOINT_IDS[1] - 1, 2, 1].double().numpy() / dz + 1e-9)
+        want = [0, 25, lim[2]] if cap == "input" else lim
+        assert prob.steps[0, 1].tolist() == [int(x) for x in want], (cap, prob.steps[0, 1])
+        assert (prob.steps[0, 2] == 0).all() == (cap == "input")  # the flat middle finger: no budget
+
+
+def test_finger_chain_matches_forward(hand):
+    """The per-finger chain used for candidates equals full forward kinematics, whatever the batch."""
+    from gshoi.gdp import _prepare
+
+    gen = torch.Generator().manual_seed(5)
+    F = 3
+    pose = 0.4 * torch.randn(F, 16, 3, generator=gen)
+    trans = 0.02 * torch.randn(F, 3, generator=gen)
+    shape = 0.05 * torch.randn(F, 21, generator=gen)
+    prob = _prepare(hand, pose, trans, shape, None, GDPConfig(cap="limit"))
+    rng = np.random.default_rng(0)
+    M = 30
+    fr, fi = rng.integers(0, F, M), rng.integers(0, 5, M)
+    ks = np.minimum(rng.integers(0, 200, (M, 3)), prob.steps[fr, fi])
+    fast = prob.finger_keypoints(fr, fi, ks)
+    one = torch.cat([prob.finger_keypoints(fr[i : i + 1], fi[i : i + 1], ks[i : i + 1]) for i in range(M)])
+    assert torch.equal(fast, one)  # bit-identical however the candidates are batched
+    prob.chain = None  # the reference: compose the pose, full hand forward kinematics
+    ref = prob.finger_keypoints(fr, fi, ks)
+    assert float((fast - ref).abs().max()) < 1e-12
+
+
 def test_bad_inputs(hand):
     g = sphere_surfels((0.12, 0.05, 0.0), 0.03)
     pose = torch.zeros(2, 16, 3)
@@ -228,3 +318,5 @@ def test_bad_inputs(hand):
         GDPConfig(delta_z=0.0)
     with pytest.raises(GshoiError, match="size"):
         GDPConfig(size=0)
+    with pytest.raises(GshoiError, match="cap"):
+        GDPConfig(cap="none")

@@ -1,0 +1,119 @@
+"""Latency of the denoiser on one 10-frame window (2 CPU cores); prints ONE JSON object.
+
+Breakdown: representation (anchor selection + J2GS depth maps + unprojection), diffusion
+(per network step and total), decoding, pose fit and GDP, for the few-step DDIM sampler and
+the full DDPM chain from t0. The window is the first 10 frames of the bundled demo
+sequence (gshoi/assets/demo) when it exists, else a grasp hovering over a synthetic box.
+The checkpoint is the shipped one (``--checkpoint`` to change); without one, a randomly
+initialised network of the default size is timed (latency does not depend on the weights).
+
+    .venv/bin/python bench/denoise.py [--checkpoint DIR] [--repr j2gs|anchor] [--repeats 3] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _window():
+    from gshoi.data.track import PoseTrack
+    from gshoi.gaussians.ply import read_ply
+
+    demo = Path(__file__).resolve().parents[1] / "gshoi" / "assets" / "demo"
+    if (demo / "noisy.npz").is_file():
+        track = PoseTrack.load(demo / "noisy.npz").frames(slice(0, 10))
+        return track, read_ply(demo / "gaussians.ply"), "demo"
+    from gshoi.data.shapes import make_shape
+    from gshoi.gaussians.synthetic import synthetic_object_gaussians
+    from gshoi.hand import OpenHand, named_pose
+
+    mesh = make_shape("box")
+    g = synthetic_object_gaussians(mesh, n_surface=3000, n_interior=200, seed=0)
+    hand = OpenHand()
+    trans = torch.tensor([[-0.03, 0.0, float(mesh.bounds[1, 2]) + 0.02]]).repeat(10, 1)
+    track = PoseTrack.from_pose(hand, named_pose(hand, "grasp").expand(10, 16, 3).clone(), trans)
+    return track, g, "synthetic box"
+
+
+def _random_checkpoint(repr_name: str) -> Path:
+    from gshoi.diffusion import DenoiserNet, ModelConfig, save_checkpoint
+    from gshoi.diffusion.schedule import GaussianDiffusion
+    from gshoi.reprs import get_representation
+
+    rep = get_representation(repr_name)
+    mc = ModelConfig(anchors=rep.num_anchors, channels=rep.channels)
+    net = DenoiserNet(mc)
+    out = Path(tempfile.mkdtemp(prefix="gshoi-bench-"))
+    cfg = {"model": mc.to_dict(), "representation": {"name": rep.name, "config": rep.config},
+           "diffusion": GaussianDiffusion().config}  # fmt: skip
+    save_checkpoint(out, net, config=cfg, step=0)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint")
+    p.add_argument("--repr", default="j2gs")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--ddim-steps", type=int, default=10)
+    p.add_argument("--t0", type=int, default=200)
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    from gshoi.pipeline import DenoiseConfig, Denoiser, shipped_checkpoint
+
+    track, gaussians, source = _window()
+    untrained = False
+    ckpt = a.checkpoint
+    if ckpt is None:
+        try:
+            ckpt = shipped_checkpoint(a.repr)
+        except Exception:  # no shipped checkpoint: time an untrained network
+            ckpt, untrained = _random_checkpoint(a.repr), True
+    base = Denoiser(ckpt, config=DenoiseConfig(t0=a.t0))
+    result: dict = {
+        "benchmark": "denoise one 10-frame window",
+        "window": source,
+        "checkpoint": str(ckpt),
+        "untrained_weights": untrained,
+        "representation": base.repr.config,
+        "threads": a.threads,
+        "cpu_count": os.cpu_count(),
+        "load_average": os.getloadavg(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "samplers": {},
+    }
+    den = base.with_config(sampler="ddim", steps=a.ddim_steps)
+    den(track, gaussians)  # warm-up (numba compile cache, allocator)
+    for name, cfg in (("ddim", {"sampler": "ddim", "steps": a.ddim_steps}), ("ddpm", {"sampler": "ddpm"})):
+        den = base.with_config(**cfg)
+        runs = []
+        for r in range(a.repeats):
+            t = time.perf_counter()
+            res = den(track, gaussians, seed=r)
+            runs.append({**res.timings, "wall_s": time.perf_counter() - t})
+        med = {k: statistics.median(x[k] for x in runs) for k in runs[0]}
+        n_steps = a.ddim_steps if name == "ddim" else a.t0 + 1
+        med["diffusion_per_step_s"] = med["diffusion_s"] / n_steps
+        med["network_steps"] = n_steps
+        result["samplers"][name] = med
+    result["goal_end_to_end_s"] = 2.0
+    result["ddim_meets_goal"] = result["samplers"]["ddim"]["total_s"] <= 2.0
+    print(json.dumps(result, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
