@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "gshoi.diffusion.cli",
     "gshoi.denoise_cli",
     "gshoi.evaluate_cli",
+    "gshoi.data.dataset_cli",
     "sim.cli",
     "hardware.servo.cli",
     "hardware.trackers.cli",

@@ -1,0 +1,63 @@
+# Presets of the synthetic hand-object benchmark (`gshoi dataset make --preset NAME`).
+# These equal the defaults embedded in gshoi/data/build.py (PRESETS; a test checks it).
+# To customise, write a file with `base: small|full` and only the fields to change, e.g.
+#   base: full
+#   fit: {iters: 300}
+# and pass it with `--preset my.yaml`. Units: metres, radians, millimetres where named *_mm.
+presets:
+  small:
+    description: every family once, 2 grasps each, light fits (< 15 min, 2 cores)
+    families: all                 # or a list of family names (gshoi.data.objects.FAMILIES)
+    instances_per_family: 1       # --objects
+    sequences_per_object: 2       # --sequences-per-object
+    frames: 40                    # per sequence, at fps (the paper keeps the last 40 frames)
+    fps: 30.0
+    grasp_kinds: null             # null: all of power, precision, pinch, lateral (cycled)
+    fit:                          # object Gaussians: fit_object_gaussians(...) settings
+      num_gaussians: 1500
+      iters: 100
+      image_size: 64
+      views: 24
+    splits:                       # by object; test objects are never seen in training
+      held_out_families: [cone, mallet]   # every instance goes to test
+      test_instances_per_family: 0        # of families with >= 3 instances
+      val_instances_per_family: 0
+      user_test_fraction: 0.25            # of user meshes (--meshes), at least 1 when >= 2
+    noise:                        # the paper's protocol on a 24-component pose PCA
+      trans_std: 0.01
+      rot_std: 0.05
+      pose_unit: raw              # raw (GeneOH literal) or whitened PCA coefficients
+      pose_std: null              # null: calibrate to target_mpjpe_mm; a number: use it as is
+      target_mpjpe_mm: 23.0
+      tolerance_mm: 2.0
+      pca_components: 24
+      calibration_frames: 1000
+      tracker: true               # also write tracker.npz (TrackerNoise defaults)
+  full:
+    description: 16 families x 3 instances x 4 grasps, fuller fits
+    families: all
+    instances_per_family: 3
+    sequences_per_object: 4
+    frames: 40
+    fps: 30.0
+    grasp_kinds: null
+    fit:
+      num_gaussians: 3000
+      iters: 200
+      image_size: 64
+      views: 32
+    splits:
+      held_out_families: [cone, mallet]
+      test_instances_per_family: 1        # one more instance of every other family to test
+      val_instances_per_family: 0
+      user_test_fraction: 0.25
+    noise:
+      trans_std: 0.01
+      rot_std: 0.05
+      pose_unit: raw
+      pose_std: null
+      target_mpjpe_mm: 23.0
+      tolerance_mm: 2.0
+      pca_components: 24
+      calibration_frames: 1000
+      tracker: true

@@ -1,0 +1,588 @@
+"""The benchmark dataset builder behind ``gshoi dataset make`` (docs/dataset.md).
+
+Two phases, so that the noise is drawn only once every ground-truth track exists:
+
+1. **objects and GT** (parallel over objects): for each object write ``mesh.obj``, fit its
+   Gaussians (:func:`gshoi.gaussians.object_fit.fit_object_gaussians`, settings from the
+   preset), synthesise its grasps (:func:`gshoi.data.grasps.synthesize_grasps`, optionally
+   filtered by an injected ``accept``), write ``gt.npz`` per sequence and last a ``done``
+   marker holding the object's manifest entries. A rerun skips objects with a ``done``
+   marker; the manifest is rewritten after every object, so a killed build loses at most
+   the objects in flight.
+2. **noise**: the 24-component :class:`~gshoi.data.noise.PosePCA` of the *train* split's GT
+   finger poses (``pca.npz``), the paper protocol's pose std calibrated to the target input
+   MPJPE (:func:`~gshoi.data.noise.calibrate_pose_std`), then ``noisy.npz`` (and
+   ``tracker.npz``) per sequence, each seeded from the dataset seed and the sequence id.
+
+Presets are embedded here (:data:`PRESETS`) and mirrored in ``configs/benchmark.yaml``
+(a test keeps them equal); ``preset`` may also be a YAML file or a dict (``base:`` names
+the preset it overrides).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import platform
+import shlex
+import sys
+import time
+import zlib
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import replace
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gshoi.data.dataset import FORMAT, DatasetWriter, check_name
+from gshoi.errors import FileFormatError, GshoiError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PRESETS", "assign_splits", "build_dataset", "derive_seed", "load_preset"]
+
+BUILDER_VERSION = 1
+# fmt: off
+_SPLITS = {"held_out_families": ["cone", "mallet"], "test_instances_per_family": 0,
+           "val_instances_per_family": 0, "user_test_fraction": 0.25}
+_NOISE = {
+    "trans_std": 0.01, "rot_std": 0.05,  # m, rad (fixed, as the paper)
+    "pose_unit": "raw",  # what the pose std multiplies (see PaperNoise)
+    "pose_std": None,  # None: calibrate to target_mpjpe_mm; a number: use it as is
+    "target_mpjpe_mm": 23.0, "tolerance_mm": 2.0, "pca_components": 24, "calibration_frames": 1000,
+    "tracker": True,  # also write tracker.npz (TrackerNoise defaults)
+}
+_COMMON = {"families": "all", "frames": 40, "fps": 30.0, "grasp_kinds": None,
+           "splits": _SPLITS, "noise": _NOISE}
+#: Embedded presets (configs/ is not package data); configs/benchmark.yaml mirrors them.
+PRESETS: dict[str, dict[str, Any]] = {
+    "small": {**_COMMON, "description": "every family once, 2 grasps each, light fits (< 15 min, 2 cores)",
+              "instances_per_family": 1, "sequences_per_object": 2,
+              "fit": {"num_gaussians": 1500, "iters": 100, "image_size": 64, "views": 24}},
+    "full": {**_COMMON, "description": "16 families x 3 instances x 4 grasps, fuller fits",
+             "instances_per_family": 3, "sequences_per_object": 4,
+             "fit": {"num_gaussians": 3000, "iters": 200, "image_size": 64, "views": 32},
+             "splits": {**_SPLITS, "test_instances_per_family": 1}},
+}
+# fmt: on
+_DONE = "done"
+#: Phase 1's fitter and grasp synthesiser: "module:function" (imported in each worker) or a callable.
+FIT_FN = "gshoi.gaussians.object_fit:fit_object_gaussians"
+GRASP_FN = "gshoi.data.grasps:synthesize_grasps"
+SPLIT_RULE = (
+    "by object: every object of a held-out family goes to test; a family with at least 3 instances "
+    "gives its last test_instances_per_family instances to test and the val_instances_per_family before "
+    "them to val, keeping at least one in train; user meshes (family 'user', unless held out) give "
+    "round(n * user_test_fraction) of their last ids (at least one when n >= 2) to test; the rest is train"
+)
+
+
+# -- presets ----------------------------------------------------------------------------------
+def _merge(base: dict, over: dict, where: str) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if k not in base:
+            raise GshoiError(f"{where}: unknown preset field {k!r}; known: {sorted(base)}")
+        out[k] = _merge(base[k], v, f"{where}.{k}") if isinstance(base[k], dict) and v is not None else v
+    return out
+
+
+def load_preset(preset: str | Path | dict) -> dict[str, Any]:
+    """A resolved preset: a name of :data:`PRESETS`, a YAML file or a dict (``base:`` + overrides)."""
+    if isinstance(preset, dict):
+        over, where = dict(preset), "preset"
+    elif str(preset) in PRESETS:
+        return {"name": str(preset), **copy.deepcopy(PRESETS[str(preset)])}
+    else:
+        path = Path(preset)
+        if path.suffix.lower() not in (".yaml", ".yml") or not path.is_file():
+            raise GshoiError(f"unknown preset {str(preset)!r}: use one of {sorted(PRESETS)} or a YAML file")
+        import yaml
+
+        try:
+            over = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise FileFormatError(f"{path}: not a readable YAML preset ({exc})") from exc
+        if not isinstance(over, dict):
+            raise FileFormatError(f"{path}: a preset file must hold a mapping of preset fields")
+        where = str(path)
+    base = over.pop("base", "small")
+    if base not in PRESETS:
+        raise GshoiError(f"{where}: 'base' must be one of {sorted(PRESETS)}, got {base!r}")
+    name = over.pop("name", f"{base}+custom")
+    return {"name": name, **_merge(PRESETS[base], over, where)}
+
+
+# -- seeds and splits -------------------------------------------------------------------------
+def derive_seed(seed: int, *tags: str | int) -> int:
+    """A 63-bit seed from the dataset seed and tags (object/sequence id, purpose): stable across runs."""
+    words = [int(seed) & 0xFFFFFFFF] + [zlib.crc32(str(t).encode()) for t in tags]
+    return int(np.random.SeedSequence(words).generate_state(2, np.uint64)[0] >> np.uint64(1))
+
+
+def assign_splits(
+    objects: list[tuple[str, str]],
+    *,
+    held_out_families=(),
+    test_instances_per_family: int = 0,
+    val_instances_per_family: int = 0,
+    user_test_fraction: float = 0.25,
+) -> dict[str, str]:
+    """Split objects (``(oid, family)``) into train/val/test, {oid: split}; the rule is :data:`SPLIT_RULE`."""
+    by_family: dict[str, list[str]] = {}
+    for oid, fam in objects:
+        by_family.setdefault(fam, []).append(oid)
+    split: dict[str, str] = {}
+    held = set(held_out_families)
+    for fam, ids in by_family.items():
+        ids = sorted(ids)
+        n_test = n_val = 0
+        if fam in held:
+            n_test = len(ids)
+        elif fam == "user":
+            n_test = max(1, round(len(ids) * user_test_fraction)) if len(ids) >= 2 else 0
+        elif len(ids) >= 3:
+            n_test = min(test_instances_per_family, len(ids) - 1)
+            n_val = min(val_instances_per_family, len(ids) - 1 - n_test)
+        n_train = len(ids) - n_test - n_val
+        for i, oid in enumerate(ids):
+            split[oid] = "train" if i < n_train else "val" if i < n_train + n_val else "test"
+    return split
+
+
+# -- phase 1: one object ----------------------------------------------------------------------
+def _worker_init(log_level: int) -> None:
+    """One torch thread per worker; the parent's log level (warnings reach stderr)."""
+    import torch
+
+    torch.set_num_threads(1)
+    logging.basicConfig(level=log_level, format="%(levelname)s %(name)s [worker]: %(message)s")
+
+
+def _resolve(spec: str | Callable) -> Callable:
+    """A callable, or ``"module:function"`` imported here (so worker processes import it themselves)."""
+    if callable(spec):
+        return spec
+    import importlib
+
+    mod, name = spec.split(":")
+    return getattr(importlib.import_module(mod), name)
+
+
+def _build_object(job: dict[str, Any]) -> dict[str, Any]:
+    """Write one object (mesh, Gaussians, meta), its GT sequences and its ``done`` marker."""
+    from gshoi.data.objects import make_object, object_meta
+    from gshoi.hand import OpenHand
+
+    t0 = time.perf_counter()
+    oid, root = job["oid"], Path(job["root"])
+    mesh = job["mesh"] if job.get("mesh") is not None else make_object(job["family"], job["object_seed"])
+    hand = OpenHand(side="right")
+    fit = _resolve(job["fit_fn"])
+    gaussians, fit_stats = fit(mesh, **job["fit"], seed=job["fit_seed"], progress=False, threads=1)
+    t_fit = time.perf_counter() - t0
+    accept = job["accept_factory"](mesh, hand) if job.get("accept_factory") is not None else None
+    synth = _resolve(job["grasp_fn"])
+    grasps = synth(
+        hand, mesh, job["n_sequences"], seed=job["grasp_seed"], kinds=job["kinds"], frames=job["frames"],
+        fps=job["fps"], object_id=oid, accept=accept,
+    )  # fmt: skip
+    t_grasp = time.perf_counter() - t0 - t_fit
+    writer = DatasetWriter(root)  # for the file layout only: the parent process owns the manifest
+    writer.objects, writer.sequences = {}, {}
+    meta = {
+        **object_meta(mesh), "object_seed": job.get("object_seed"), "fit": fit_stats,
+        "grasp_seed": job["grasp_seed"], "grasps_requested": job["n_sequences"], "grasps_made": len(grasps),
+    }  # fmt: skip
+    writer.add_object(oid, mesh, gaussians, split=job["split"], meta=meta)
+    writer.objects[oid].update(seed=job.get("object_seed"), n_sequences=len(grasps))
+    if len(grasps) < job["n_sequences"]:
+        log.warning("%s: %d of %d grasps were made", oid, len(grasps), job["n_sequences"])
+    for k, g in enumerate(grasps):
+        track = g.track if g.track.object_id == oid else replace(g.track, object_id=oid)
+        stats = json.loads(json.dumps(g.stats, default=_jsonable))
+        writer.add_sequence(f"{oid}_g{k:02d}", oid, track, kind=g.kind, stats=stats)
+    timing = {"fit_s": t_fit, "grasps_s": t_grasp, "total_s": time.perf_counter() - t0}
+    done = {"oid": oid, "object": writer.objects[oid], "sequences": writer.sequences, "timing": timing}
+    (root / "objects" / oid / _DONE).write_text(json.dumps(done, indent=1, default=_jsonable))
+    return done
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    return str(x)
+
+
+def _finished(root: Path, oid: str) -> dict | None:
+    """The ``done`` record of a finished object whose GT files all exist, else None."""
+    path = root / "objects" / oid / _DONE
+    if not path.is_file():
+        return None
+    try:
+        done = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    files = [root / "objects" / oid / f for f in ("mesh.obj", "gaussians.ply", "meta.json")]
+    files += [root / "sequences" / sid / "gt.npz" for sid in done.get("sequences", {})]
+    return done if all(f.is_file() for f in files) else None
+
+
+# -- planning ---------------------------------------------------------------------------------
+def _plan_objects(cfg: dict, seed: int, meshes, mesh_options: dict) -> list[dict]:
+    """Object jobs (without the build settings): procedural families × instances, then user meshes."""
+    from gshoi.data.objects import FAMILIES, iter_user_meshes, object_id
+
+    fams = cfg["families"]
+    fams = list(FAMILIES) if fams == "all" else list(fams or [])
+    bad = [f for f in fams if f not in FAMILIES]
+    if bad:
+        raise GshoiError(f"unknown object families {bad}; choose from {sorted(FAMILIES)}")
+    n_inst = int(cfg["instances_per_family"])
+    if fams and not 1 <= n_inst <= 1000:
+        raise GshoiError(f"objects per family must be in 1…1000, got {n_inst}")
+    jobs = [
+        {"oid": object_id(f, seed * 1000 + i), "family": f, "object_seed": seed * 1000 + i, "mesh": None}
+        for f in fams
+        for i in range(n_inst)
+    ]
+    if meshes is not None:
+        for mesh in iter_user_meshes(meshes, **mesh_options):
+            oid = check_name(mesh.metadata["id"], "user mesh id")
+            jobs.append({"oid": oid, "family": "user", "object_seed": None, "mesh": mesh,
+                         "source": mesh.metadata.get("source")})  # fmt: skip
+    if not jobs:
+        raise GshoiError("nothing to build: no families selected and no --meshes directory given")
+    return jobs
+
+
+def _check_out(root: Path) -> None:
+    if root.exists() and not root.is_dir():
+        raise GshoiError(f"--out {root} exists and is not a directory")
+    if root.is_dir() and any(root.iterdir()):
+        path = root / "manifest.json"
+        try:
+            ok = json.loads(path.read_text()).get("format") == FORMAT
+        except (OSError, ValueError, AttributeError):
+            ok = False
+        if not ok:
+            raise GshoiError(
+                f"--out {root} is a non-empty directory that is not a gshoi dataset (no valid "
+                "manifest.json); choose a new or empty directory"
+            )
+
+
+_VERSIONED = ("gshoi", "torch", "numpy", "scipy", "trimesh", "manifold3d", "libigl")
+
+
+def _versions(with_sim: bool) -> dict[str, str]:
+    out = {"python": platform.python_version(), "builder": str(BUILDER_VERSION)}
+    for pkg in (*_VERSIONED, *(["mujoco"] * with_sim)):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+# -- the builder ------------------------------------------------------------------------------
+def build_dataset(
+    out: str | Path,
+    preset: str | Path | dict = "small",
+    *,
+    meshes: str | Path | None = None,
+    families: list[str] | None = None,
+    objects: int | None = None,
+    sequences_per_object: int | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    progress: bool = True,
+    accept_factory: Callable | None = None,
+    resume: bool = True,
+    mesh_options: dict | None = None,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Build (or resume) a benchmark dataset in ``out``; returns the final manifest.
+
+    ``families`` / ``objects`` (instances per procedural family) / ``sequences_per_object``
+    override the preset. With ``meshes`` (a directory of user meshes, loaded with
+    ``mesh_options`` for :func:`~gshoi.data.objects.load_user_mesh`) and no ``families``,
+    only the user meshes are built. ``accept_factory(mesh, hand) -> accept`` makes the
+    per-object grasp filter (must be picklable when ``workers > 1``). ``resume=False``
+    rebuilds objects that are already finished.
+    """
+    t_start = time.perf_counter()
+    root = Path(out)
+    cfg = load_preset(preset)
+    if families is not None:
+        cfg["families"] = list(families)
+    elif meshes is not None:
+        cfg["families"] = []
+    if objects is not None:
+        cfg["instances_per_family"] = int(objects)
+    if sequences_per_object is not None:
+        cfg["sequences_per_object"] = int(sequences_per_object)
+    if cfg["sequences_per_object"] < 1:
+        raise GshoiError(f"sequences per object must be ≥ 1, got {cfg['sequences_per_object']}")
+    if workers < 1:
+        raise GshoiError(f"--workers must be ≥ 1, got {workers}")
+    _check_out(root)
+    jobs = _plan_objects(cfg, int(seed), meshes, dict(mesh_options or {}))
+    from gshoi.data.objects import FAMILIES
+
+    sp = cfg["splits"]
+    bad = [f for f in sp["held_out_families"] if f not in FAMILIES and f != "user"]
+    if bad:
+        raise GshoiError(f"preset: unknown held-out families {bad}; choose from {sorted(FAMILIES)}")
+    present = {j["family"] for j in jobs}
+    held = [f for f in sp["held_out_families"] if f in present]
+    if len(held) < 2 and len(present) > 2:
+        log.warning("only %d held-out families (%s) among the selected ones: test objects share "
+                    "families with training", len(held), held)  # fmt: skip
+    splits = assign_splits(
+        [(j["oid"], j["family"]) for j in jobs], held_out_families=sp["held_out_families"],
+        test_instances_per_family=sp["test_instances_per_family"],
+        val_instances_per_family=sp["val_instances_per_family"], user_test_fraction=sp["user_test_fraction"],
+    )  # fmt: skip
+    build_key = {
+        "preset": cfg, "seed": int(seed), "objects": [j["oid"] for j in jobs],
+        "builder_version": BUILDER_VERSION,
+    }  # fmt: skip
+    writer = DatasetWriter(root)
+    old_key = writer.info.get("build_key")
+    if resume and old_key is not None and old_key != json.loads(json.dumps(build_key)):
+        diff = sorted(k for k in build_key if json.loads(json.dumps(build_key[k])) != old_key.get(k))
+        raise GshoiError(
+            f"{root} was built with other settings (differing: {diff}); resuming would mix them. "
+            "Use a new --out, or --no-resume to rebuild everything there"
+        )
+    # Manifest entries come only from finished objects of this plan (their done markers).
+    writer.objects, writer.sequences = {}, {}
+    writer.info.pop("noise", None)
+    writer.info.update(
+        preset=cfg["name"], preset_config=cfg, seed=int(seed), build_key=build_key, status="building",
+        command=command if command is not None else shlex.join(sys.argv),
+        hand_model={"name": "openhand", "side": "right", "shape": "zeros (OpenHand default adult)"},
+        held_out_families=held,
+        seeds={
+            "dataset": int(seed),
+            "object_seed": "procedural object seed = 1000 * dataset seed + instance index",
+            "fit_seed": "derive_seed(seed, oid, 'fit')", "grasp_seed": "derive_seed(seed, oid, 'grasps')",
+            "noise_seed": "derive_seed(seed, sid, 'paper' | 'tracker')",
+        },
+        split_rule=SPLIT_RULE,
+        versions=_versions(accept_factory is not None), sim_filter=_factory_name(accept_factory),
+    )  # fmt: skip
+    timing: dict[str, Any] = {"per_object_s": {}}
+    todo = []
+    for j in jobs:
+        done = _finished(root, j["oid"]) if resume else None
+        if done is not None and done["object"].get("split") == splits[j["oid"]]:
+            _merge_done(writer, done, timing)
+            continue
+        (root / "objects" / j["oid"] / _DONE).unlink(missing_ok=True)
+        todo.append({
+            **j, "root": str(root), "split": splits[j["oid"]], "fit": dict(cfg["fit"]),
+            "fit_seed": derive_seed(seed, j["oid"], "fit") % 2**31,
+            "grasp_seed": derive_seed(seed, j["oid"], "grasps"), "n_sequences": cfg["sequences_per_object"],
+            "kinds": cfg["grasp_kinds"], "frames": int(cfg["frames"]), "fps": float(cfg["fps"]),
+            "accept_factory": accept_factory, "fit_fn": FIT_FN, "grasp_fn": GRASP_FN,
+        })  # fmt: skip
+    skipped = len(jobs) - len(todo)
+    if skipped:
+        log.info("resuming %s: %d of %d objects already built", root, skipped, len(jobs))
+    writer.write_manifest()
+    t1 = time.perf_counter()
+    failures = _run_phase1(todo, writer, timing, workers, progress)
+    timing.update(phase1_s=time.perf_counter() - t1, objects_built=len(todo) - len(failures),
+                  objects_skipped=skipped, workers=workers)  # fmt: skip
+    if failures:
+        writer.info.update(status="incomplete", failed=failures, timings=timing)
+        writer.write_manifest()
+        raise GshoiError(
+            f"{len(failures)} object(s) failed ({', '.join(sorted(failures))}); see the log and "
+            f"manifest 'failed'. Rerun the same command to retry them (finished objects are kept)"
+        )
+    writer.info.pop("failed", None)
+    t2 = time.perf_counter()
+    writer.info["noise"] = _add_noise(writer, cfg["noise"], int(seed), progress=progress)
+    timing.update(phase2_s=time.perf_counter() - t2, total_s=time.perf_counter() - t_start)
+    writer.info.update(status="complete", timings=timing)
+    for split in ("train", "test"):
+        if not any(e["split"] == split for e in writer.sequences.values()):
+            log.warning("the %s split has no sequences (grasps rejected?): see objects/*/meta.json", split)
+    writer.write_manifest()
+    return json.loads((root / "manifest.json").read_text())
+
+
+def _factory_name(f: Callable | None) -> str | None:
+    if f is None:
+        return None
+    return f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', type(f).__name__)}"
+
+
+def _merge_done(writer: DatasetWriter, done: dict, timing: dict) -> None:
+    oid = done["oid"]
+    writer.objects[oid] = done["object"]
+    writer.sequences.update(done["sequences"])
+    timing["per_object_s"][oid] = done.get("timing", {})
+
+
+def _run_phase1(todo: list[dict], writer: DatasetWriter, timing: dict, workers: int, progress: bool) -> dict:
+    """Build the objects in ``todo`` (in-process or in a process pool); returns {oid: error}."""
+    from tqdm import tqdm
+
+    failures: dict[str, str] = {}
+    bar = tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress)
+
+    def finish(job: dict, result: dict | None, exc: BaseException | None) -> None:
+        if exc is not None:
+            log.error("object %s failed: %s: %s", job["oid"], type(exc).__name__, exc)
+            failures[job["oid"]] = f"{type(exc).__name__}: {exc}"
+        else:
+            writer.objects[job["oid"]] = result["object"]
+            writer.sequences.update(result["sequences"])
+            timing["per_object_s"][job["oid"]] = result["timing"]
+            writer.write_manifest()
+        bar.update(1)
+        bar.set_postfix_str(job["oid"])
+
+    if workers == 1 or len(todo) <= 1:
+        for job in todo:
+            try:
+                res = _build_object(job)
+            except Exception as exc:  # one object's failure must not lose the others
+                finish(job, None, exc)
+            else:
+                finish(job, res, None)
+    else:
+        import multiprocessing as mp
+
+        method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context(method), initializer=_worker_init,
+                                 initargs=(logging.getLogger().getEffectiveLevel(),)) as ex:  # fmt: skip
+            futures = {ex.submit(_build_object, job): job for job in todo}
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    exc = fut.exception()
+                    finish(futures[fut], None if exc else fut.result(), exc)
+    bar.close()
+    return failures
+
+
+# -- phase 2: noise ---------------------------------------------------------------------------
+def mpjpe_mm(a, b) -> float:
+    """Mean keypoint distance (mm) between two [F, 21, 3] arrays."""
+    return float(np.linalg.norm(np.asarray(a, np.float64) - np.asarray(b, np.float64), axis=-1).mean() * 1e3)
+
+
+def _add_noise(writer: DatasetWriter, ncfg: dict, seed: int, *, progress: bool) -> dict[str, Any]:
+    """PCA of the train GT poses, calibrated paper noise, noisy.npz (+ tracker.npz) per sequence."""
+    import torch
+    from tqdm import tqdm
+
+    from gshoi.data.noise import PaperNoise, PosePCA, TrackerNoise, apply_noise, calibrate_pose_std
+    from gshoi.data.track import PoseTrack
+
+    root = writer.root
+    sids = sorted(writer.sequences)
+    if not sids:
+        raise GshoiError("no grasp sequences were made (every grasp was rejected?): nothing to add noise to")
+    gts = {sid: PoseTrack.load(root / "sequences" / sid / "gt.npz") for sid in sids}
+    K = int(ncfg["pca_components"])
+    fit_ids, source = [s for s in sids if writer.sequences[s]["split"] == "train"], "train"
+    if sum(len(gts[s]) for s in fit_ids) <= K:
+        log.warning(
+            "the train split has too few frames for a %d-component pose PCA: fitting it on all splits", K
+        )
+        fit_ids, source = sids, "all splits (train too small)"
+    fit_tracks = [gts[s] for s in fit_ids]
+    pca = PosePCA.fit(np.concatenate([t.finger_pose for t in fit_tracks]), K)
+    pca.save(root / "pca.npz")
+    unit = ncfg["pose_unit"]
+    common = {
+        "trans_std": float(ncfg["trans_std"]), "rot_std": float(ncfg["rot_std"]),
+        "target_mm": float(ncfg["target_mpjpe_mm"]), "n_frames": int(ncfg["calibration_frames"]),
+        "seed": derive_seed(seed, "calibration") % 2**31,
+    }  # fmt: skip
+    shapes = np.stack([t.shape for t in fit_tracks])
+    if not shapes.any():  # default hand: pass poses and no shape (the fast batched path)
+        fit_poses: Any = torch.cat([t.pose for t in fit_tracks])
+    else:  # calibrate_pose_std's per-frame-shape path breaks above 200 frames (noise.py): cap there
+        fit_poses, common["n_frames"] = fit_tracks, min(common["n_frames"], 200)
+    cal = calibrate_pose_std(fit_poses, pca, pose_unit=unit, **common)
+    other = "whitened" if unit == "raw" else "raw"
+    try:  # for the report only: what the other unit would need and what its 0.4 gives
+        cal_other = calibrate_pose_std(fit_poses, pca, pose_unit=other, **common).to_dict()
+    except GshoiError as exc:
+        log.warning("pose noise in %s units could not be calibrated (reported as null): %s", other, exc)
+        cal_other = {"error": str(exc), "nominal_mpjpe_mm": None}
+    if ncfg.get("pose_std") is None:
+        noise, std_source = cal.noise(pca), "calibrated"
+    else:
+        noise = PaperNoise(common["trans_std"], common["rot_std"], float(ncfg["pose_std"]), unit, pca)
+        std_source = "preset"
+    tracker = TrackerNoise() if ncfg.get("tracker") else None
+    errs: dict[str, list[tuple[float, int]]] = {}
+    for sid in tqdm(sids, desc="noise", unit="seq", disable=not progress):
+        gt, entry = gts[sid], writer.sequences[sid]
+        d = root / "sequences" / sid
+        ns = derive_seed(seed, sid, "paper")
+        noisy = apply_noise(gt, noise, ns)
+        noisy.save(d / "noisy.npz")
+        e = mpjpe_mm(noisy.keypoints, gt.keypoints)
+        entry.update(noise_seed=ns, noisy_mpjpe_mm=e, tracks=["gt", "noisy"])
+        errs.setdefault(entry["split"], []).append((e, len(gt)))
+        if tracker is not None:
+            ts = derive_seed(seed, sid, "tracker")
+            tr = apply_noise(gt, tracker, ts)
+            tr.save(d / "tracker.npz")
+            entry.update(tracker_seed=ts, tracker_mpjpe_mm=mpjpe_mm(tr.keypoints, gt.keypoints))
+            entry["tracks"].append("tracker")
+        else:
+            (d / "tracker.npz").unlink(missing_ok=True)
+
+    def mean(pairs: list[tuple[float, int]]) -> float:
+        return float(sum(e * n for e, n in pairs) / sum(n for _, n in pairs))
+
+    achieved = {s: mean(v) for s, v in sorted(errs.items())}
+    achieved["all"] = mean([p for v in errs.values() for p in v])
+    target, tol = float(ncfg["target_mpjpe_mm"]), float(ncfg["tolerance_mm"])
+    ok = abs(achieved["all"] - target) <= tol
+    (log.info if ok else log.warning)(
+        "noisy input MPJPE %.2f mm (target %.1f ± %.1f); pose std %.4f (%s, %s)",
+        achieved["all"], target, tol, noise.pose_std, unit, std_source,
+    )  # fmt: skip
+    return {
+        "paper": noise.to_dict(),
+        "pose_std_source": std_source,
+        "tracker": tracker.to_dict() if tracker is not None else None,
+        "seed_rule": "noisy: apply_noise(gt, paper, derive_seed(seed, sid, 'paper')); "
+        "tracker: derive_seed(seed, sid, 'tracker')",
+        "pca": {
+            "file": "pca.npz",
+            "digest": pca.digest(),
+            "n_components": pca.n_components,
+            "n_samples": pca.n_samples,
+            "source": source,
+            "sequences": len(fit_ids),
+            "explained_variance_ratio": pca.explained_variance_ratio.tolist(),
+        },
+        "calibration": cal.to_dict(),
+        "calibration_other_unit": cal_other,
+        "nominal_pose_std_0.4_mpjpe_mm": {unit: cal.nominal_mpjpe_mm, other: cal_other["nominal_mpjpe_mm"]},
+        "target_mpjpe_mm": target,
+        "tolerance_mm": tol,
+        "achieved_mpjpe_mm": achieved,
+        "within_tolerance": bool(ok),
+    }

@@ -1,0 +1,135 @@
+"""``gshoi dataset make`` (build the benchmark) and ``gshoi dataset show`` (its contact sheet)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shlex
+import sys
+from collections.abc import Callable
+
+from gshoi.errors import GshoiError
+
+__all__ = ["register", "sim_accept_factory"]
+
+log = logging.getLogger(__name__)
+
+
+def _families(values: list[str] | None) -> list[str] | None:
+    if values is None:
+        return None
+    out = [f for v in values for f in (s.strip() for s in v.split(",")) if f]
+    if not out:
+        raise GshoiError("--families needs at least one family name (e.g. --families mug,box)")
+    return out
+
+
+def _rescale(text: str | None):
+    if text is None or text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise GshoiError(f"--rescale must be 'auto' or a positive number, got {text!r}") from None
+    if not value > 0:
+        raise GshoiError(f"--rescale must be positive, got {text}")
+    return value
+
+
+def sim_accept_factory(no_sim_filter: bool = False) -> Callable | None:
+    """The grasp filter factory: MuJoCo's six-direction test when mujoco is installed, else None.
+
+    gshoi's core never imports ``sim/``; this composition-root helper does, lazily.
+    """
+    if no_sim_filter:
+        return None
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        log.warning("mujoco is not installed: grasps are NOT filtered by the six-direction stability test "
+                    "(pip install 'gshoi[sim]', or pass --no-sim-filter to silence this)")  # fmt: skip
+        return None
+    try:
+        from sim.grasp_filter import six_direction_filter
+    except ImportError as exc:
+        raise GshoiError(
+            f"the MuJoCo grasp filter (sim.grasp_filter) could not be imported ({exc}); "
+            "pass --no-sim-filter to build without it"
+        ) from exc
+    return six_direction_filter
+
+
+def _cmd_make(args: argparse.Namespace) -> int:
+    from gshoi.data.build import build_dataset
+
+    mesh_options = {"rescale": _rescale(args.rescale), "repair": args.repair}
+    manifest = build_dataset(
+        args.out, args.preset, meshes=args.meshes, families=_families(args.families), objects=args.objects,
+        sequences_per_object=args.sequences_per_object, seed=args.seed, workers=args.workers,
+        progress=not args.quiet, accept_factory=sim_accept_factory(args.no_sim_filter),
+        resume=not args.no_resume, mesh_options=mesh_options if args.meshes else None,
+        command=shlex.join(["gshoi", *sys.argv[1:]]) if sys.argv else None,
+    )  # fmt: skip
+    print(json.dumps(summary(manifest), indent=None if args.quiet else 2))
+    return 0
+
+
+def summary(manifest: dict) -> dict:
+    """Counts per split, the noise calibration and the timings of a dataset manifest."""
+    objs, seqs = manifest["objects"], manifest["sequences"]
+    noise = manifest.get("noise") or {}
+    cal = noise.get("calibration") or {}
+    count = lambda d, s: sum(e.get("split") == s for e in d.values())  # noqa: E731
+    return {
+        "command": manifest.get("command"),
+        "preset": manifest.get("preset"),
+        "objects": {s: count(objs, s) for s in ("train", "val", "test")},
+        "sequences": {s: count(seqs, s) for s in ("train", "val", "test")},
+        "held_out_families": manifest.get("held_out_families"),
+        "pose_std": (noise.get("paper") or {}).get("pose_std"),
+        "pose_unit": (noise.get("paper") or {}).get("pose_unit"),
+        "calibration_mpjpe_mm": cal.get("mpjpe_mm"),
+        "achieved_mpjpe_mm": noise.get("achieved_mpjpe_mm"),
+        "nominal_pose_std_0.4_mpjpe_mm": noise.get("nominal_pose_std_0.4_mpjpe_mm"),
+        "timings_s": {k: v for k, v in (manifest.get("timings") or {}).items() if isinstance(v, float)},
+    }
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from gshoi.data.contact_sheet import render_contact_sheet
+
+    res = render_contact_sheet(
+        args.dir, args.out, objects=args.objects, per_object=args.per_object, size=args.size, split=args.split
+    )
+    print(res["path"])
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``gshoi dataset make`` and ``gshoi dataset show`` to the main CLI."""
+    ds = subparsers.add_parser("dataset", help="the synthetic hand-object benchmark dataset")
+    sub = ds.add_subparsers(dest="dataset_cmd", required=True)
+    p = sub.add_parser("make", help="build (or resume) a benchmark dataset directory")
+    p.add_argument("--out", required=True, help="dataset directory (new, empty, or a dataset to resume)")
+    p.add_argument("--preset", default="small", help="small | full | a YAML file (docs/dataset.md)")
+    p.add_argument("--meshes", default=None, help="directory of user meshes (obj/ply/stl/glb/off)")
+    p.add_argument("--families", nargs="+", default=None, help="procedural families (space/comma separated)")
+    p.add_argument("--objects", type=int, default=None, help="instances per procedural family")
+    p.add_argument("--sequences-per-object", type=int, default=None, help="grasp sequences per object")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed (objects, fits, grasps, noise)")
+    p.add_argument("--workers", type=int, default=1, help="parallel object builds (processes)")
+    p.add_argument("--no-sim-filter", action="store_true", help="skip MuJoCo's six-direction grasp test")
+    p.add_argument("--no-resume", action="store_true", help="rebuild objects that are already finished")
+    p.add_argument("--rescale", default=None, help="user meshes: 'auto' or a factor (default: metres)")
+    p.add_argument("--repair", default="fix", choices=("none", "fix", "remesh"), help="user mesh repair")
+    p.add_argument("--quiet", action="store_true", help="no progress bars; one-line JSON summary")
+    p.set_defaults(func=_cmd_make)
+    s = sub.add_parser("show", help="contact sheet PNG: objects × sample grasps, GT and noisy")
+    s.add_argument("dir", help="dataset directory")
+    s.add_argument("--out", required=True, help="output PNG")
+    s.add_argument("--objects", type=int, default=8, help="objects (rows), spread over the families")
+    s.add_argument("--per-object", type=int, default=2, help="grasps per object")
+    s.add_argument("--size", type=int, default=224, help="cell size in pixels")
+    s.add_argument("--split", default=None, choices=("train", "val", "test"), help="only this split")
+    s.set_defaults(func=_cmd_show)
