@@ -318,3 +318,14 @@ def test_validation_errors(hand):
     )
     with pytest.raises(GshoiError, match="hand="):
         apply_noise(mano_like, TrackerNoise(), seed=0)
+
+
+def test_calibration_with_per_frame_shapes_beyond_200_frames():
+    """Regression: the per-component shares used all N shapes with only 200 poses."""
+    from gshoi.data.noise import PosePCA, calibrate_pose_std, sample_grasp_like_poses
+
+    poses = sample_grasp_like_poses(260, seed=3)
+    pca = PosePCA.fit(poses[:, 1:])
+    shape = torch.zeros(260, 21)
+    cal = calibrate_pose_std(poses, pca, shape=shape, n_frames=260, target_mm=23.0)
+    assert abs(cal.mpjpe_mm - 23.0) < 0.05 and len(cal.component_share) == pca.n_components

@@ -567,10 +567,11 @@ def calibrate_pose_std(
     go0, f0 = pose[:, 0].double().numpy(), pose[:, 1:].reshape(n, 45).double().numpy()
     zero = torch.zeros(n, 3)
 
-    def kp(go, fingers, trans) -> torch.Tensor:
+    def kp(go, fingers, trans, shapes=None) -> torch.Tensor:
         p = torch.from_numpy(np.concatenate([go[:, None], fingers.reshape(-1, 15, 3)], 1)).float()
         with torch.no_grad():
-            return hand.forward(p, torch.as_tensor(trans).float(), shp).keypoints
+            s = shp if shapes is None else shapes
+            return hand.forward(p, torch.as_tensor(trans).float(), s).keypoints
 
     ref = kp(go0, f0, zero)
     scale = pca._scale(_check_unit(pose_unit) == "whitened")
@@ -607,7 +608,7 @@ def calibrate_pose_std(
     fc = f0[None, :m] + zc[..., None] * pca.components[:, None, :]  # [K, m, 45]
     kc = kp(np.tile(go0[:m], (K, 1)), fc.reshape(K * m, 45), torch.zeros(K * m, 3)) if shp is None else None
     if kc is None:  # per-frame shapes: evaluate component by component
-        kc = torch.cat([kp(go0[:m], fc[k], zero[:m]) for k in range(K)])
+        kc = torch.cat([kp(go0[:m], fc[k], zero[:m], shp[:m]) for k in range(K)])
     mse = ((kc.reshape(K, m, 21, 3) - ref[None, :m]) ** 2).sum(-1).mean((1, 2)).double().numpy()
     cal = Calibration(
         pose_std=s, pose_unit=pose_unit, target_mm=target_mm, mpjpe_mm=mpjpe(s),
