@@ -53,6 +53,8 @@ class DenoiseConfig:
     gdp: str = "fast"
     fit_iterations: int = 30
     smooth_weight: float = 0.02
+    refine: int = 0  # J2GS: rebuild the surface points at the decoded joints and decode again
+    threads: int | None = 1  # torch CPU threads during a call (restored after); None: leave as is
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -181,37 +183,44 @@ class Denoiser:
     def denoise_joints(
         self, joints: Tensor, gaussians, *, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
-        """Denoised joints [F, 21, 3] for noisy joints [F, 21, 3] (steps 1–3), plus timings (s)."""
+        """Denoised joints [F, 21, 3] for noisy joints [F, 21, 3] (steps 1–3), plus timings (s).
+
+        All windows go through the diffusion chain as one batch (one network call per step).
+        """
         cfg = self.config
         gen = generator or torch.Generator().manual_seed(cfg.seed)
         F = joints.shape[0]
         W = cfg.window
         times = {"repr_s": 0.0, "diffusion_s": 0.0, "decode_s": 0.0}
-        acc = torch.zeros(F, 21, 3, dtype=torch.float64)
-        cnt = torch.zeros(F, 1, 1, dtype=torch.float64)
+        t = time.perf_counter()
+        windows, ctxs, xs = [], [], []
         for s in window_starts(F, W, cfg.stride):
             idx = torch.arange(s, s + W).clamp_max(F - 1)  # short tracks: repeat the last frame
             jw = joints[idx].float()
-            t = time.perf_counter()
             ctx = self.repr.context(jw, gaussians, generator=gen)
-            x = self.repr.encode(jw, ctx)
-            times["repr_s"] += time.perf_counter() - t
-            t = time.perf_counter()
-            with torch.no_grad():
-                xd = self.diffusion.denoise(
-                    self.model, x[None].to(self.device), t0=cfg.t0, sampler=cfg.sampler,
-                    steps=cfg.steps, seeds=cfg.seeds, generator=gen,
-                )[0].to(x)  # fmt: skip
-            times["diffusion_s"] += time.perf_counter() - t
-            t = time.perf_counter()
-            jd = self.repr.decode(xd, ctx).double()
-            times["decode_s"] += time.perf_counter() - t
-            keep = idx < F
-            uniq = torch.unique(idx[keep])
-            for f in uniq.tolist():
-                rows = (idx == f).nonzero().flatten()
-                acc[f] += jd[rows].mean(0)
+            windows.append(idx)
+            ctxs.append(ctx)
+            xs.append(self.repr.encode(jw, ctx))
+        times["repr_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        with torch.no_grad():
+            xd = self.diffusion.denoise(
+                self.model, torch.stack(xs).to(self.device), t0=cfg.t0, sampler=cfg.sampler,
+                steps=cfg.steps, seeds=cfg.seeds, generator=gen,
+            ).to(xs[0])  # fmt: skip
+        times["diffusion_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        acc = torch.zeros(F, 21, 3, dtype=torch.float64)
+        cnt = torch.zeros(F, 1, 1, dtype=torch.float64)
+        for idx, ctx, x in zip(windows, ctxs, xd, strict=True):
+            if cfg.refine and hasattr(self.repr, "decode_refined"):
+                jd = self.repr.decode_refined(x, ctx, gaussians, iterations=cfg.refine).double()
+            else:
+                jd = self.repr.decode(x, ctx).double()
+            for f in torch.unique(idx).tolist():
+                acc[f] += jd[idx == f].mean(0)
                 cnt[f] += 1
+        times["decode_s"] = time.perf_counter() - t
         return (acc / cnt).float(), times
 
     def fit(self, joints: Tensor, track: PoseTrack) -> PoseTrack:
@@ -251,6 +260,15 @@ class Denoiser:
     def __call__(self, track: PoseTrack, gaussians, *, seed: int | None = None) -> DenoiseResult:
         """Denoise a pose track near object Gaussians (expressed in the object's frame)."""
         self.check_inputs(track, gaussians)
+        old = torch.get_num_threads()
+        if self.config.threads is not None and self.device.type == "cpu":
+            torch.set_num_threads(self.config.threads)
+        try:
+            return self._run(track, gaussians, seed)
+        finally:
+            torch.set_num_threads(old)
+
+    def _run(self, track: PoseTrack, gaussians, seed: int | None) -> DenoiseResult:
         gen = torch.Generator().manual_seed(self.config.seed if seed is None else seed)
         t_all = time.perf_counter()
         joints, times = self.denoise_joints(torch.as_tensor(track.keypoints), gaussians, generator=gen)
