@@ -12,14 +12,14 @@ presets:
     sequences_per_object: 2       # --sequences-per-object
     frames: 40                    # per sequence, at fps (the paper keeps the last 40 frames)
     fps: 30.0
-    grasp_kinds: null             # null: all of power, precision, pinch, lateral (cycled)
+    grasp_kinds: [power]          # null: the default schedule of power, precision, pinch, lateral
     fit:                          # object Gaussians: fit_object_gaussians(...) settings
       num_gaussians: 1500
       iters: 100
       image_size: 64
       views: 24
     splits:                       # by object; test objects are never seen in training
-      held_out_families: [cone, mallet]   # every instance goes to test
+      held_out_families: [bottle, torus]   # every instance goes to test
       test_instances_per_family: 0        # of families with >= 3 instances
       val_instances_per_family: 0
       user_test_fraction: 0.25            # of user meshes (--meshes), at least 1 when >= 2
@@ -34,20 +34,20 @@ presets:
       calibration_frames: 1000
       tracker: true               # also write tracker.npz (TrackerNoise defaults)
   full:
-    description: 16 families x 3 instances x 4 grasps, fuller fits
+    description: 16 families x 3 instances x 3 grasps, fuller fits
     families: all
     instances_per_family: 3
-    sequences_per_object: 4
+    sequences_per_object: 3
     frames: 40
     fps: 30.0
-    grasp_kinds: null
+    grasp_kinds: [power]
     fit:
-      num_gaussians: 3000
-      iters: 200
+      num_gaussians: 2000
+      iters: 150
       image_size: 64
       views: 32
     splits:
-      held_out_families: [cone, mallet]
+      held_out_families: [bottle, torus]
       test_instances_per_family: 1        # one more instance of every other family to test
       val_instances_per_family: 0
       user_test_fraction: 0.25

@@ -22,7 +22,7 @@ from gshoi.errors import GshoiError
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"base": "small", "fit": {"num_gaussians": 200, "iters": 5, "image_size": 32, "views": 8},
         "noise": {"calibration_frames": 300}}  # fmt: skip
-FAMILIES = ["box", "cone"]  # cone is held out in both presets
+FAMILIES = ["box", "torus"]  # torus is held out in both presets
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -93,7 +93,7 @@ def calls(monkeypatch):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """A tiny built dataset (box in train, cone held out), shared by the read-only tests."""
+    """A tiny built dataset (box in train, torus held out), shared by the read-only tests."""
     from gshoi.gaussians.object_fit import fit_object_gaussians
 
     out = tmp_path_factory.mktemp("tiny") / "ds"
@@ -114,7 +114,7 @@ def test_yaml_presets_match_embedded():
 def test_presets_hold_out_two_families_and_sizes():
     for name, p in PRESETS.items():
         assert len(p["splits"]["held_out_families"]) >= 2, name
-    assert PRESETS["full"]["instances_per_family"] * PRESETS["full"]["sequences_per_object"] == 12
+    assert PRESETS["full"]["instances_per_family"] * PRESETS["full"]["sequences_per_object"] == 9
     custom = load_preset({"base": "full", "fit": {"iters": 7}})
     assert custom["fit"] == {**PRESETS["full"]["fit"], "iters": 7}
     with pytest.raises(GshoiError, match="unknown preset field"):
@@ -150,13 +150,13 @@ def test_manifest_keys_and_object_splits(tiny):
     for key in ("format", "version", "seed", "seeds", "noise", "hand_model", "splits", "objects",
                 "sequences", "preset", "command", "timings", "versions", "held_out_families"):  # fmt: skip
         assert key in m, key
-    assert m["status"] == "complete" and m["held_out_families"] == ["cone"]
+    assert m["status"] == "complete" and m["held_out_families"] == ["torus"]
     ds = Dataset.open(out)
-    assert ds.objects("train") == ["box-0000"] and ds.objects("test") == ["cone-0000"]
+    assert ds.objects("train") == ["box-0000"] and ds.objects("test") == ["torus-0000"]
     for split in ("train", "test"):
         assert len(ds.sequences(split)) == 2
         assert {ds.object_of(s) for s in ds.sequences(split)} == set(ds.objects(split))
-    assert ds.object_meta("cone-0000")["family"] == "cone"
+    assert ds.object_meta("torus-0000")["family"] == "torus"
     assert ds.object_meta("box-0000")["fit"]["settings"]["iters"] == 5
     g = ds.object_gaussians("box-0000")
     assert g.num == 200
@@ -201,17 +201,17 @@ def test_noise_pca_and_calibration(tiny):
 
 def test_resume_skips_finished_objects(tmp_path, calls):
     out = tmp_path / "ds"
-    calls["fail"].add("cone-0000")  # a crash on the second object, as a killed build
-    with pytest.raises(GshoiError, match="cone-0000"):
+    calls["fail"].add("torus-0000")  # a crash on the second object, as a killed build
+    with pytest.raises(GshoiError, match="torus-0000"):
         build_dataset(out, TINY, families=FAMILIES, sequences_per_object=1, progress=False)
     m = json.loads((out / "manifest.json").read_text())
-    assert m["status"] == "incomplete" and list(m["objects"]) == ["box-0000"] and "cone-0000" in m["failed"]
-    assert calls["fit"] == ["box-0000", "cone-0000"]
+    assert m["status"] == "incomplete" and list(m["objects"]) == ["box-0000"] and "torus-0000" in m["failed"]
+    assert calls["fit"] == ["box-0000", "torus-0000"]
     calls["fail"].clear()
     m = build_dataset(out, TINY, families=FAMILIES, sequences_per_object=1, progress=False)
-    assert calls["fit"] == ["box-0000", "cone-0000", "cone-0000"]  # box was not rebuilt
-    assert calls["grasps"] == ["box-0000", "cone-0000", "cone-0000"]
-    assert m["status"] == "complete" and sorted(m["objects"]) == ["box-0000", "cone-0000"]
+    assert calls["fit"] == ["box-0000", "torus-0000", "torus-0000"]  # box was not rebuilt
+    assert calls["grasps"] == ["box-0000", "torus-0000", "torus-0000"]
+    assert m["status"] == "complete" and sorted(m["objects"]) == ["box-0000", "torus-0000"]
     assert m["timings"]["objects_skipped"] == 1 and m["timings"]["objects_built"] == 1
     assert len(m["sequences"]) == 2
     build_dataset(out, TINY, families=FAMILIES, sequences_per_object=1, progress=False)
@@ -245,7 +245,7 @@ def test_contact_sheet(tiny, tmp_path):
     out, _ = tiny
     res = render_contact_sheet(out, tmp_path / "sheet.png", objects=2, per_object=2, size=96)
     img = np.asarray(Image.open(res["path"]).convert("RGB"))
-    assert img.shape == (2 * 96, 2 * 2 * 96, 3) and res["objects"] == ["box-0000", "cone-0000"]
+    assert img.shape == (2 * 96, 2 * 2 * 96, 3) and res["objects"] == ["box-0000", "torus-0000"]
     bg = np.round(np.array([0.93, 0.94, 0.96]) * 255)
     cells = img.reshape(2, 96, 4, 96, 3).transpose(0, 2, 1, 3, 4)[:, :, 16:]  # skip the caption strip
     covered = (np.abs(cells.astype(float) - bg).sum(-1) > 8).mean((2, 3))
@@ -310,13 +310,13 @@ def test_cli_errors(tmp_path):
 def test_cli_make_and_show(tmp_path, calls, capsys):
     out = tmp_path / "ds"
     preset = str(_tiny_yaml(tmp_path))
-    rc = _run(["dataset", "make", "--out", str(out), "--preset", preset, "--families", "box", "cone",
+    rc = _run(["dataset", "make", "--out", str(out), "--preset", preset, "--families", "box", "torus",
                "--sequences-per-object", "1", "--no-sim-filter", "--quiet", "--seed", "3"])  # fmt: skip
     assert rc == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["objects"] == {"train": 1, "val": 0, "test": 1} and summary["sequences"]["test"] == 1
     m = json.loads((out / "manifest.json").read_text())
-    assert m["seed"] == 3 and sorted(m["objects"]) == ["box-3000", "cone-3000"]
+    assert m["seed"] == 3 and sorted(m["objects"]) == ["box-3000", "torus-3000"]
     assert _run(["dataset", "show", str(out), "--out", str(tmp_path / "s.png"), "--size", "64"]) == 0
     assert (tmp_path / "s.png").is_file()
 
@@ -332,7 +332,7 @@ def test_parallel_build_matches_serial(tmp_path, monkeypatch):
     """Worker processes (forkserver) give the same dataset as the in-process build."""
     # the workers import the stand-in by name (pytest puts tests/ on sys.path; children inherit it)
     monkeypatch.setattr(build, "GRASP_FN", f"{__name__}:standin_grasps")
-    kw = {"families": ["box", "cone"], "sequences_per_object": 1, "progress": False}
+    kw = {"families": ["box", "torus"], "sequences_per_object": 1, "progress": False}
     a = build_dataset(tmp_path / "serial", TINY, workers=1, **kw)
     b = build_dataset(tmp_path / "parallel", TINY, workers=2, **kw)
     assert a["timings"]["workers"] == 1 and b["timings"]["workers"] == 2

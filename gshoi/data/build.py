@@ -47,7 +47,7 @@ __all__ = ["PRESETS", "assign_splits", "build_dataset", "derive_seed", "load_pre
 
 BUILDER_VERSION = 1
 # fmt: off
-_SPLITS = {"held_out_families": ["cone", "mallet"], "test_instances_per_family": 0,
+_SPLITS = {"held_out_families": ["bottle", "torus"], "test_instances_per_family": 0,
            "val_instances_per_family": 0, "user_test_fraction": 0.25}
 _NOISE = {
     "trans_std": 0.01, "rot_std": 0.05,  # m, rad (fixed, as the paper)
@@ -56,16 +56,16 @@ _NOISE = {
     "target_mpjpe_mm": 23.0, "tolerance_mm": 2.0, "pca_components": 24, "calibration_frames": 1000,
     "tracker": True,  # also write tracker.npz (TrackerNoise defaults)
 }
-_COMMON = {"families": "all", "frames": 40, "fps": 30.0, "grasp_kinds": None,
+_COMMON = {"families": "all", "frames": 40, "fps": 30.0, "grasp_kinds": ["power"],
            "splits": _SPLITS, "noise": _NOISE}
 #: Embedded presets (configs/ is not package data); configs/benchmark.yaml mirrors them.
 PRESETS: dict[str, dict[str, Any]] = {
     "small": {**_COMMON, "description": "every family once, 2 grasps each, light fits (< 15 min, 2 cores)",
               "instances_per_family": 1, "sequences_per_object": 2,
               "fit": {"num_gaussians": 1500, "iters": 100, "image_size": 64, "views": 24}},
-    "full": {**_COMMON, "description": "16 families x 3 instances x 4 grasps, fuller fits",
-             "instances_per_family": 3, "sequences_per_object": 4,
-             "fit": {"num_gaussians": 3000, "iters": 200, "image_size": 64, "views": 32},
+    "full": {**_COMMON, "description": "16 families x 3 instances x 3 grasps, fuller fits",
+             "instances_per_family": 3, "sequences_per_object": 3,
+             "fit": {"num_gaussians": 2000, "iters": 150, "image_size": 64, "views": 32},
              "splits": {**_SPLITS, "test_instances_per_family": 1}},
 }
 # fmt: on
