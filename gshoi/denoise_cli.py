@@ -25,6 +25,8 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--t0", type=int, default=d.t0, help="diffusion step the noisy input is q-sampled to")
     p.add_argument("--seeds", type=int, default=d.seeds, help="average over this many noise draws")
     p.add_argument("--gdp", default=d.gdp, choices=GDP_METHODS, help="geometry-aware de-penetration")
+    p.add_argument("--no-diffusion", action="store_true", help="skip the diffusion stage (GDP alone)")
+    p.add_argument("--refine", type=int, default=d.refine, help="J2GS decode refinements")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
@@ -33,7 +35,14 @@ def make_denoiser(args: argparse.Namespace):
     from gshoi.pipeline import DenoiseConfig, Denoiser
 
     cfg = DenoiseConfig(
-        t0=args.t0, sampler=args.sampler, steps=args.steps, seeds=args.seeds, gdp=args.gdp, seed=args.seed
+        t0=args.t0,
+        sampler=args.sampler,
+        steps=args.steps,
+        seeds=args.seeds,
+        gdp=args.gdp,
+        seed=args.seed,
+        diffusion=not args.no_diffusion,
+        refine=args.refine,
     )
     if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
         raise MissingFileError(f"--checkpoint {args.checkpoint}: no such directory")

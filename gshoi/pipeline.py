@@ -53,6 +53,7 @@ class DenoiseConfig:
     gdp: str = "fast"
     fit_iterations: int = 30
     smooth_weight: float = 0.02
+    diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
     refine: int = 0  # J2GS: rebuild the surface points at the decoded joints and decode again
     threads: int | None = 1  # torch CPU threads during a call (restored after); None: leave as is
     seed: int = 0
@@ -271,10 +272,13 @@ class Denoiser:
     def _run(self, track: PoseTrack, gaussians, seed: int | None) -> DenoiseResult:
         gen = torch.Generator().manual_seed(self.config.seed if seed is None else seed)
         t_all = time.perf_counter()
-        joints, times = self.denoise_joints(torch.as_tensor(track.keypoints), gaussians, generator=gen)
-        t = time.perf_counter()
-        fitted = self.fit(joints, track)
-        times["fit_s"] = time.perf_counter() - t
+        if self.config.diffusion:
+            joints, times = self.denoise_joints(torch.as_tensor(track.keypoints), gaussians, generator=gen)
+            t = time.perf_counter()
+            fitted = self.fit(joints, track)
+            times["fit_s"] = time.perf_counter() - t
+        else:  # GDP alone (the ablation's "+GDP" row): the input pose goes straight to GDP
+            joints, times, fitted = torch.as_tensor(track.keypoints), {}, track
         t = time.perf_counter()
         out, gstats = self.depenetrate(fitted, gaussians)
         times["gdp_s"] = time.perf_counter() - t

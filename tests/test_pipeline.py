@@ -102,3 +102,21 @@ def test_cli_one_track(scene, tmp_path):
     assert main(args) == 0
     assert len(PoseTrack.load(out)) == len(track)
     assert main(["denoise", "--input", str(inp), "--checkpoint", str(ckpt)]) == 2  # incomplete
+
+
+def test_gdp_alone_keeps_non_penetrating_input(scene):
+    """Without diffusion the input goes straight to GDP: an open hand above the box is unchanged,
+    a grasp that closes into the box has its fingers re-posed."""
+    mesh, g, track, ckpt = scene
+    hand = OpenHand()
+    top = float(mesh.bounds[1, 2])
+    trans = torch.tensor([[-0.03, 0.0, top + 0.05]]).repeat(4, 1)
+    hover = PoseTrack.from_pose(hand, torch.zeros(4, 16, 3), trans)
+    den = Denoiser(ckpt, config=DenoiseConfig(diffusion=False, gdp="fast"))
+    res = den(hover, g)
+    np.testing.assert_array_equal(res.track.keypoints, hover.keypoints)
+    assert res.gdp["fingers_fixed"] == 0
+    res = den(track, g)
+    changed = np.abs(res.track.keypoints - track.keypoints).max(-1) > 1e-6  # [F, 21]
+    assert res.gdp["fingers_penetrating"] > 0 and changed.any()
+    assert not changed[:, :5].any()  # wrist and palm keypoints stay: only finger flexion changes
