@@ -67,19 +67,39 @@ def _cmd_denoise(args: argparse.Namespace) -> int:
         print(json.dumps({"output": str(args.output), "frames": len(track), "timings_s": res.timings,
                           "gdp": res.gdp}, indent=1, default=str))  # fmt: skip
         return 0
-    return denoise_dataset(den, args.data, args.split, args.name, source=args.source, limit=args.limit)
+    return denoise_dataset(
+        den,
+        args.data,
+        args.split,
+        args.name,
+        source=args.source,
+        limit=args.limit,
+        diffused_name=args.diffused_name,
+    )
 
 
 def denoise_dataset(
-    den, data: str, split: str, name: str, *, source: str = "noisy", limit: int | None = None
+    den,
+    data: str,
+    split: str,
+    name: str,
+    *,
+    source: str = "noisy",
+    limit: int | None = None,
+    diffused_name: str | None = None,
 ) -> int:
-    """Denoise every sequence of a split, writing ``sequences/<sid>/<name>.npz``; failures are counted."""
+    """Denoise every sequence of a split, writing ``sequences/<sid>/<name>.npz``; failures are counted.
+
+    ``diffused_name`` also writes the pose before GDP (one run gives both ablation rows).
+    """
     from tqdm import tqdm
 
     from gshoi.data.dataset import Dataset, check_name
 
     ds = Dataset.open(data)
     check_name(name, "--name")
+    if diffused_name is not None:
+        check_name(diffused_name, "--diffused-name")
     sids = ds.sequences(split)[: limit or None]
     if not sids:
         raise GshoiError(f"{data}: split {split!r} has no sequences")
@@ -96,6 +116,8 @@ def denoise_dataset(
             res = den(ds.load_track(sid, source), cache[oid])
             times.append(time.perf_counter() - t)
             ds.save_track(sid, name, res.track)
+            if diffused_name is not None:
+                ds.save_track(sid, diffused_name, res.diffused)
         except GshoiError as exc:
             failed[sid] = str(exc)
             log.warning("sequence %s: %s", sid, exc)
@@ -117,5 +139,6 @@ def register(sub) -> None:
     p.add_argument("--name", default="denoised", help="output track name in the dataset (with --data)")
     p.add_argument("--source", default="noisy", help="input track name in the dataset (with --data)")
     p.add_argument("--limit", type=int, default=None, help="at most this many sequences (with --data)")
+    p.add_argument("--diffused-name", help="also save the pose before GDP under this name (with --data)")
     add_denoiser_args(p)
     p.set_defaults(func=_cmd_denoise)
