@@ -44,7 +44,7 @@ __all__ = ["DenoiseConfig", "DenoiseResult", "Denoiser", "shipped_checkpoint"]
 class DenoiseConfig:
     """Inference settings (defaults measured on the benchmark; see docs/denoise.md)."""
 
-    t0: int = 200
+    t0: int = 300
     sampler: str = "ddim"
     steps: int = 10
     seeds: int = 1
@@ -52,7 +52,7 @@ class DenoiseConfig:
     stride: int = 5
     gdp: str = "fast"
     fit_iterations: int = 30
-    smooth_weight: float = 0.02
+    smooth_weight: float = 0.3
     diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
     refine: int = 0  # J2GS: rebuild the surface points at the decoded joints and decode again
     threads: int | None = 1  # torch CPU threads during a call (restored after); None: leave as is

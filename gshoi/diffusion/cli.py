@@ -157,7 +157,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     summary = train_diffusion(
         train_x, val_x, tc, args.out, model_cfg=mc, repr_config=rc, diffusion_cfg={"T": args.T},
         resume=not args.no_resume, device=args.device, progress=not args.no_progress,
-        command="gshoi train " + shlex.join(sys.argv[1:]) if sys.argv else None,
+        command="gshoi " + shlex.join(sys.argv[1:]) if sys.argv else None,
     )  # fmt: skip
     if args.summary_json:
         path = Path(args.summary_json.replace("{rank}", str(summary["rank"])))
