@@ -69,7 +69,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--ddim-steps", type=int, default=10)
-    p.add_argument("--t0", type=int, default=200)
+    p.add_argument("--t0", type=int, default=None, help="default: DenoiseConfig().t0")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     from gshoi.pipeline import DenoiseConfig, Denoiser, shipped_checkpoint
@@ -82,7 +82,8 @@ def main() -> None:
             ckpt = shipped_checkpoint(a.repr)
         except Exception:  # no shipped checkpoint: time an untrained network
             ckpt, untrained = _random_checkpoint(a.repr), True
-    base = Denoiser(ckpt, config=DenoiseConfig(t0=a.t0))
+    t0 = DenoiseConfig().t0 if a.t0 is None else a.t0
+    base = Denoiser(ckpt, config=DenoiseConfig(t0=t0))
     result: dict = {
         "benchmark": "denoise one 10-frame window",
         "window": source,
@@ -106,7 +107,7 @@ def main() -> None:
             res = den(track, gaussians, seed=r)
             runs.append({**res.timings, "wall_s": time.perf_counter() - t})
         med = {k: statistics.median(x[k] for x in runs) for k in runs[0]}
-        n_steps = a.ddim_steps if name == "ddim" else a.t0 + 1
+        n_steps = a.ddim_steps if name == "ddim" else t0 + 1
         med["diffusion_per_step_s"] = med["diffusion_s"] / n_steps
         med["network_steps"] = n_steps
         result["samplers"][name] = med
