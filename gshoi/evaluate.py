@@ -22,6 +22,7 @@ import numpy as np
 
 from gshoi.data.dataset import Dataset, check_name
 from gshoi.errors import GshoiError
+from gshoi.io import json_safe
 from gshoi.metrics import MetricConfig, prepare_reference, sequence_metrics
 
 __all__ = ["TABLE_COLUMNS", "evaluate_dataset", "markdown_table"]
@@ -72,18 +73,6 @@ def _object(ds: Dataset, oid: str, need_gaussians: bool):
         if len(_OBJECTS) > 64:
             _OBJECTS.pop(next(iter(_OBJECTS)))
     return _OBJECTS[key]
-
-
-def _clean(x):
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer | np.bool_):
-        return x.item()
-    return x
 
 
 def _evaluate_sequence(
@@ -174,7 +163,8 @@ def evaluate_dataset(
                 results[sid] = fut.result()
                 bar.update()
     bar.close()
-    return _clean(_summarise(ds, split, tracks, sids, results, cfg, hand_gaussians, sim_fn, sim_frames, t0))
+    report = _summarise(ds, split, tracks, sids, results, cfg, hand_gaussians, sim_fn, sim_frames, t0)
+    return json_safe(report)
 
 
 def _summarise(ds, split, tracks, sids, results, cfg, num, sim_fn, sim_frames, t0) -> dict:

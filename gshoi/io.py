@@ -23,3 +23,18 @@ def load_npz(path: str | Path, what: str) -> dict[str, np.ndarray]:
             return {k: z[k] for k in z.files}
     except Exception as exc:  # zipfile.BadZipFile, ValueError, OSError: all "not a valid npz"
         raise FileFormatError(f"{path}: not a readable {what} .npz ({exc})") from exc
+
+
+def json_safe(x):
+    """A JSON-safe copy of reports: NaN/inf become None, numpy scalars become Python numbers."""
+    import math
+
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [json_safe(v) for v in x]
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer | np.bool_):
+        return x.item()
+    return x

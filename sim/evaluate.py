@@ -6,12 +6,10 @@ The benchmark's batch form over a dataset calls :func:`evaluate_track` once per 
 from __future__ import annotations
 
 import logging
-import math
 from pathlib import Path
 
-import numpy as np
-
 from gshoi.errors import GshoiError
+from gshoi.io import json_safe
 from sim.config import SimConfig, load_config
 from sim.objects import ObjectAsset, load_object
 from sim.scene import build_scene, frame_states
@@ -53,19 +51,6 @@ def hand_for_track(track, model: str | None = None):
             f"{hand.shape_dim}; pass the model the track was made with (--model)"
         )
     return hand
-
-
-def _clean(x):
-    """JSON-safe numbers: NaN/inf become None."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer | np.bool_):
-        return x.item()
-    return x
 
 
 def evaluate_track(
@@ -115,4 +100,4 @@ def evaluate_track(
             "pen_mean": "mean over penetrating hand-object contacts at the initial pose (mm)",
         },
     }
-    return _clean(report)
+    return json_safe(report)
