@@ -120,3 +120,21 @@ def test_gdp_alone_keeps_non_penetrating_input(scene):
     changed = np.abs(res.track.keypoints - track.keypoints).max(-1) > 1e-6  # [F, 21]
     assert res.gdp["fingers_penetrating"] > 0 and changed.any()
     assert not changed[:, :5].any()  # wrist and palm keypoints stay: only finger flexion changes
+
+
+def test_cli_dataset_split(scene, tmp_path):
+    """Dataset mode writes the output and the pre-GDP track beside each sequence's gt/noisy."""
+    from gshoi.cli import main
+    from gshoi.data.dataset import Dataset, DatasetWriter
+
+    mesh, g, track, ckpt = scene
+    w = DatasetWriter(tmp_path / "d")
+    w.add_object("box-0000", mesh, g, split="test")
+    w.add_sequence("box-0000_g00", "box-0000", track, track)
+    w.write_manifest()
+    args = ["denoise", "--data", str(tmp_path / "d"), "--split", "test", "--name", "out",
+            "--diffused-name", "pre", "--checkpoint", str(ckpt), "--steps", "1"]  # fmt: skip
+    assert main(args) == 0
+    ds = Dataset.open(tmp_path / "d")
+    assert ds.has_track("box-0000_g00", "out") and ds.has_track("box-0000_g00", "pre")
+    assert main(args[:-4] + ["--name", "gt", "--checkpoint", str(ckpt)]) == 1  # refuses to overwrite gt
