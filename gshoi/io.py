@@ -25,6 +25,17 @@ def load_npz(path: str | Path, what: str) -> dict[str, np.ndarray]:
         raise FileFormatError(f"{path}: not a readable {what} .npz ({exc})") from exc
 
 
+def read_json(path: str | Path):
+    """The JSON document in ``path``; unreadable or malformed files raise :class:`FileFormatError`."""
+    import json
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{path}: not valid JSON ({exc})") from exc
+
+
 def json_safe(x):
     """A JSON-safe copy of reports: NaN/inf become None, numpy scalars become Python numbers."""
     import math

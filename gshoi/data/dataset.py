@@ -25,6 +25,7 @@ from typing import Any
 
 from gshoi.data.track import PoseTrack
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
+from gshoi.io import read_json
 
 FORMAT = "gshoi-dataset"
 VERSION = 1
@@ -55,10 +56,7 @@ class Dataset:
         if not path.is_file():
             raise MissingFileError(f"{root} is not a gshoi dataset: {path} is missing (make one with "
                                    f"`gshoi dataset make --out {root}`)")  # fmt: skip
-        try:
-            manifest = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise FileFormatError(f"{path}: not valid JSON ({exc})") from exc
+        manifest = read_json(path)
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             raise FileFormatError(f"{path}: 'format' must be {FORMAT!r}")
         if int(manifest.get("version", 0)) > VERSION:
@@ -159,7 +157,7 @@ class DatasetWriter:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         old = self.root / "manifest.json"
-        prev = json.loads(old.read_text()) if old.is_file() else {}
+        prev = read_json(old) if old.is_file() else {}
         self.objects: dict[str, dict] = dict(prev.get("objects", {}))
         self.sequences: dict[str, dict] = dict(prev.get("sequences", {}))
         self.info: dict[str, Any] = {k: v for k, v in prev.items() if k not in ("objects", "sequences")}
@@ -167,8 +165,6 @@ class DatasetWriter:
 
     def add_object(self, oid: str, mesh, gaussians=None, *, split: str, meta: dict | None = None) -> Path:
         """Write ``objects/<oid>/`` (mesh.obj, gaussians.ply if given, meta.json)."""
-        import json as _json
-
         from gshoi.gaussians.ply import write_ply
 
         if split not in SPLITS:
@@ -179,7 +175,7 @@ class DatasetWriter:
         if gaussians is not None:
             write_ply(gaussians, d / "gaussians.ply")
         entry = {"split": split, **(meta or {})}
-        (d / "meta.json").write_text(_json.dumps(entry, indent=2, default=float))
+        (d / "meta.json").write_text(json.dumps(entry, indent=2, default=float))
         self.objects[oid] = {k: entry[k] for k in ("split", "family", "source") if k in entry}
         return d
 

@@ -27,6 +27,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from gshoi.errors import FileFormatError, MissingFileError
+from gshoi.io import read_json
 
 from .model import DenoiserNet, ModelConfig
 
@@ -122,10 +123,7 @@ def read_config(directory: str | Path) -> dict:
     path = d / "config.json"
     if not path.is_file():
         raise MissingFileError(f"{path} is missing: {d} is not a gshoi diffusion checkpoint")
-    try:
-        cfg = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FileFormatError(f"{path}: not valid JSON ({exc})") from exc
+    cfg = read_json(path)
     if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
         raise FileFormatError(
             f"{path}: 'format' must be {FORMAT!r}; this is not a gshoi diffusion checkpoint"
@@ -192,10 +190,7 @@ def load_train_state(
     sp = d / "state.json"
     if not sp.is_file():
         raise MissingFileError(f"{sp} is missing: {d} holds no training state to resume (use --no-resume)")
-    try:
-        state = json.loads(sp.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FileFormatError(f"{sp}: not valid JSON ({exc})") from exc
+    state = read_json(sp)
     path = d / "train_state.safetensors"
     tensors = _read_tensors(path)
     raw = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
