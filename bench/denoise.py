@@ -24,6 +24,8 @@ from pathlib import Path
 
 import torch
 
+from gshoi.versions import with_versions
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
@@ -93,7 +95,6 @@ def main() -> None:
         "threads": a.threads,
         "cpu_count": os.cpu_count(),
         "load_average": os.getloadavg(),
-        "torch": torch.__version__,
         "python": platform.python_version(),
         "samplers": {},
     }
@@ -113,7 +114,7 @@ def main() -> None:
         result["samplers"][name] = med
     result["goal_end_to_end_s"] = 2.0
     result["ddim_meets_goal"] = result["samplers"]["ddim"]["total_s"] <= 2.0
-    print(json.dumps(result, indent=1, default=float))
+    print(json.dumps(with_versions(result), indent=1, default=float))
 
 
 if __name__ == "__main__":

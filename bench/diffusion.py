@@ -22,6 +22,7 @@ import time
 import torch
 
 from gshoi.diffusion import DenoiserNet, GaussianDiffusion, ModelConfig
+from gshoi.versions import with_versions
 
 
 def _best(fn, repeat: int) -> float:
@@ -63,7 +64,6 @@ def main() -> None:
     res: dict = {
         "config": cfg.to_dict(),
         "parameters": model.num_parameters(),
-        "torch": torch.__version__,
         "cpu": platform.processor() or platform.machine(),
         "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
         "load_avg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
@@ -89,7 +89,7 @@ def main() -> None:
     res["ddim10_total_s"] = round(_best(den("ddim", 10), args.repeat), 4)
     res["ddim20_total_s"] = round(_best(den("ddim", 20), args.repeat), 4)
     res["ddim10_seeds4_total_s"] = round(_best(den("ddim", 10, 4), args.repeat), 4)
-    print(json.dumps(res, indent=1))
+    print(json.dumps(with_versions(res), indent=1))
 
 
 if __name__ == "__main__":

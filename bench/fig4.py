@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 
 from gshoi.fig4 import fig4_curve
+from gshoi.versions import with_versions
 
 
 def load_mesh(spec: str) -> trimesh.Trimesh:
@@ -72,7 +73,7 @@ def main() -> None:
     def max_step(c, mask):
         return float(np.abs(np.diff(c.j2gs_mm[mask])).max())
 
-    print(json.dumps({
+    print(json.dumps(with_versions({
         "bench": "fig4",
         "source": source,
         "png": args.out,
@@ -80,7 +81,7 @@ def main() -> None:
         "j2gs_max_step_outside_mm": max(max_step(c, c.sdf_mm > 0.5) for c in curves),
         "j2gs_max_step_inside_mm": max(max_step(c, c.sdf_mm < -0.5) for c in curves),
         "step_mm": 0.25,
-    }, indent=1))  # fmt: skip
+    }), indent=1))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gshoi.versions import with_versions
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
@@ -160,12 +162,11 @@ def main(argv: list[str] | None = None) -> int:
             "cpus": os.cpu_count(),
             "load_avg_1min_start": load_start,
             "load_avg_1min_end": os.getloadavg()[0],
-            "torch": torch.__version__,
             "python": platform.python_version(),
         },
         "command": "python bench/gdp.py " + " ".join(argv if argv is not None else sys.argv[1:]),
     }
-    print(json.dumps(report))
+    print(json.dumps(with_versions(report)))
     return 0
 
 

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gshoi.versions import with_versions
+
 # Run as a script, bench/ is first on sys.path and bench/sim.py would shadow the sim package.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -71,7 +73,7 @@ def main() -> None:
             np.max([p for f in report["families"].values() for p in f["pen_all_frames_mm"]] or [0.0])
         ),
     }
-    print(json.dumps(report))
+    print(json.dumps(with_versions(report)))
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import time
 import torch
 
 from gshoi.hand import OpenHand, fit_pose
+from gshoi.versions import with_versions
 
 
 def _time(fn, repeat: int) -> float:
@@ -46,7 +47,6 @@ def main() -> None:
     hand = OpenHand()
     out: dict = {
         "bench": "hand",
-        "torch": torch.__version__,
         "threads": torch.get_num_threads(),
         "machine": platform.machine(),
         "vertices": hand.num_vertices,
@@ -87,7 +87,7 @@ def main() -> None:
         }
     )
     out.update(accuracy(hand, g))
-    print(json.dumps(out, indent=1))
+    print(json.dumps(with_versions(out), indent=1))
 
 
 def accuracy(hand: OpenHand, g: torch.Generator) -> dict:

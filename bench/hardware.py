@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from gshoi.versions import with_versions
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 PARTS = ("hardware_servo", "hardware_trackers", "hardware_retarget")
@@ -27,7 +29,7 @@ def main() -> None:
         part = importlib.import_module(name).run()
         out[name.removeprefix("hardware_")] = part
         out[f"{name.removeprefix('hardware_')}_bench_s"] = round(time.perf_counter() - t, 2)
-    print(json.dumps(out, indent=1))
+    print(json.dumps(with_versions(out), indent=1))
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ import torch
 from gshoi.hand import OpenHand
 from gshoi.hand.poses import named_euler
 from gshoi.hand.topology import KEYPOINT_NAMES
+from gshoi.versions import with_versions
 from hardware.retarget import LeapRetargeter, RetargetConfig, _human_rest_keypoints
 from hardware.robots.leap_hand import LEAP_LIMITS
 
@@ -117,7 +118,6 @@ def run(frames: int = 1500, cold: int = 50, roundtrip: int = 100, seed: int = 0)
     return {
         "bench": "hardware_retarget",
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) or "run()",
-        "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "machine": platform.machine(),
         "frames": frames,
@@ -145,7 +145,7 @@ def main() -> None:
     ap.add_argument("--roundtrip", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    print(json.dumps(run(args.frames, args.cold, args.roundtrip, args.seed)))
+    print(json.dumps(with_versions(run(args.frames, args.cold, args.roundtrip, args.seed))))
 
 
 if __name__ == "__main__":

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gshoi.versions import with_versions
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -145,7 +147,7 @@ def run(seconds: float = 2.0) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=2.0, help="duration of each measurement")
-    print(json.dumps(run(ap.parse_args().seconds)))
+    print(json.dumps(with_versions(run(ap.parse_args().seconds))))
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import torch
 
 from gshoi.hand import OpenHand
 from gshoi.hand.fit import fit_pose
+from gshoi.versions import with_versions
 from hardware.emulators.glove import GloveEmulator, sine_script
 from hardware.emulators.leap_ws_server import leap_frame_json
 from hardware.trackers.leap_ws import LeapWsTracker, parse_leap_message
@@ -113,7 +114,6 @@ def bench_ik(n_frames: int, iterations: int, threads: int) -> dict:
 def run(frames: int = 300, ik_frames: int = 120, ik_iterations: int = 5) -> dict:
     out: dict = {
         "bench": "hardware_trackers",
-        "torch": torch.__version__,
         "machine": platform.machine(),
         "python": platform.python_version(),
     }
@@ -134,4 +134,4 @@ if __name__ == "__main__":
     ap.add_argument("--ik-frames", type=int, default=120)
     ap.add_argument("--ik-iterations", type=int, default=5)
     a = ap.parse_args()
-    print(json.dumps(run(a.frames, a.ik_frames, a.ik_iterations)))
+    print(json.dumps(with_versions(run(a.frames, a.ik_frames, a.ik_iterations))))

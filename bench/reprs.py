@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gshoi.versions import with_versions
+
 # bench/sim.py would shadow the top-level sim package: put the repository root first.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -169,7 +171,7 @@ def main() -> None:
             {"weight_sigma": sg, **accuracy(get_representation("j2gs", weight_sigma=sg), mesh, g, wins)}
             for sg in (0.0, 0.002, 0.005, 0.01)
         ]
-    print(json.dumps(result))
+    print(json.dumps(with_versions(result)))
 
 
 if __name__ == "__main__":

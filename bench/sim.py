@@ -25,6 +25,8 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import numpy as np  # noqa: E402
 
+from gshoi.versions import with_versions  # noqa: E402
+
 
 def _steps_per_s(scene, state, steps: int) -> float:
     import mujoco
@@ -48,7 +50,6 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    import mujoco
     import torch  # not at module level: spawned workers re-import this file
 
     torch.set_num_threads(1)
@@ -68,7 +69,7 @@ def main() -> None:
         "preprocess_resolution": 30,
         "max_convex_hull": 12,
     }
-    out: dict = {"machine": platform.machine(), "mujoco": mujoco.__version__, "torch_threads": 1}
+    out: dict = {"machine": platform.machine(), "torch_threads": 1}
     with tempfile.TemporaryDirectory() as tmp:
         over = {"object": {"cache_dir": tmp}, "stability": {"duration_s": args.duration}}
         if args.coacd == "quick":
@@ -130,7 +131,7 @@ def main() -> None:
             "dofs": int(scene.model.nv),
             "hand_geoms": len(scene.hand_geoms),
         }
-    print(json.dumps(out, indent=1))
+    print(json.dumps(with_versions(out), indent=1))
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gshoi.geometry import look_at
+from gshoi.versions import with_versions
 
 
 def _mesh(seed: int):
@@ -236,7 +237,6 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "numba_threads": numba.get_num_threads(),
         "numba_threading_layer": None,
-        "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "load_average_at_start": os.getloadavg()[0],
         "object": {
@@ -316,7 +316,7 @@ def main() -> None:
             }  # fmt: skip
         else:
             result["object_fit_5k"] = {"reason": r.get("reason")}
-    print(json.dumps(result, indent=1, default=float))
+    print(json.dumps(with_versions(result), indent=1, default=float))
 
 
 if __name__ == "__main__":

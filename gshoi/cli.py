@@ -178,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gshoi", description="gshoi: denoise, render and check hand-object grasps."
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    from gshoi.versions import version_line
+
+    parser.add_argument("--version", action="version", version=version_line(), help="versions, then exit")
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="denoise the bundled noisy grasp; before/after PNG, metrics, JSON")

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from gshoi.errors import MissingFileError
+from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
 
@@ -119,6 +120,7 @@ def run_demo(
         "gdp": res.gdp,
         "metrics": metrics,
         "files": {"png": str(png), "metrics": str(out / "metrics.md")},
+        "versions": installed_versions(),
     }
     (out / "report.json").write_text(json.dumps(report, indent=1, default=str))
     return report

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from gshoi.errors import GshoiError, MissingFileError
+from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +125,7 @@ def denoise_dataset(
     summary = {
         "split": split, "name": name, "sequences": len(sids), "failed": failed,
         "mean_s_per_sequence": sum(times) / max(len(times), 1), "denoiser": den.describe(),
+        "versions": installed_versions(),
     }  # fmt: skip
     print(json.dumps(summary, indent=1, default=str))
     return 0 if not failed else 1

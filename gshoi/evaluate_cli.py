@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import platform
 import sys
 import time
 from pathlib import Path
@@ -38,24 +37,11 @@ def sim_metrics(track, mesh_path: Path, frames: str, *, workers: int = 1) -> dic
     }
 
 
-def _versions() -> dict:
-    import numpy
-    import torch
-
-    import gshoi
-
-    return {
-        "gshoi": getattr(gshoi, "__version__", "?"),
-        "python": platform.python_version(),
-        "numpy": numpy.__version__,
-        "torch": torch.__version__,
-    }
-
-
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of ``gshoi evaluate``."""
     from gshoi.evaluate import evaluate_dataset, markdown_table
     from gshoi.metrics import MetricConfig
+    from gshoi.versions import installed_versions
 
     tracks = [t.strip() for t in args.tracks.split(",") if t.strip()]
     for name, v, lo in (
@@ -106,7 +92,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         if sys.argv[0].endswith("gshoi")
         else " ".join(sys.argv),
         "argv": sys.argv,
-        "versions": _versions(),
+        "versions": installed_versions(),
         "time_s": time.perf_counter() - t0,
         **report,
     }

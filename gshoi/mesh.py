@@ -41,14 +41,30 @@ def winding_number_reference(vertices, faces, points, chunk: int = 128) -> np.nd
     return out.numpy()
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals [V, 3]."""
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray, weighting: str = "area") -> np.ndarray:
+    """Unit vertex normals [V, 3] from vertices [V, 3] and faces [F, 3].
+
+    ``weighting="area"`` (smooth shading, the hand's surfels) sums face normals weighted
+    by face area; ``"angle"`` weights unit face normals by the face's corner angle (the
+    pseudonormal of Bærentzen & Aanæs), which points outward at creases however the
+    faces around them are split, so inside/outside tests should use it.
+    """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    t = v[f]  # [F, 3, 3]
+    fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     n = np.zeros_like(v)
-    for i in range(3):
-        np.add.at(n, f[:, i], fn)
+    if weighting == "area":
+        for i in range(3):
+            np.add.at(n, f[:, i], fn)
+    elif weighting == "angle":
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
+        for i in range(3):
+            a, b = t[:, (i + 1) % 3] - t[:, i], t[:, (i + 2) % 3] - t[:, i]
+            cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-30)
+            np.add.at(n, f[:, i], fn * np.arccos(np.clip(cos, -1.0, 1.0))[:, None])
+    else:
+        raise ValueError(f"weighting must be 'area' or 'angle', not {weighting!r}")
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
 
 
@@ -57,13 +73,14 @@ def buried_fraction(
 ) -> tuple[float, np.ndarray]:
     """Fraction of surface vertices that lie inside the mesh's own volume.
 
-    Each (every ``stride``-th) vertex is pushed ``offset`` outwards along its normal; on
+    Each (every ``stride``-th) vertex is pushed ``offset`` outwards along its angle-weighted
+    normal (outward at creases, e.g. where a handle meets a body); on
     a mesh without self-intersection that point is outside (winding ≈ 0). Where the
     surface folds into itself, or one part passes into another, it is inside. Returns
     the fraction and the indices of the buried vertices.
     """
     idx = np.arange(0, len(vertices), stride)
-    n = vertex_normals(vertices, faces)[idx]
+    n = vertex_normals(vertices, faces, weighting="angle")[idx]
     w = winding_number(vertices, faces, np.asarray(vertices)[idx] + offset * n)
     buried = idx[w > 0.5]
     return len(buried) / len(idx), buried

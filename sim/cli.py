@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from gshoi.errors import GshoiError
+from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +87,7 @@ def cmd_sim_eval(args: argparse.Namespace) -> int:
     )
     report["command"] = " ".join(["gshoi", *map(shlex.quote, getattr(args, "argv", None) or sys.argv[1:])])
     report["track"] = str(args.track)
+    report["versions"] = installed_versions()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1))

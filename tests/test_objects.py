@@ -72,6 +72,17 @@ def test_no_self_intersection(library, family):
     assert frac == 0.0, f"{len(buried)} vertices of {family}-0 lie inside the solid"
 
 
+@pytest.mark.parametrize("family", ["mug", "mallet", "bowl", "cup", "wine_glass", "book"])
+def test_boolean_and_offset_families_build_over_many_seeds(family):
+    """Regression (manifold3d 4): a mug's handle junction left needle faces and a bowl's
+    cavity pole stayed open at x ~ 1e-19; every seed must build, and no vertex is buried."""
+    for seed in range(30):
+        m = make_object(family, seed)  # raises ObjectBuildError on degenerate faces / bad topology
+        assert m.nondegenerate_faces().all(), m.metadata["id"]
+        if seed % 10 == 0:
+            assert buried_fraction(m.vertices, m.faces, offset=3e-4)[0] == 0.0, m.metadata["id"]
+
+
 def test_deterministic_per_seed_and_varied_across_seeds():
     a, b = make_object("mug", 7), make_object("mug", 7)
     np.testing.assert_array_equal(a.vertices, b.vertices)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import copy
 import json
 import logging
-import platform
 import shlex
 import sys
 import time
@@ -32,7 +31,6 @@ import zlib
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import replace
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -280,17 +278,10 @@ def _check_out(root: Path) -> None:
             )
 
 
-_VERSIONED = ("gshoi", "torch", "numpy", "scipy", "trimesh", "manifold3d", "libigl")
+def _versions() -> dict[str, str]:
+    from gshoi.versions import installed_versions
 
-
-def _versions(with_sim: bool) -> dict[str, str]:
-    out = {"python": platform.python_version(), "builder": str(BUILDER_VERSION)}
-    for pkg in (*_VERSIONED, *(["mujoco"] * with_sim)):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
+    return {**installed_versions(), "builder": str(BUILDER_VERSION)}
 
 
 # -- the builder ------------------------------------------------------------------------------
@@ -379,7 +370,7 @@ def build_dataset(
             "noise_seed": "derive_seed(seed, sid, 'paper' | 'tracker')",
         },
         split_rule=SPLIT_RULE,
-        versions=_versions(accept_factory is not None), sim_filter=_factory_name(accept_factory),
+        versions=_versions(), sim_filter=_factory_name(accept_factory),
     )  # fmt: skip
     timing: dict[str, Any] = {"per_object_s": {}}
     todo = []

@@ -37,6 +37,7 @@ from gshoi.data.shapes import (
     arc,
     manifold_api,
     manifold_from_arrays,
+    offset,
     paint_vertices,
     polygon,
     refine,
@@ -44,12 +45,13 @@ from gshoi.data.shapes import (
     shell,
     symmetric,
     tube,
+    weld,
 )
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: mugs and mallets welded after booleans, revolved poles closed exactly
 MIN_FACES, MAX_FACES = 2_000, 20_000
 
 
@@ -149,7 +151,7 @@ def _mug(p, rng):
     T /= np.linalg.norm(T, axis=1, keepdims=True)
     N = np.stack([T[:, 2], np.zeros_like(phi), -T[:, 0]], -1)  # B × T with B = +y
     handle = manifold_from_arrays(*tube(c, N, np.tile([0.0, 1.0, 0.0], (96, 1)), tr, closed=True, around=20))
-    return (body + handle) - revolve(cavity, 6_000)
+    return weld((body + handle) - revolve(cavity, 6_000))
 
 
 def _bowl(p, rng):
@@ -225,7 +227,7 @@ def _cone(p, rng):
 def _book(p, rng):
     CrossSection, Manifold = manifold_api()
     w, d, t, rc = p["width"], p["depth"], p["thickness"], p["corner"]
-    rect = CrossSection.square((w - 2 * rc, d - 2 * rc), center=True).offset(rc, circular_segments=32)
+    rect = offset(CrossSection.square((w - 2 * rc, d - 2 * rc), center=True), rc, 32)
     return refine(Manifold.extrude(rect, t))
 
 
@@ -304,7 +306,7 @@ def _mallet(p, rng):
         (0, Lh - rh)
     )
     handle = revolve(grip, 4_000).rotate((0.0, 90.0, 0.0))
-    return head + handle
+    return weld(head + handle)
 
 
 # -- registry -------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from gshoi.errors import GshoiError
 
 BASIC_SHAPES = ("box", "cylinder", "sphere", "torus", "mug")
 TARGET_FACES = 8_000  # default triangle budget of the toolkit
+SLIVER_TOLERANCE = 1e-7  # metres: how far weld() may move a boolean's surface
 PATTERNS = ("bands", "label", "spots", "checker")
 
 
@@ -101,6 +102,28 @@ def manifold_api():
     return CrossSection, Manifold
 
 
+def offset(cs, delta: float, segments: int):
+    """``cs`` offset by ``delta`` (metres; < 0 shrinks) with round joins of ``segments`` per circle.
+
+    The segment count goes positionally: manifold3d 3.x calls it ``circular_segments`` and
+    4.x ``quality``, in the same place.
+    """
+    from manifold3d import JoinType
+
+    return cs.offset(delta, JoinType.Round, 2.0, segments)
+
+
+def weld(m, tolerance: float = SLIVER_TOLERANCE):
+    """A 3-D boolean's result with its slivers collapsed (edges that move the surface < ``tolerance``).
+
+    Where one mesh cuts another, the intersection curve passes within microns of existing
+    vertices and leaves needle triangles a few microns long; collapsing them changes the
+    surface by at most ``tolerance`` metres. Call it on boolean results only: on flat
+    regions it also undoes :func:`refine`.
+    """
+    return m.simplify(tolerance)
+
+
 def polygon(points):
     """A CrossSection from one closed polygon [N, 2] of (r, z) points (either orientation)."""
     CrossSection, _ = manifold_api()
@@ -125,7 +148,7 @@ def shell(outer, wall: float, z_top: float, r_top: float):
     """
     CrossSection, _ = manifold_api()
     ext = outer + CrossSection.square((2 * r_top, 0.2)).translate((-r_top, z_top - 1e-4))
-    cavity = ext.offset(-wall, circular_segments=24)
+    cavity = offset(ext, -wall, 24)
     return outer - cavity
 
 
@@ -146,6 +169,8 @@ def revolve(cs, target: int = TARGET_FACES):
     CrossSection, _ = manifold_api()
     half = (cs ^ CrossSection.square((1.0, 2.0)).translate((0.0, -1.0))).simplify(2e-6)
     polys = [np.asarray(p, dtype=np.float64) for p in half.to_polygons()]
+    for p in polys:  # booleans leave axis points at x ~ 1e-19; revolve needs exactly 0 to close the pole
+        p[np.abs(p[:, 0]) < 1e-9, 0] = 0.0
     perim = sum(
         float(np.linalg.norm(b - a))
         for p in polys

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from gshoi.errors import GshoiError, ShapeError
+from gshoi.versions import installed_versions
 
 from .checkpoint import load_train_state, read_config, save_checkpoint
 from .model import DenoiserNet, ModelConfig
@@ -290,7 +291,7 @@ def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resu
             "train_windows": int(train_x.shape[0]),
             "val_windows": int(val_x.shape[0]) if val_x is not None else 0,
         },
-        "torch": torch.__version__,
+        "versions": installed_versions(),
     }
     t_start = time.perf_counter()
     last_val: dict = history[-1] if history else {}
