@@ -151,6 +151,7 @@ def test_manifest_keys_and_object_splits(tiny):
                 "sequences", "preset", "command", "timings", "versions", "held_out_families"):  # fmt: skip
         assert key in m, key
     assert m["status"] == "complete" and m["held_out_families"] == ["torus"]
+    assert {"gshoi", "manifold3d", "mujoco", "builder"} <= set(m["versions"])
     ds = Dataset.open(out)
     assert ds.objects("train") == ["box-0000"] and ds.objects("test") == ["torus-0000"]
     for split in ("train", "test"):

@@ -5,6 +5,7 @@ import json
 import numpy as np
 from PIL import Image
 
+import gshoi
 from gshoi.cli import main
 
 
@@ -12,6 +13,7 @@ def test_demo_runs_and_improves_on_its_input(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--size", "64", "--views", "2"]) == 0
     report = json.loads((out / "report.json").read_text())
+    assert report["versions"]["gshoi"] == gshoi.__version__ and report["versions"]["torch"] != "not installed"
     m = report["metrics"]
     noisy, final, gt = m["noisy input"], m["+ GDP"], m["ground truth"]
     # The denoiser must beat its own input on joint error; GDP must not leave deeper penetration.

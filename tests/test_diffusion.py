@@ -237,6 +237,7 @@ def test_tiny_model_overfits_tiny_dataset(tmp_path):
     assert any("val_loss" in r for r in logs) and any("loss" in r for r in logs)
     # the model learned the data's scale: normalisation stats are stored with the weights
     model, cfg_json = load_checkpoint(tmp_path / "b")
+    assert cfg_json["versions"]["torch"] == torch.__version__  # what trained it, with the checkpoint
     torch.testing.assert_close(model.x_mean, x.reshape(-1, 4).mean(0), atol=1e-4, rtol=1e-4)
     assert cfg_json["representation"] == {"name": "test"} and cfg_json["step"] == 300
     assert cfg_json["diffusion"]["T"] == 1000 and cfg_json["train"]["steps"] == 300

@@ -142,6 +142,7 @@ def test_cli_writes_json_and_markdown(data_dir, tmp_path, capsys):
     assert args.func(args) == 0
     rep = json.loads(out.read_text())
     assert {"command", "versions", "parameters", "counts", "methods", "sequences"} <= set(rep)
+    assert rep["versions"]["gshoi"] != "?" and rep["versions"]["numpy"] == np.__version__
     assert rep["methods"]["j2gs"]["missing"] == 2
     md = (tmp_path / "r" / "report.md").read_text()
     assert "| noisy |" in md and "| noisy |" in capsys.readouterr().out

@@ -154,6 +154,7 @@ def test_sim_eval_cli_writes_the_report_with_workers(setup, firm, tmp_path, caps
         assert key in printed
     report = json.loads(out.read_text())
     assert report["command"].startswith("gshoi sim-eval")
+    assert report["versions"]["mujoco"] not in ("", "not installed")
     assert [f["frame"] for f in report["frames"]] == [0, 1]
     for key in METRIC_KEYS:
         assert set(report["aggregate"][key]) == {"mean", "std", "max"}
