@@ -34,4 +34,5 @@ def test_cli_version_flag(capsys):
     assert exc.value.code == 0
     out = " ".join(capsys.readouterr().out.split())
     assert out.startswith(f"gshoi {gshoi.__version__} (Python ")
-    assert f"numpy {metadata.version('numpy')}" in out and f"manifold3d {metadata.version('manifold3d')}" in out
+    for pkg in ("numpy", "manifold3d", "torch"):
+        assert f"{pkg} {metadata.version(pkg)}" in out
