@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gshoi.errors import FileFormatError, MissingFileError
+from gshoi.config import read_yaml, update_dataclass
 
 #: Per joint kind: (twist x, abduction y, flexion z).
 Triple = tuple[float, float, float]
@@ -121,46 +121,6 @@ class SimConfig:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _apply(obj: Any, data: dict[str, Any], where: str, source: str) -> None:
-    """Overwrite dataclass fields of ``obj`` from ``data`` (recursively), checking names."""
-    if not isinstance(data, dict):
-        raise FileFormatError(
-            f"{source}: {where or 'top level'} must be a mapping, got {type(data).__name__}"
-        )
-    names = {f.name: f for f in dataclasses.fields(obj)}
-    for key, value in data.items():
-        path = f"{where}.{key}" if where else key
-        if key not in names:
-            raise FileFormatError(f"{source}: unknown setting {path!r}; known: {sorted(names)}")
-        current = getattr(obj, key)
-        if dataclasses.is_dataclass(current):
-            _apply(current, value, path, source)
-        elif isinstance(current, dict):
-            if not isinstance(value, dict):
-                raise FileFormatError(f"{source}: {path} must be a mapping")
-            merged = dict(current)
-            for k, v in value.items():
-                if k not in current:
-                    raise FileFormatError(f"{source}: unknown key {path}.{k}; known: {sorted(current)}")
-                merged[k] = tuple(float(x) for x in v)
-                if len(merged[k]) != 3:
-                    raise FileFormatError(f"{source}: {path}.{k} must be [twist, abduction, flexion]")
-            setattr(obj, key, merged)
-        elif isinstance(current, tuple):
-            if not isinstance(value, list | tuple) or len(value) != len(current):
-                raise FileFormatError(f"{source}: {path} must be a list of {len(current)} numbers")
-            setattr(obj, key, tuple(type(c)(x) for c, x in zip(current, value, strict=True)))
-        elif current is None or value is None:
-            setattr(obj, key, value)
-        else:
-            try:
-                setattr(obj, key, type(current)(value))
-            except (TypeError, ValueError) as exc:
-                raise FileFormatError(
-                    f"{source}: {path} = {value!r} is not a {type(current).__name__}"
-                ) from exc
-
-
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> SimConfig:
     """Defaults, then ``path`` (default: the repository's ``configs/sim.yaml`` if present), then
     ``overrides``.
@@ -173,16 +133,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
     if path is None and DEFAULT_CONFIG.exists():
         path = DEFAULT_CONFIG
     if path is not None:
-        import yaml
-
-        path = Path(path)
-        if not path.exists():
-            raise MissingFileError(f"simulation config {path} does not exist")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise FileFormatError(f"{path}: not valid YAML ({exc})") from exc
-        _apply(cfg, data, "", str(path))
+        update_dataclass(cfg, read_yaml(path, "simulation config"), str(path))
     if overrides:
-        _apply(cfg, overrides, "", "overrides")
+        update_dataclass(cfg, overrides, "overrides")
     return cfg
