@@ -68,7 +68,7 @@ def test_round_trip_of_every_field_kind():
     ],
 )
 def test_errors_name_the_source_and_the_field(data, message):
-    with pytest.raises(FileFormatError, match="^cfg.yaml: ") as exc:
+    with pytest.raises(FileFormatError, match=r"^cfg\.yaml: ") as exc:
         dataclass_from_dict(Outer, data, "cfg.yaml")
     assert message in str(exc.value)
 
@@ -79,11 +79,11 @@ def test_update_in_place_returns_the_same_object():
 
 
 def test_read_yaml_errors(tmp_path):
-    with pytest.raises(MissingFileError, match="servo config .*missing.yaml does not exist .see configs"):
+    with pytest.raises(MissingFileError, match=r"servo config .*missing\.yaml does not exist \(see configs"):
         read_yaml(tmp_path / "missing.yaml", "servo config", hint="see configs/leap_hand.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("a: [1, 2\n")
-    with pytest.raises(FileFormatError, match="bad.yaml: not a readable preset YAML file"):
+    with pytest.raises(FileFormatError, match=r"bad\.yaml: not a readable preset YAML file"):
         read_yaml(bad, "preset")
     lst = tmp_path / "list.yaml"
     lst.write_text("- 1\n- 2\n")
