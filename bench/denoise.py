@@ -74,7 +74,7 @@ def main() -> None:
     p.add_argument("--t0", type=int, default=None, help="default: DenoiseConfig().t0")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
-    from gshoi.pipeline import DenoiseConfig, Denoiser, shipped_checkpoint
+    from gshoi.denoiser import DenoiseConfig, Denoiser, shipped_checkpoint
 
     track, gaussians, source = _window()
     untrained = False

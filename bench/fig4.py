@@ -14,7 +14,7 @@ import json
 import numpy as np
 import trimesh
 
-from gshoi.fig4 import fig4_curve
+from gshoi.reprs.fig4 import fig4_curve
 from gshoi.versions import with_versions
 
 

@@ -35,14 +35,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def _penetration(hand, mesh, pose, trans) -> dict:
-    from sim.grasps import signed_distance
+    from gshoi.mesh import MeshSDF
 
     with torch.no_grad():
         out = hand.forward(pose, trans, with_vertices=True)
     kp = out.keypoints.double().numpy().reshape(-1, 3)
     v = out.vertices.double().numpy().reshape(-1, 3)
-    s_kp, _ = signed_distance(mesh, kp)
-    s_v, _ = signed_distance(mesh, v)
+    sdf = MeshSDF.of(mesh)
+    s_kp, s_v = sdf.distance(kp), sdf.distance(v)
     pen = np.clip(-s_v, 0, None)
     return {
         "keypoints_max_mm": float(np.clip(-s_kp, 0, None).max() * 1e3),
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     from gshoi.data.shapes import make_shape
     from gshoi.gaussians.synthetic import synthetic_object_gaussians
     from gshoi.gdp import GDPConfig, depenetrate
-    from gshoi.gdp_cameras import FINGER_JOINT_IDS
+    from gshoi.gdp.cameras import FINGER_JOINT_IDS
     from gshoi.hand import OpenHand
     from sim.grasps import side_grasp
 

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gshoi.mesh import MeshSDF
 from gshoi.versions import with_versions
 
 # bench/sim.py would shadow the top-level sim package: put the repository root first.
@@ -78,13 +79,7 @@ def mpjpe_mm(a, b) -> float:
 
 
 def sdf_abs_mm(mesh, pts) -> float:
-    import igl
-
-    s, *_ = igl.signed_distance(
-        pts.reshape(-1, 3).double().numpy(),
-        np.asarray(mesh.vertices, np.float64),
-        np.asarray(mesh.faces, np.int64),
-    )
+    s = MeshSDF.of(mesh).distance(pts.reshape(-1, 3).double().numpy())
     return float(np.abs(s).mean()) * 1e3
 
 

@@ -26,8 +26,8 @@ COMMAND_MODULES = (
     "gshoi.gaussians.object_cli",
     "gshoi.gaussians.render_cli",
     "gshoi.diffusion.cli",
-    "gshoi.denoise_cli",
-    "gshoi.evaluate_cli",
+    "gshoi.cli.denoise",
+    "gshoi.cli.evaluate",
     "gshoi.data.dataset_cli",
     "sim.cli",
     "hardware.servo.cli",
@@ -124,13 +124,13 @@ def _cmd_hand_render(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     """The README's main job: denoise the bundled sequence, render before/after, report metrics."""
-    from gshoi.demo import run_demo
-    from gshoi.denoise_cli import make_denoiser
+    from gshoi.cli.denoise import make_denoiser
+    from gshoi.eval.demo import run_demo
 
     report = run_demo(
         args.out, denoiser=make_denoiser(args), size=args.size, views=args.views, seed=args.seed
     )
-    from gshoi.demo import markdown
+    from gshoi.eval.demo import markdown
 
     print(markdown(report["metrics"]))
     t = report["timings_s"]
@@ -187,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="output directory")
     demo.add_argument("--size", type=int, default=192, help="render size in pixels")
     demo.add_argument("--views", type=int, default=3, help="views per row of before_after.png")
-    from gshoi.denoise_cli import add_denoiser_args
+    from gshoi.cli.denoise import add_denoiser_args
 
     add_denoiser_args(demo)
     demo.set_defaults(func=_cmd_demo)

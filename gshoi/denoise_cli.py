@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 
 def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     """Options shared by ``gshoi denoise`` and ``gshoi demo``."""
-    from gshoi.pipeline import GDP_METHODS, SAMPLERS, DenoiseConfig
+    from gshoi.denoiser import GDP_METHODS, SAMPLERS, DenoiseConfig
 
     d = DenoiseConfig()
     p.add_argument("--checkpoint", help="checkpoint directory (default: the shipped one for --repr)")
@@ -33,7 +33,7 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
 
 
 def make_denoiser(args: argparse.Namespace):
-    from gshoi.pipeline import DenoiseConfig, Denoiser
+    from gshoi.denoiser import DenoiseConfig, Denoiser
 
     cfg = DenoiseConfig(
         t0=args.t0,

@@ -1,7 +1,7 @@
 """``gshoi evaluate``: score method tracks on a dataset split; JSON report + markdown table.
 
 This is a composition root: with ``--sim`` it imports :mod:`sim.evaluate` lazily and passes
-its six-direction test into :func:`gshoi.evaluate.evaluate_dataset` as ``sim_fn``.
+its six-direction test into :func:`gshoi.eval.dataset.evaluate_dataset` as ``sim_fn``.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ def sim_metrics(track, mesh_path: Path, frames: str, *, workers: int = 1) -> dic
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of ``gshoi evaluate``."""
-    from gshoi.evaluate import evaluate_dataset, markdown_table
-    from gshoi.metrics import MetricConfig
+    from gshoi.eval.dataset import evaluate_dataset, markdown_table
+    from gshoi.eval.metrics import MetricConfig
     from gshoi.versions import installed_versions
 
     tracks = [t.strip() for t in args.tracks.split(",") if t.strip()]

@@ -84,3 +84,56 @@ def buried_fraction(
     w = winding_number(vertices, faces, np.asarray(vertices)[idx] + offset * n)
     buried = idx[w > 0.5]
     return len(buried) / len(idx), buried
+
+
+class MeshSDF:
+    """Signed distance to a watertight mesh (libigl, pseudonormal sign): negative inside, metres.
+
+    The one signed distance of gshoi: metrics, grasp synthesis, the grasp constructor and
+    the object fit all use it. Build it once per mesh and query many times.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        from gshoi.errors import require
+
+        self._igl = require("igl", "data")
+        self.V = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.F = np.ascontiguousarray(faces, dtype=np.int64)
+        e1, e2 = self.V[self.F[:, 1]] - self.V[self.F[:, 0]], self.V[self.F[:, 2]] - self.V[self.F[:, 0]]
+        fn = np.cross(e1, e2)
+        self.face_normals = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
+
+    @classmethod
+    def of(cls, mesh) -> MeshSDF:
+        """From anything with ``vertices`` and ``faces`` (a trimesh.Trimesh)."""
+        return cls(mesh.vertices, mesh.faces)
+
+    def _query(self, points: np.ndarray):
+        P = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        if len(P) == 0:
+            return P, np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3))
+        s, tri, closest, _ = self._igl.signed_distance(
+            P, self.V, self.F, self._igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+        )
+        return P, np.asarray(s, np.float64).reshape(-1), np.asarray(tri).reshape(-1), np.asarray(closest)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """points [..., 3] → signed distance [P] (flattened)."""
+        return self._query(points)[1]
+
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """points [..., 3] → (signed distance [P], closest surface point [P, 3], outward normal [P, 3]).
+
+        The normal is the direction from the closest point to the query (flipped inside), or
+        the face normal for queries on the surface.
+        """
+        P, s, tri, closest = self._query(points)
+        d = P - closest
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        n = np.where(norm > 1e-9, np.sign(s)[:, None] * d / np.maximum(norm, 1e-12), self.face_normals[tri])
+        return s, closest, n
+
+
+def signed_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Signed distance of points [P, 3] to a watertight mesh, negative inside → [P] (metres)."""
+    return MeshSDF(vertices, faces).distance(points)

@@ -26,6 +26,7 @@ from gshoi.geometry import matrix_to_axis_angle
 from gshoi.hand.fit import PALM_KEYPOINTS, fit_pose
 from gshoi.hand.poses import named_pose
 from gshoi.hand.topology import KEYPOINT_OF_JOINT, NUM_JOINTS
+from gshoi.mesh import MeshSDF
 from sim.config import HandConfig
 from sim.scene import HandGeometry, hand_geometry
 
@@ -57,21 +58,6 @@ def palm_contact_point(geo: HandGeometry, hand, shape=None, fraction: float = 0.
     return local
 
 
-def signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Signed distance [N] (> 0 outside) and outward unit normal [N, 3] at the closest surface point."""
-    import igl
-
-    V = np.ascontiguousarray(mesh.vertices, np.float64)
-    F = np.ascontiguousarray(mesh.faces, np.int64)
-    P = np.ascontiguousarray(points, np.float64)
-    s, tri, closest, _ = igl.signed_distance(P, V, F)  # libigl: negative inside
-    s = np.asarray(s)
-    d = P - closest
-    norm = np.linalg.norm(d, axis=1, keepdims=True)
-    n = np.where(norm > 1e-9, np.sign(s)[:, None] * d / np.maximum(norm, 1e-12), mesh.face_normals[tri])
-    return s, n
-
-
 def capsule_segments(
     geo: HandGeometry, frames: np.ndarray
 ) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
@@ -90,7 +76,7 @@ def contact_targets(
     caps = capsule_segments(geo, frames)
     ks = sorted(caps)
     pts = np.concatenate([caps[k][0][None] + _SAMPLES[:, None] * (caps[k][1] - caps[k][0])[None] for k in ks])
-    sdf, normal = signed_distance(mesh, pts)
+    sdf, _, normal = MeshSDF.of(mesh).closest(pts)
     sdf, normal = sdf.reshape(len(ks), -1), normal.reshape(len(ks), -1, 3)
     moves: dict[int, list[np.ndarray]] = {}
     for row, k in enumerate(ks):
@@ -150,7 +136,7 @@ def wrap_grasp(
     wrist = np.asarray(contact, np.float64) - R @ palm_contact_point(geo, hand, shape, palm_fraction)
     # Back the palm off along the normal until its skin no longer enters the object.
     for _ in range(3):
-        sdf, _n = signed_distance(mesh, geo.palm_vertices @ R.T + wrist)
+        sdf = MeshSDF.of(mesh).distance(geo.palm_vertices @ R.T + wrist)
         if sdf.min() >= -1e-4:
             break
         wrist = wrist + (1e-4 - sdf.min()) * n
@@ -201,12 +187,7 @@ def side_grasp(
     lo, hi = mesh.bounds
     far = 0.5 * (lo + hi) + 10.0 * float(np.linalg.norm(hi - lo)) * n
     far[2] = lo[2] + height * (hi[2] - lo[2])
-    import igl
-
-    _, _, closest, _ = igl.signed_distance(
-        far[None], np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-    )
-    contact = closest[0]
+    contact = MeshSDF.of(mesh).closest(far[None])[1][0]
     up = np.array([0.0, 0.0, 1.0])
     finger_dir = np.cross(up, n) if hand.side == "right" else np.cross(n, up)
     return wrap_grasp(hand, mesh, contact=contact, normal=n, finger_dir=finger_dir, **kwargs)

@@ -1,4 +1,4 @@
-"""gshoi.evaluate and ``gshoi evaluate`` on a tiny dataset built with DatasetWriter."""
+"""gshoi.eval.dataset and ``gshoi evaluate`` on a tiny dataset built with DatasetWriter."""
 
 from __future__ import annotations
 
@@ -8,15 +8,15 @@ import json
 import numpy as np
 import pytest
 import torch
+from gshoi.cli.evaluate import register
 
 from gshoi.data.dataset import DatasetWriter
 from gshoi.data.shapes import make_shape
 from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError
-from gshoi.evaluate import TABLE_COLUMNS, evaluate_dataset, hand_gaussians_for, markdown_table
-from gshoi.evaluate_cli import register
+from gshoi.eval.dataset import TABLE_COLUMNS, evaluate_dataset, hand_gaussians_for, markdown_table
+from gshoi.eval.metrics import MetricConfig
 from gshoi.gaussians.synthetic import synthetic_object_gaussians
-from gshoi.metrics import MetricConfig
 
 FAST = MetricConfig(views=1, size=32, render_frames=1, iv_frames=1, iv_pitch_mm=4.0)
 NUM = 300  # hand Gaussians
@@ -155,7 +155,7 @@ def test_cli_writes_json_and_markdown(data_dir, tmp_path, capsys):
 @pytest.mark.slow
 def test_real_sim_adapter(data_dir):
     pytest.importorskip("mujoco")
-    from gshoi.evaluate_cli import sim_metrics
+    from gshoi.cli.evaluate import sim_metrics
 
     rep = evaluate_dataset(data_dir, "test", ["gt"], sim_fn=sim_metrics, render=False, config=FAST,
                            hand_gaussians=NUM, sequences=["s0"], progress=False)  # fmt: skip

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from gshoi.fig4 import fig4_curve
 from gshoi.gaussians.synthetic import synthetic_object_gaussians
+from gshoi.reprs.fig4 import fig4_curve
 
 
 def test_j2gs_distance_jumps_inside_but_euclidean_is_continuous():

@@ -15,7 +15,7 @@ import torch
 from gshoi.errors import GshoiError
 from gshoi.gaussians.core import Gaussians
 from gshoi.gdp import GDPConfig, depenetrate
-from gshoi.gdp_cameras import BONE_KEYPOINTS, FINGER_JOINT_IDS, CameraSettings, bone_pene_depth
+from gshoi.gdp.cameras import BONE_KEYPOINTS, FINGER_JOINT_IDS, CameraSettings, bone_pene_depth
 from gshoi.hand import OpenHand
 
 SPACING = 0.002
@@ -268,7 +268,7 @@ def test_cap_input_stops_at_input_angle(hand):
 
 def test_cap_steps(hand):
     """The walk's step budget: floor(max(input z, 0) / δz), never past the joint limit."""
-    from gshoi.gdp import _prepare
+    from gshoi.gdp.problem import prepare as _prepare
 
     pose = flexed_pose(hand, {1: (-0.2, 0.255, 1.6)})  # hyperextended, flexed, past the limit (1.396)
     dz = 0.01
@@ -283,7 +283,7 @@ def test_cap_steps(hand):
 
 def test_finger_chain_matches_forward(hand):
     """The per-finger chain used for candidates equals full forward kinematics, whatever the batch."""
-    from gshoi.gdp import _prepare
+    from gshoi.gdp.problem import prepare as _prepare
 
     gen = torch.Generator().manual_seed(5)
     F = 3

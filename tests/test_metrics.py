@@ -1,4 +1,4 @@
-"""gshoi.metrics: each metric against an independent expectation (analytic geometry, known errors)."""
+"""gshoi.eval.metrics: each metric against an independent expectation (analytic geometry, known errors)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from skimage.metrics import structural_similarity
 
 from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError, ShapeError
-from gshoi.metrics import (
+from gshoi.eval.image_metrics import psnr, ssim
+from gshoi.eval.metrics import (
     MetricConfig,
     contact_map,
     contact_scores,
@@ -21,9 +22,8 @@ from gshoi.metrics import (
     mpjpe,
     penetration_depth,
     sequence_metrics,
-    signed_distance,
 )
-from gshoi.metrics_image import psnr, ssim
+from gshoi.mesh import signed_distance
 
 HALF = np.array([0.05, 0.04, 0.03])  # box half extents (m)
 
@@ -155,7 +155,7 @@ def test_evenly_spaced():
 # -------------------------------------------------------------------------- on a hand track
 @pytest.fixture(scope="module")
 def hand_gaussians():
-    from gshoi.evaluate import hand_gaussians_for
+    from gshoi.eval.dataset import hand_gaussians_for
 
     return hand_gaussians_for("right", 500)
 
@@ -190,8 +190,8 @@ def test_sequence_metrics_identity_and_shift(hand_gaussians):
     assert same["mpjpe_mm"] == 0.0 and same["contact_iou"] == 1.0 and same["ssim"] == pytest.approx(1.0)
     assert same["psnr"] == cfg.psnr_cap_db
     # An identical track reuses the GT renders: valid because rendering is deterministic.
-    from gshoi.metrics import prepare_reference
-    from gshoi.metrics_image import render_views
+    from gshoi.eval.image_metrics import render_views
+    from gshoi.eval.metrics import prepare_reference
 
     ref = prepare_reference(gt, mesh, g, hand_gaussians, cfg)
     again = render_views(gt, ref.frames, g, hand_gaussians, ref.cameras, cfg)

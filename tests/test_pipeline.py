@@ -6,11 +6,12 @@ import torch
 
 from gshoi.data.shapes import make_shape
 from gshoi.data.track import PoseTrack
+from gshoi.denoiser import DenoiseConfig, Denoiser
 from gshoi.errors import GshoiError, MissingFileError
 from gshoi.gaussians.ply import write_ply
 from gshoi.gaussians.synthetic import synthetic_object_gaussians
 from gshoi.hand import OpenHand, named_pose
-from gshoi.pipeline import DenoiseConfig, Denoiser, window_starts
+from gshoi.reprs import window_starts
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,7 @@ def scene(tmp_path_factory):
 
 def test_window_starts_cover_every_frame():
     for F in (1, 5, 10, 11, 23, 40):
-        starts = window_starts(F, 10, 5)
+        starts = window_starts(F, 10, 5, partial=True)
         covered = {f for s in starts for f in range(s, min(s + 10, F))}
         assert covered == set(range(F)) and starts[-1] == max(F - 10, 0)
 

@@ -13,32 +13,7 @@ import numpy as np
 import torch
 import trimesh
 
-from gshoi.errors import require
 from gshoi.hand.topology import FINGER_JOINTS, KEYPOINT_OF_JOINT, NUM_JOINTS, PART_OF_JOINT
-
-
-class MeshSDF:
-    """Signed distance to a watertight mesh (libigl; negative inside) with outward normals."""
-
-    def __init__(self, mesh: trimesh.Trimesh) -> None:
-        self.igl = require("igl", "data")
-        self.V = np.ascontiguousarray(mesh.vertices, np.float64)
-        self.F = np.ascontiguousarray(mesh.faces, np.int64)
-        self.face_normals = np.asarray(mesh.face_normals, np.float64)
-
-    def __call__(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """points: [N, 3] → signed distance [N] (m, < 0 inside), outward unit normal [N, 3]."""
-        P = np.ascontiguousarray(np.asarray(points, np.float64).reshape(-1, 3))
-        s, tri, closest, *_ = self.igl.signed_distance(P, self.V, self.F)
-        s = np.asarray(s, np.float64).reshape(-1)
-        d = P - np.asarray(closest)
-        norm = np.linalg.norm(d, axis=1, keepdims=True)
-        n = np.where(
-            norm > 1e-9,
-            np.sign(s)[:, None] * d / np.maximum(norm, 1e-12),
-            self.face_normals[np.asarray(tri).reshape(-1)],
-        )
-        return s, n
 
 
 @dataclass

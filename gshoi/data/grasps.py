@@ -35,7 +35,6 @@ import torch
 import trimesh
 
 from gshoi.data.grasp_geometry import (
-    MeshSDF,
     PlacementSampler,
     SkinSegments,
     palm_point,
@@ -50,6 +49,7 @@ from gshoi.geometry import matrix_to_axis_angle
 from gshoi.hand.fit import PALM_KEYPOINTS, fit_pose
 from gshoi.hand.poses import named_euler
 from gshoi.hand.topology import FINGER_JOINTS, FINGERS, NUM_JOINTS, NUM_KEYPOINTS
+from gshoi.mesh import MeshSDF
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +120,7 @@ class _Grasper:
 
     def __init__(self, hand, mesh: trimesh.Trimesh, shape: torch.Tensor) -> None:
         self.hand, self.mesh, self.shape = hand, mesh, shape
-        self.sdf = MeshSDF(mesh)
+        self.sdf = MeshSDF.of(mesh)
         self.segs = SkinSegments.of(hand)
         with torch.no_grad():
             rest = hand.forward(torch.zeros(1, NUM_JOINTS, 3), None, shape[None])
@@ -195,7 +195,7 @@ class _Grasper:
         for _ in range(4):
             trans = torch.as_tensor(wrist - self.rest_wrist)
             V, _kp = self.skin(pose[None], trans[None])
-            s, _ = self.sdf(V[0, self.rigid])
+            s = self.sdf.distance(V[0, self.rigid])
             if s.min() >= 2e-4:
                 break
             step = 2e-4 - float(s.min())
@@ -213,7 +213,7 @@ class _Grasper:
         eulers = e0[None] + cs[:, None, None] * (e1 - e0)[None]  # [C, 15, 3]
         poses = torch.stack([self.pose_of(e, go) for e in eulers])
         V, _ = self.skin(poses, trans[None].expand(steps, 3))
-        s, _ = self.sdf(V.reshape(-1, 3))
+        s = self.sdf.distance(V.reshape(-1, 3))
         s = s.reshape(steps, -1)
         euler = e0.clone()
         for f in spec.close_fingers:
@@ -229,7 +229,7 @@ class _Grasper:
     # -- refinement --------------------------------------------------------------------
     def targets(self, V: np.ndarray, kp: np.ndarray, contacts: set[int], fixed: set[int]):
         """Keypoint targets [21,3] and confidences [21] for one round (see module docstring)."""
-        s, n = self.sdf(V)
+        s, _, n = self.sdf.closest(V)
         moves: dict[int, list[np.ndarray]] = {}
         for k, ids in self.segs.segment.items():
             j = ids[int(np.argmin(s[ids]))]
@@ -293,7 +293,7 @@ class _Grasper:
         """Open any finger segment whose skin is deeper than the penetration budget."""
         for _ in range(rounds):
             V, _ = self.skin(pose[None], trans[None])
-            s, _n = self.sdf(V[0])
+            s = self.sdf.distance(V[0])
             if -s.min() * 1e3 <= 0.8 * MAX_PEN_MM:
                 break
             pose, trans = self.refine(pose, trans, set(), rounds=1, fit_iterations=3)
@@ -310,7 +310,7 @@ class _Grasper:
         the contacts of two touching parts (fingers or palm): a grasp can only resist gravity
         in every direction when some contacts press from opposite sides (< ``-OPPOSITION``).
         """
-        s, n = self.sdf(V)
+        s, _, n = self.sdf.closest(V)
         lim = (CONTACT_MM if lim is None else lim) * 1e-3
         fingers, normals = [], []
         for f in FINGERS:
@@ -343,7 +343,7 @@ def _candidate(g: _Grasper, kind: str, rng: np.random.Generator, rounds: int):
         return None, {"reject": "placement"}
     point, finger_dir = pl.point, pl.finger_dir
     # The normal at the nearest surface point (smoother than the face normal on coarse meshes).
-    _s, n2 = g.sdf(point[None] + 1e-3 * pl.normal[None])
+    _s, _, n2 = g.sdf.closest(point[None] + 1e-3 * pl.normal[None])
     normal = unit(n2[0])
     pose, trans, backed = g.place(spec, point, normal, finger_dir, offset)
     if backed > 0.03:
@@ -496,13 +496,13 @@ def synthesize_grasps(
 
 def track_penetration_mm(hand, mesh: trimesh.Trimesh, track: PoseTrack) -> np.ndarray:
     """[F] max skin penetration (mm) of every frame of ``track`` (independent of the synthesis state)."""
-    sdf = MeshSDF(mesh)
+    sdf = MeshSDF.of(mesh)
     with torch.no_grad():
         out = hand.forward(
             track.pose, torch.as_tensor(track.trans), torch.as_tensor(track.shape), with_vertices=True
         )
     V = out.vertices.double().numpy()
-    s, _ = sdf(V.reshape(-1, 3))
+    s = sdf.distance(V.reshape(-1, 3))
     return np.maximum(0.0, -s.reshape(V.shape[0], -1).min(1)) * 1e3
 
 

@@ -28,6 +28,7 @@ from torch import Tensor
 
 from gshoi.errors import GshoiError
 from gshoi.gaussians.core import Gaussians, quats_from_normals, rgb_to_sh
+from gshoi.mesh import MeshSDF
 from gshoi.render.camera import Cameras
 from gshoi.render.preview import rasterize as zbuffer
 from gshoi.render.reference import rasterize
@@ -277,7 +278,6 @@ def _fit(
     progress: bool,
     cfg: FitConfig,
 ) -> tuple[Gaussians, dict[str, Any]]:
-    import igl
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -342,9 +342,7 @@ def _fit(
     g = Gaussians(means, quats, scales, opac, rgb_to_sh(rgb.clamp(1e-4, 1 - 1e-4))[:, None, :]).validate(
         what="fitted object Gaussians"
     )
-    sd = np.asarray(
-        igl.signed_distance(means.double().numpy(), V, np.asarray(mesh.faces, dtype=np.int64))[0]
-    )  # libigl: negative inside
+    sd = MeshSDF(V, mesh.faces).distance(means.double().numpy())  # negative inside
     sd_mm = sd * 1e3
     stats = {
         "count": g.num,

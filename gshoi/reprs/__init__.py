@@ -9,9 +9,9 @@ from __future__ import annotations
 from typing import Any
 
 from gshoi.errors import GshoiError
-from gshoi.reprs.anchor import LENGTH_SCALE, AnchorRepresentation
-from gshoi.reprs.anchors import AnchorSelection, select_anchors, trajectory_distance
-from gshoi.reprs.base import ReprContext, Representation
+from gshoi.reprs.anchor_offsets import LENGTH_SCALE, AnchorRepresentation
+from gshoi.reprs.anchor_selection import AnchorSelection, select_anchors, trajectory_distance
+from gshoi.reprs.base import ReprContext, Representation, window_starts
 from gshoi.reprs.j2gs import J2GSRepresentation
 
 __all__ = [
@@ -46,7 +46,7 @@ def get_representation(name: str, **cfg: Any) -> Representation:
 
 
 def __getattr__(attr: str):  # the cache pulls in safetensors/tqdm: import it on first use
-    if attr in ("build_cache", "window_starts", "cache_path"):
+    if attr in ("build_cache", "cache_path"):
         from gshoi.reprs import cache
 
         return getattr(cache, attr)

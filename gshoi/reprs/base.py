@@ -120,3 +120,20 @@ def gaussians_like(gaussians, like: Tensor):
     if gaussians.means.device == like.device and gaussians.means.dtype == like.dtype:
         return gaussians
     return gaussians.to(device=like.device, dtype=like.dtype)
+
+
+def window_starts(F: int, window: int = 10, stride: int = 5, *, partial: bool = False) -> list[int]:
+    """First frames of the windows of a sequence of F frames: 0, stride, …, plus F − window.
+
+    The last window always ends with the sequence, so no frame is left out. A sequence
+    shorter than ``window`` has no windows, unless ``partial`` (inference: one window at 0
+    that the caller pads, e.g. by repeating the last frame).
+    """
+    if window < 1 or stride < 1:
+        raise GshoiError(f"window and stride must be ≥ 1, got {window}, {stride}")
+    if F < window:
+        return [0] if partial and F > 0 else []
+    starts = list(range(0, F - window + 1, stride))
+    if starts[-1] != F - window:
+        starts.append(F - window)
+    return starts

@@ -25,28 +25,13 @@ import torch
 from torch import Tensor
 
 from gshoi.errors import FileFormatError, GshoiError
+from gshoi.reprs.base import window_starts
 
-__all__ = ["CACHE_VERSION", "build_cache", "cache_path", "window_starts"]
+__all__ = ["CACHE_VERSION", "build_cache", "cache_path"]
 
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = 1
-
-
-def window_starts(F: int, window: int = 10, stride: int = 5) -> list[int]:
-    """First frames of the windows of a sequence of F frames: 0, stride, …, plus F − window.
-
-    The last window is always aligned with the sequence end so no frame is left out;
-    a sequence shorter than ``window`` has no windows.
-    """
-    if window < 1 or stride < 1:
-        raise GshoiError(f"window and stride must be ≥ 1, got {window}, {stride}")
-    if F < window:
-        return []
-    starts = list(range(0, F - window + 1, stride))
-    if starts[-1] != F - window:
-        starts.append(F - window)
-    return starts
 
 
 def _key(repr_config: dict, split: str, window: int, stride: int, draws: int, seed: int, sids: list[str]):

@@ -2,7 +2,7 @@
 
 Context (:meth:`J2GSRepresentation.context`), for a window of joints J [F, 21, 3]:
 
-1. anchors a_i, i < A, from Eq. 5 (:mod:`gshoi.reprs.anchors`);
+1. anchors a_i, i < A, from Eq. 5 (:mod:`gshoi.reprs.anchor_selection`);
 2. one joint camera per (f, k, i) at J_f^k looking at a_i (Eq. 6), ``size``×``size`` px,
    ``fov_deg`` horizontal field of view, near/far planes ``near``/``far``;
 3. the object Gaussians splatted into all F·21·A cameras in one
@@ -37,14 +37,15 @@ import torch
 from torch import Tensor
 
 from gshoi.errors import GshoiError
-from gshoi.render.camera import Cameras
-from gshoi.reprs.anchor import LENGTH_SCALE
-from gshoi.reprs.anchors import T_C, select_anchors
+from gshoi.reprs.anchor_offsets import LENGTH_SCALE
+from gshoi.reprs.anchor_selection import T_C, select_anchors
 from gshoi.reprs.base import NUM_JOINTS, ReprContext, check_features, check_joints, gaussians_like
 
-__all__ = ["J2GSRepresentation", "surface_points"]
+__all__ = ["J2GSRepresentation", "j2gs_distance", "surface_points"]
 
 _DEPTHS = ("expected", "median")
+#: The one default joint-camera setting (what the shipped checkpoints use; docs/j2gs.md measures it).
+DEFAULT_SIZE, DEFAULT_FOV_DEG, DEFAULT_NEAR, DEFAULT_FAR = 8, 8.0, 1e-3, 1.0
 
 
 def surface_points(
@@ -60,13 +61,13 @@ def surface_points(
     backend: str = "auto",
 ) -> tuple[Tensor, Tensor, dict[str, float]]:
     """Render joint cameras eyes→targets and unproject: points [C, P, 3] (eye where no hit), hit [C, P]."""
-    from gshoi.render.fast_depth import render_depth
+    from gshoi.render.fast_depth import joint_cameras, render_depth
 
     t0 = time.perf_counter()
     close = (targets - eyes).norm(dim=-1) < 1e-6  # a joint exactly on an anchor centre: look along x
     if bool(close.any()):
         targets = torch.where(close[:, None], eyes + torch.tensor([1e-3, 0, 0]).to(eyes), targets)
-    cams = Cameras.look_at(eyes, targets, fov_deg=fov_deg, width=size, height=size, near=near, far=far)
+    cams = joint_cameras(eyes, targets, fov_deg=fov_deg, size=size, near=near, far=far)
     g = gaussians
     out = render_depth(g.means, g.quats, g.scales, g.opacities, cams, backend=backend)
     t1 = time.perf_counter()
@@ -82,6 +83,25 @@ def surface_points(
     return pts.reshape(C, -1, 3), hit.reshape(C, -1), {"render_s": t1 - t0, "unproject_s": t2 - t1}
 
 
+def j2gs_distance(
+    joints: Tensor,  # [C, 3] query points
+    anchors: Tensor,  # [C, 3] anchor centres
+    gaussians,
+    *,
+    size: int = DEFAULT_SIZE,
+    fov_deg: float = DEFAULT_FOV_DEG,
+    near: float = DEFAULT_NEAR,
+    far: float = DEFAULT_FAR,
+    backend: str = "auto",
+) -> Tensor:
+    """J2GS distance D (m) → [C]: mean over the joint camera's pixels of ‖J − P‖, P = J where
+    nothing renders (Eqs. 6–8; paper Fig. 4 plots it, :mod:`gshoi.reprs.fig4`)."""
+    pts, _, _ = surface_points(
+        joints, anchors, gaussians, size=size, fov_deg=fov_deg, near=near, far=far, backend=backend
+    )
+    return (joints[:, None, :] - pts).norm(dim=-1).mean(-1)
+
+
 class J2GSRepresentation:
     """Joints relative to the splatted surface of the object Gaussians (module docstring)."""
 
@@ -91,10 +111,10 @@ class J2GSRepresentation:
     def __init__(
         self,
         n_anchors: int = 25,
-        size: int = 8,
-        fov_deg: float = 8.0,
-        near: float = 1e-3,
-        far: float = 1.0,
+        size: int = DEFAULT_SIZE,
+        fov_deg: float = DEFAULT_FOV_DEG,
+        near: float = DEFAULT_NEAR,
+        far: float = DEFAULT_FAR,
         depth: str = "expected",
         t_c: float = T_C,
         scale: float = LENGTH_SCALE,

@@ -1,10 +1,10 @@
 """Batched GDP: the paper's δz walk found with a few large renders instead of one per step.
 
-The faithful walk (:func:`gshoi.gdp._walk_paper`) raises one joint's flexion over the grid
+The faithful walk (:func:`gshoi.gdp.walk.walk_paper`) raises one joint's flexion over the grid
 k·δz, k = 1, 2, … and stops at the first k where any bone penetrates. That first index
 only depends on the depths at the grid angles, so here every candidate angle of every
 (frame, finger) that needs it is posed (the finger's own chain,
-:class:`gshoi.gdp_cameras.FingerChain`, the same numbers the faithful walk uses), its bone
+:class:`gshoi.gdp.cameras.FingerChain`, the same numbers the faithful walk uses), its bone
 cameras are built and all of them go to the renderer in one call per chunk of
 ``GDPConfig.chunk`` angles; scanning continues only
 for fingers that have not met the surface yet. The three stages (root, middle, tip) run

@@ -2,7 +2,7 @@
 
 ``evaluate_dataset`` loads each sequence's GT track once, prepares what every method is
 compared against (GT contact map, GT renders), then scores each requested track with
-:func:`gshoi.metrics.sequence_metrics`. A missing track is counted and skipped; a track that
+:func:`gshoi.eval.metrics.sequence_metrics`. A missing track is counted and skipped; a track that
 fails (bad file, wrong length, another hand model) is recorded with its error and never
 stops the run. The MuJoCo metrics come from an injected ``sim_fn`` so this module never
 imports ``sim/`` (the CLI passes :func:`sim.evaluate.evaluate_track` in).
@@ -22,8 +22,8 @@ import numpy as np
 
 from gshoi.data.dataset import Dataset, check_name
 from gshoi.errors import GshoiError
+from gshoi.eval.metrics import MetricConfig, prepare_reference, sequence_metrics
 from gshoi.io import json_safe
-from gshoi.metrics import MetricConfig, prepare_reference, sequence_metrics
 
 __all__ = ["TABLE_COLUMNS", "evaluate_dataset", "markdown_table"]
 

@@ -1,33 +1,6 @@
-"""Geometry-aware de-penetration (GDP, paper Algorithms 1–3): re-bend penetrating fingers.
+"""What both GDP methods share: settings, result, the per-call problem (float64), setup and stats.
 
-Per frame the pose is decomposed into bone-local Euler angles (15 joints × 3: twist x,
-abduction y, flexion z; the hand model's frames put flexion on z for every finger,
-the thumb included, and positive z bends towards the palm). For each finger, PeneDepth
-(:mod:`gshoi.gdp_cameras`) gives the penetration depth of its three bones. If any bone
-penetrates (depth > ``eps``), the finger's three z angles are set to 0 (flat) and then
-
-1. the root angle rises in steps of ``delta_z`` until any bone of the finger penetrates
-   (or the joint's cap is reached: by default its input flexion, see ``GDPConfig.cap``),
-   and steps back one;
-2. the same for the middle joint (only the middle and tip bones move), then
-3. for the tip joint.
-
-The penetration depth is re-evaluated after every step (UpdatePD). Angles are always the
-grid values ``k · delta_z`` (integer step counts, no accumulated rounding), which is what
-lets the batched variant (:mod:`gshoi.gdp_fast`) reproduce the walk exactly. Only z angles
-change; x and y are kept, and the axis-angle values of every joint that is not re-posed
-are returned bit for bit.
-
-A finger that penetrates even when flat cannot be freed by flexion: it is reported in
-``stats["unfreed"]`` and keeps the less penetrating of its original and flat poses (sum of
-the three bones' depths; ties keep the original).
-
-Joints are the hand model's forward-kinematics keypoints (the paper regresses them from the
-posed hand Gaussians, which for gshoi's hand is the same skeleton). Candidate poses only
-move one finger, so both methods compute that finger's four keypoints with its own
-three-link chain (:class:`FingerChain`, built once per frame from ``hand.forward`` and
-checked against it); a hand model whose forward kinematics is not such a chain falls back
-to full forward kinematics of every candidate.
+The algorithm itself is described in :mod:`gshoi.gdp.walk`.
 """
 
 from __future__ import annotations
@@ -44,7 +17,7 @@ import torch
 from torch import Tensor
 
 from gshoi.errors import GshoiError, ShapeError
-from gshoi.gdp_cameras import (
+from gshoi.gdp.cameras import (
     FINGER_JOINT_IDS,
     FINGER_KEYPOINT_IDS,
     CameraSettings,
@@ -53,7 +26,7 @@ from gshoi.gdp_cameras import (
 )
 from gshoi.hand.topology import FINGERS, NUM_JOINTS
 
-__all__ = ["GDPConfig", "GDPResult", "depenetrate"]
+__all__ = ["CAPS", "METHODS", "GDPConfig", "GDPResult", "Problem"]
 
 log = logging.getLogger(__name__)
 METHODS = ("fast", "paper")
@@ -195,7 +168,7 @@ class Problem:
         return d
 
 
-def _check_inputs(hand, pose: Tensor, trans: Tensor, gaussians, shape, method: str) -> None:
+def check_inputs(hand, pose: Tensor, trans: Tensor, gaussians, shape, method: str) -> None:
     if method not in METHODS:
         raise GshoiError(f"depenetrate: method must be one of {METHODS}, got {method!r}")
     if not isinstance(pose, Tensor) or pose.dim() != 3 or tuple(pose.shape[1:]) != (NUM_JOINTS, 3):
@@ -216,7 +189,7 @@ def _check_inputs(hand, pose: Tensor, trans: Tensor, gaussians, shape, method: s
         )
 
 
-def _prepare(hand, pose: Tensor, trans: Tensor, shape, gaussians, cfg: GDPConfig) -> Problem:
+def prepare(hand, pose: Tensor, trans: Tensor, shape, gaussians, cfg: GDPConfig) -> Problem:
     p64 = pose.detach().to(torch.float64)
     t64 = trans.detach().to(torch.float64)
     s64 = None
@@ -239,7 +212,7 @@ def _prepare(hand, pose: Tensor, trans: Tensor, shape, gaussians, cfg: GDPConfig
 
 
 @contextmanager
-def _threads(n: int | None) -> Iterator[None]:
+def threads(n: int | None) -> Iterator[None]:
     """Torch intra-op threads (process-wide) and numba threads (this thread) set to n, then restored."""
     if n is None:
         yield
@@ -261,7 +234,7 @@ def _threads(n: int | None) -> Iterator[None]:
             numba.set_num_threads(nb_before)
 
 
-def _initial(prob: Problem) -> Tensor:
+def initial_depths(prob: Problem) -> Tensor:
     """Penetration depth of every bone of every finger in the input poses → [F, 5, 3]."""
     F = prob.frames
     frames = torch.arange(F)
@@ -269,31 +242,7 @@ def _initial(prob: Problem) -> Tensor:
     return prob.pene_depth(kp[:, FINGER_KEYPOINT_IDS].reshape(F * 5, 4, 3), (0, 1, 2)).reshape(F, 5, 3)
 
 
-def _walk_paper(prob: Problem, f: int, l: int) -> tuple[np.ndarray, Tensor, bool]:
-    """Algorithm 1's walk for one finger of one frame → (steps [3], depths [3], freed)."""
-    eps, K = prob.cfg.eps, prob.steps[f, l]
-    fr, fi = np.array([f]), np.array([l])
-
-    def update_pd(k: np.ndarray) -> Tensor:  # Algorithm 3: compose, FK, PeneDepth (3 renders)
-        prob.iterations += 1
-        return prob.pene_depth(prob.finger_keypoints(fr, fi, k[None].copy()), (0, 1, 2))[0]
-
-    k = np.zeros(3, dtype=np.int64)
-    d = update_pd(k)  # flat finger
-    if bool((d > eps).any()):
-        return k, d, False
-    for j in range(3):  # root, then middle, then tip
-        while k[j] < K[j]:
-            k[j] += 1
-            d_new = update_pd(k)
-            if bool((d_new > eps).any()):
-                k[j] -= 1  # step back to the last pose without penetration
-                break
-            d = d_new
-    return k, d, True
-
-
-def _finish(prob: Problem, d0: Tensor, plan: dict, t0: float, method: str) -> tuple[Tensor, dict]:
+def finish(prob: Problem, d0: Tensor, plan: dict, t0: float, method: str) -> tuple[Tensor, dict]:
     """Compose the re-posed fingers into the output pose and gather the stats.
 
     plan: (frame, finger) → (steps [3] or None to keep the original, depths [3], freed).
@@ -334,62 +283,8 @@ def _finish(prob: Problem, d0: Tensor, plan: dict, t0: float, method: str) -> tu
     return out, stats
 
 
-def _resolve_unfreed(d0: Tensor, f: int, l: int, k: np.ndarray, d_flat: Tensor) -> tuple:
+def resolve_unfreed(d0: Tensor, f: int, l: int, k: np.ndarray, d_flat: Tensor) -> tuple:
     """Keep the less penetrating of the original (steps None) and the flat pose (ties: original)."""
     if float(d_flat.sum()) < float(d0[f, l].sum()):
         return k, d_flat, False
     return None, d0[f, l], False
-
-
-def depenetrate(
-    hand,
-    pose: Tensor,  # [F, 16, 3] axis-angle, MANO order
-    trans: Tensor,  # [F, 3]
-    gaussians,  # object Gaussians, unbatched [N]
-    *,
-    shape: Tensor | None = None,  # [S] or [F, S]
-    method: str = "fast",
-    config: GDPConfig | None = None,
-) -> GDPResult:
-    """Re-bend every finger whose bones penetrate the object Gaussians (paper Algorithm 1).
-
-    method "paper" runs the per-finger δz walk with one render of 3 bone cameras per step;
-    "fast" (:func:`gshoi.gdp_fast.run_fast`) finds the same angles with a few batched renders
-    for all frames and fingers at once. Both return the same poses up to renderer rounding.
-    stats: fingers_penetrating, fingers_fixed, unfreed [(frame, finger index)], iterations
-    (poses evaluated), renders (depth maps), render_calls, time_s, initial_pd_mm / final_pd_mm
-    ([F][5] deepest bone of each finger, mm), steps (flexion steps per re-posed finger).
-    """
-    cfg = config or GDPConfig()
-    _check_inputs(hand, pose, trans, gaussians, shape, method)
-    t0 = time.perf_counter()
-    with _threads(cfg.threads), torch.no_grad():
-        prob = _prepare(hand, pose, trans, shape, gaussians, cfg)
-        d0 = _initial(prob)  # [F, 5, 3]
-        todo = [(f, l) for f, l in zip(*np.nonzero((d0 > cfg.eps).any(-1).cpu().numpy()), strict=True)]
-        todo = [(int(f), int(l)) for f, l in todo]
-        if method == "paper":
-            plan = {}
-            for f, l in todo:
-                k, d, freed = _walk_paper(prob, f, l)
-                plan[(f, l)] = (k, d, True) if freed else _resolve_unfreed(d0, f, l, k, d)
-        else:
-            from gshoi.gdp_fast import run_fast
-
-            plan = run_fast(prob, todo)
-            plan = {key: v if v[2] else _resolve_unfreed(d0, *key, v[0], v[1]) for key, v in plan.items()}
-        out, stats = _finish(prob, d0, plan, t0, method)
-    if not todo:
-        out = pose.clone()  # nothing penetrates: the input, bit for bit
-    else:
-        out = out.to(pose.dtype)
-        untouched = torch.ones(pose.shape[:2], dtype=torch.bool)
-        for (f, l), (k, _, _) in plan.items():
-            if k is not None:
-                untouched[f, FINGER_JOINT_IDS[l]] = False
-        out[untouched] = pose[untouched]
-    if stats["unfreed"]:
-        log.info(
-            "GDP: %d finger(s) penetrate even when flat: %s", len(stats["unfreed"]), stats["unfreed_names"]
-        )
-    return GDPResult(pose=out, trans=trans.clone(), stats=stats)

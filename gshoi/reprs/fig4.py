@@ -16,7 +16,11 @@ import numpy as np
 import torch
 import trimesh
 
-from gshoi.j2gs import J2GSConfig, j2gs_distance
+from gshoi.mesh import MeshSDF
+from gshoi.reprs.j2gs import j2gs_distance
+
+#: The paper's joint cameras for this figure: 32 × 32 px with a narrow 4° view.
+FIG4_SIZE, FIG4_FOV_DEG = 32, 4.0
 
 
 @dataclass
@@ -35,10 +39,10 @@ def fig4_curve(
     extent_mm: float = 6.0,
     step_mm: float = 0.25,
     seed: int = 0,
-    cfg: J2GSConfig | None = None,
+    size: int = FIG4_SIZE,
+    fov_deg: float = FIG4_FOV_DEG,
 ) -> Fig4Curve:
     """Distances along the normal of mesh vertex ``vertex`` to a random nearby anchor."""
-    import igl
 
     rng = np.random.default_rng(seed)
     p = mesh.vertices[vertex]
@@ -54,10 +58,8 @@ def fig4_curve(
     q = p[None] + s[:, None] * n[None]
     qt = torch.as_tensor(q, dtype=torch.float32)
     at = torch.as_tensor(np.repeat(a[None], len(s), 0), dtype=torch.float32)
-    D = j2gs_distance(qt, at, gaussians, cfg).numpy()
-    sdf, *_ = igl.signed_distance(
-        q, np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-    )
+    D = j2gs_distance(qt, at, gaussians, size=size, fov_deg=fov_deg).numpy()
+    sdf = MeshSDF.of(mesh).distance(q)
     return Fig4Curve(
         sdf_mm=np.asarray(sdf) * 1e3, euclidean_mm=np.linalg.norm(q - a, axis=1) * 1e3, j2gs_mm=D * 1e3
     )

@@ -29,6 +29,7 @@ from torch import Tensor
 
 from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError, MissingFileError, ShapeError
+from gshoi.reprs.base import window_starts
 
 log = logging.getLogger(__name__)
 
@@ -90,16 +91,6 @@ def shipped_checkpoint(repr_name: str = "j2gs") -> Path:
             "(train one with `gshoi train`)"
         )
     return path
-
-
-def window_starts(F: int, window: int, stride: int) -> list[int]:
-    """Window start frames covering all F frames (the last window ends at F)."""
-    if F <= window:
-        return [0]
-    starts = list(range(0, F - window + 1, stride))
-    if starts[-1] != F - window:
-        starts.append(F - window)
-    return starts
 
 
 class Denoiser:
@@ -195,7 +186,7 @@ class Denoiser:
         times = {"repr_s": 0.0, "diffusion_s": 0.0, "decode_s": 0.0}
         t = time.perf_counter()
         windows, ctxs, xs = [], [], []
-        for s in window_starts(F, W, cfg.stride):
+        for s in window_starts(F, W, cfg.stride, partial=True):
             idx = torch.arange(s, s + W).clamp_max(F - 1)  # short tracks: repeat the last frame
             jw = joints[idx].float()
             ctx = self.repr.context(jw, gaussians, generator=gen)

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from gshoi.reprs.anchors import T_C, select_anchors
+from gshoi.reprs.anchor_selection import T_C, select_anchors
 from gshoi.reprs.base import ReprContext, check_features, check_joints, gaussians_like
 
 __all__ = ["LENGTH_SCALE", "AnchorRepresentation"]

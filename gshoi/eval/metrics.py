@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from gshoi.errors import GshoiError, ShapeError
-from gshoi.mesh import winding_number
+from gshoi.mesh import signed_distance, winding_number
 
 __all__ = [
     "MetricConfig",
@@ -42,7 +42,6 @@ __all__ = [
     "penetration_depth",
     "prepare_reference",
     "sequence_metrics",
-    "signed_distance",
     "voxel_grid",
 ]
 
@@ -70,19 +69,6 @@ class MetricConfig:
 
 
 # ---------------------------------------------------------------------------------------- geometry
-def signed_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Signed distance of points [P, 3] to a watertight mesh, negative inside → [P] (metres)."""
-    import igl
-
-    P = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-    if len(P) == 0:
-        return np.zeros(0)
-    V = np.ascontiguousarray(vertices, dtype=np.float64)
-    F = np.ascontiguousarray(faces, dtype=np.int64)
-    s, *_ = igl.signed_distance(P, V, F, igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
-    return np.asarray(s, dtype=np.float64)
-
-
 def penetration_depth(sdf: np.ndarray) -> dict[str, float]:
     """PD from SDF values [F, N] (metres, negative inside) → pd_mean_mm, pd_all_mm, pd_max_mm.
 
@@ -254,7 +240,7 @@ def prepare_reference(gt, mesh, gaussians, hand_gaussians, config: MetricConfig 
     )
     ref.extra["sdf"] = sdf
     if cfg.render:
-        from gshoi.metrics_image import render_views, sequence_cameras
+        from gshoi.eval.image_metrics import render_views, sequence_cameras
 
         ref.cameras = sequence_cameras(mesh, pts[ref.frames], cfg)
         ref.images = render_views(gt, ref.frames, gaussians, hand_gaussians, ref.cameras, cfg)
@@ -302,7 +288,7 @@ def sequence_metrics(
     out["jitter_mps2"] = jitter(track.keypoints, track.fps)
     out["jitter"] = out["jitter_mps2"]
     if cfg.render and ref.images is not None:
-        from gshoi.metrics_image import psnr, render_views, ssim
+        from gshoi.eval.image_metrics import psnr, render_views, ssim
 
         imgs = (
             ref.images

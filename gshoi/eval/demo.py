@@ -79,11 +79,11 @@ def run_demo(
     import trimesh
 
     from gshoi.data.track import PoseTrack
-    from gshoi.evaluate import hand_gaussians_for
+    from gshoi.denoiser import Denoiser
+    from gshoi.eval.dataset import hand_gaussians_for
+    from gshoi.eval.image_metrics import render_views, sequence_cameras
+    from gshoi.eval.metrics import MetricConfig, hand_points, prepare_reference, sequence_metrics
     from gshoi.gaussians.ply import read_ply
-    from gshoi.metrics import MetricConfig, hand_points, prepare_reference, sequence_metrics
-    from gshoi.metrics_image import render_views, sequence_cameras
-    from gshoi.pipeline import Denoiser
 
     t_start = time.perf_counter()
     src = demo_dir()

@@ -1,0 +1,12 @@
+"""Geometry-aware de-penetration (GDP, paper Algorithms 1–3): re-bend penetrating fingers.
+
+- :mod:`gshoi.gdp.walk`: the entry point :func:`depenetrate` and the paper's per-finger δz walk;
+- :mod:`gshoi.gdp.batched`: the batched variant that finds the same angles with a few large renders;
+- :mod:`gshoi.gdp.cameras`: PeneDepth (bone cameras) and the per-finger kinematic chain;
+- :mod:`gshoi.gdp.problem`: settings, result, and the per-call problem both methods share.
+"""
+
+from gshoi.gdp.problem import CAPS, METHODS, GDPConfig, GDPResult
+from gshoi.gdp.walk import depenetrate
+
+__all__ = ["CAPS", "METHODS", "GDPConfig", "GDPResult", "depenetrate"]
