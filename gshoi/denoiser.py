@@ -30,6 +30,7 @@ from torch import Tensor
 from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError, MissingFileError, ShapeError
 from gshoi.reprs.base import window_starts
+from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
 
@@ -289,3 +290,55 @@ class Denoiser:
             "representation": self.repr.config,
             "config": asdict(self.config),
         }
+
+
+def denoise_split(
+    den,
+    data: str,
+    split: str,
+    name: str,
+    *,
+    source: str = "noisy",
+    limit: int | None = None,
+    diffused_name: str | None = None,
+) -> dict:
+    """Denoise every sequence of a split, writing ``sequences/<sid>/<name>.npz``; failures are counted.
+
+    ``diffused_name`` also writes the pose before GDP (one run gives both ablation rows).
+    Returns a summary (counts, failures by sequence, mean time, denoiser settings, versions).
+    """
+    from tqdm import tqdm
+
+    from gshoi.data.dataset import Dataset, check_name
+
+    ds = Dataset.open(data)
+    check_name(name, "--name")
+    if diffused_name is not None:
+        check_name(diffused_name, "--diffused-name")
+    sids = ds.sequences(split)[: limit or None]
+    if not sids:
+        raise GshoiError(f"{data}: split {split!r} has no sequences")
+    cache: dict[str, object] = {}
+    failed: dict[str, str] = {}
+    times = []
+    for sid in tqdm(sids, desc=f"denoise {split} → {name}", unit="seq"):
+        try:
+            oid = ds.object_of(sid)
+            if oid not in cache:
+                cache.clear()
+                cache[oid] = ds.object_gaussians(oid)
+            t = time.perf_counter()
+            res = den(ds.load_track(sid, source), cache[oid])
+            times.append(time.perf_counter() - t)
+            ds.save_track(sid, name, res.track)
+            if diffused_name is not None:
+                ds.save_track(sid, diffused_name, res.diffused)
+        except GshoiError as exc:
+            failed[sid] = str(exc)
+            log.warning("sequence %s: %s", sid, exc)
+    summary = {
+        "split": split, "name": name, "sequences": len(sids), "failed": failed,
+        "mean_s_per_sequence": sum(times) / max(len(times), 1), "denoiser": den.describe(),
+        "versions": installed_versions(),
+    }  # fmt: skip
+    return summary

@@ -101,3 +101,18 @@ def evaluate_track(
         },
     }
     return json_safe(report)
+
+
+def track_sim_metrics(track, mesh_path: Path, frames: str, *, workers: int = 1) -> dict:
+    """MuJoCo metrics of a track's chosen frames (means over them).
+
+    ``sim_disp_mm``: object displacement under gravity −z; ``success_6dir``: fraction of the
+    six gravity directions that hold; ``sim_all6``: fraction of frames where all six hold.
+    """
+    rep = evaluate_track(track, mesh_path, frames=frames, workers=workers, progress=False)
+    agg, counts = rep["aggregate"], rep["counts"]
+    return {
+        "sim_disp_mm": agg["sim_disp_mm"]["mean"],
+        "success_6dir": agg["success_6dir"]["mean"],
+        "sim_all6": counts["all_six_succeed"] / max(1, counts["frames"]),
+    }

@@ -276,7 +276,7 @@ def test_pick_objects_spreads_over_splits_and_families(tmp_path):
 
 # -- the CLI ----------------------------------------------------------------------------------------
 def _parser():
-    from gshoi.data.dataset_cli import register
+    from gshoi.cli.dataset import register
 
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="cmd", required=True))

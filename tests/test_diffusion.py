@@ -348,7 +348,7 @@ def test_load_errors_are_clear(tmp_path):
 
 # --- CLI --------------------------------------------------------------------------------
 def _parser():
-    from gshoi.diffusion.cli import register
+    from gshoi.cli.train import register
 
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="command", required=True))

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 import torch
-from gshoi.cli.evaluate import register
 
+from gshoi.cli.evaluate import register
 from gshoi.data.dataset import DatasetWriter
 from gshoi.data.shapes import make_shape
 from gshoi.data.track import PoseTrack
@@ -155,7 +155,7 @@ def test_cli_writes_json_and_markdown(data_dir, tmp_path, capsys):
 @pytest.mark.slow
 def test_real_sim_adapter(data_dir):
     pytest.importorskip("mujoco")
-    from gshoi.cli.evaluate import sim_metrics
+    from sim.evaluate import track_sim_metrics as sim_metrics
 
     rep = evaluate_dataset(data_dir, "test", ["gt"], sim_fn=sim_metrics, render=False, config=FAST,
                            hand_gaussians=NUM, sequences=["s0"], progress=False)  # fmt: skip

@@ -28,7 +28,7 @@ def test_ddp_two_ranks_gloo(tmp_path: Path):
         "--standalone",
         "--nproc_per_node=2",
         "-m",
-        "gshoi.diffusion.cli",
+        "gshoi.cli",
         "train",
         "--train-cache",
         str(tmp_path / "train.safetensors"),

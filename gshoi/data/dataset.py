@@ -208,3 +208,24 @@ class DatasetWriter:
         tmp.write_text(json.dumps(manifest, indent=2, default=float))
         tmp.replace(path)
         return path
+
+
+def manifest_summary(manifest: dict) -> dict:
+    """Counts per split, the noise calibration and the timings of a dataset manifest."""
+    objs, seqs = manifest["objects"], manifest["sequences"]
+    noise = manifest.get("noise") or {}
+    cal = noise.get("calibration") or {}
+    count = lambda d, s: sum(e.get("split") == s for e in d.values())  # noqa: E731
+    return {
+        "command": manifest.get("command"),
+        "preset": manifest.get("preset"),
+        "objects": {s: count(objs, s) for s in ("train", "val", "test")},
+        "sequences": {s: count(seqs, s) for s in ("train", "val", "test")},
+        "held_out_families": manifest.get("held_out_families"),
+        "pose_std": (noise.get("paper") or {}).get("pose_std"),
+        "pose_unit": (noise.get("paper") or {}).get("pose_unit"),
+        "calibration_mpjpe_mm": cal.get("mpjpe_mm"),
+        "achieved_mpjpe_mm": noise.get("achieved_mpjpe_mm"),
+        "nominal_pose_std_0.4_mpjpe_mm": noise.get("nominal_pose_std_0.4_mpjpe_mm"),
+        "timings_s": {k: v for k, v in (manifest.get("timings") or {}).items() if isinstance(v, float)},
+    }

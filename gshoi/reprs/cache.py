@@ -24,10 +24,10 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from gshoi.errors import FileFormatError, GshoiError
+from gshoi.errors import FileFormatError, GshoiError, MissingFileError
 from gshoi.reprs.base import window_starts
 
-__all__ = ["CACHE_VERSION", "build_cache", "cache_path"]
+__all__ = ["CACHE_VERSION", "build_cache", "cache_path", "load_cache_file", "load_training_data"]
 
 log = logging.getLogger(__name__)
 
@@ -172,3 +172,60 @@ def load_cache_meta(path: str | Path) -> dict[str, Any]:
         return json.loads(side.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise FileFormatError(f"{side}: cache sidecar missing or not JSON ({exc})") from exc
+
+
+def load_cache_file(path: str | Path):
+    """'x' [N, F, 21, A, C] float32 from a safetensors cache file."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(f"cache file {path} does not exist")
+    try:
+        data = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise FileFormatError(f"{path}: not a readable safetensors file ({exc})") from exc
+    if "x" not in data:
+        raise FileFormatError(f"{path}: no tensor 'x' (found {sorted(data)})")
+    return data["x"].float()
+
+
+def load_training_data(
+    *,
+    data: str | Path | None = None,
+    train_cache: str | Path | None = None,
+    val_cache: str | Path | None = None,
+    repr_name: str = "j2gs",
+    window: int = 10,
+    stride: int = 5,
+    draws: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+) -> tuple[Tensor, Tensor | None, dict]:
+    """Training windows ``(train_x, val_x | None, repr_config)`` from cache files or a dataset.
+
+    With ``train_cache`` the features are read as they are; otherwise the clean features of
+    ``data``'s train (and val, if any) split are built or reused (:func:`build_cache`).
+    """
+    if train_cache:
+        train_x = load_cache_file(train_cache)
+        val_x = load_cache_file(val_cache) if val_cache else None
+        rc = {"name": repr_name, "config": {}, "source": {"train_cache": str(train_cache)}}
+        return train_x, val_x, rc
+    if not data:
+        raise GshoiError("training needs --data DIR (a gshoi dataset) or --train-cache FILE")
+    from gshoi.data.dataset import Dataset
+    from gshoi.reprs import get_representation
+
+    ds = Dataset.open(data)
+    rep = get_representation(repr_name)
+    kw = {"window": window, "stride": stride, "draws": draws, "seed": seed}
+    train_x = build_cache(data, "train", rep, progress=progress, **kw)["x"]
+    val_x = None
+    if ds.sequences("val"):
+        val_x = build_cache(data, "val", rep, progress=progress, **kw)["x"]
+    else:
+        log.warning("%s has no 'val' sequences: training without a validation loss", data)
+    rc = {"name": rep.name, "config": dict(rep.config), "cache": kw}
+    return train_x.float(), (val_x.float() if val_x is not None else None), rc

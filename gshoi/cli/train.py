@@ -3,8 +3,8 @@
 Data come from the representation caches (``gshoi.reprs.cache.build_cache``: built on first use,
 stored under ``<data>/cache/``) of the "train" and "val" splits, or from prebuilt cache files
 (``--train-cache``/``--val-cache``: safetensors with an "x" tensor [N, F, 21, A, C]).
-Run it under ``torchrun --nproc_per_node=N`` for DDP; ``python -m gshoi.diffusion.cli train ...``
-works without the main ``gshoi`` command.
+Run it under ``torchrun --nproc_per_node=N`` for DDP; ``python -m gshoi.cli train ...``
+is the same command.
 """
 
 from __future__ import annotations
@@ -12,22 +12,20 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import shlex
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError, ShapeError
+from gshoi.errors import GshoiError, ShapeError
 
-__all__ = ["add_train_args", "cmd_train", "load_cache_file", "main", "register"]
+__all__ = ["add_train_args", "cmd_train", "register"]
 
 log = logging.getLogger(__name__)
 
 
 def add_train_args(p: argparse.ArgumentParser) -> None:
-    from .model import ModelConfig
-    from .train import TrainConfig
+    from gshoi.diffusion.model import ModelConfig
+    from gshoi.diffusion.train import TrainConfig
 
     m, t = ModelConfig(), TrainConfig()
     p.add_argument("--data", help="dataset directory (gshoi dataset make)")
@@ -72,58 +70,16 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_train)
 
 
-def load_cache_file(path: str | Path):
-    """'x' [N, F, 21, A, C] float32 from a safetensors cache file."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(f"cache file {path} does not exist")
-    try:
-        data = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise FileFormatError(f"{path}: not a readable safetensors file ({exc})") from exc
-    if "x" not in data:
-        raise FileFormatError(f"{path}: no tensor 'x' (found {sorted(data)})")
-    return data["x"].float()
-
-
-def _load_data(args):
-    """(train_x, val_x | None, repr_config dict)."""
-    if args.train_cache:
-        train_x = load_cache_file(args.train_cache)
-        val_x = load_cache_file(args.val_cache) if args.val_cache else None
-        rc = {"name": args.repr, "config": {}, "source": {"train_cache": str(args.train_cache)}}
-        return train_x, val_x, rc
-    if not args.data:
-        raise GshoiError("gshoi train needs --data DIR (a gshoi dataset) or --train-cache FILE")
-    from gshoi.data.dataset import Dataset
-
-    ds = Dataset.open(args.data)
-    try:
-        from gshoi.reprs import get_representation
-        from gshoi.reprs.cache import build_cache
-    except ImportError as exc:
-        raise GshoiError(f"the representation package gshoi.reprs is not available ({exc})") from exc
-    rep = get_representation(args.repr)
-    kw = {"window": args.window, "stride": args.stride, "draws": args.draws, "seed": args.seed}
-    progress = not args.no_progress
-    train_x = build_cache(args.data, "train", rep, progress=progress, **kw)["x"]
-    val_x = None
-    if ds.sequences("val"):
-        val_x = build_cache(args.data, "val", rep, progress=progress, **kw)["x"]
-    else:
-        log.warning("%s has no 'val' sequences: training without a validation loss", args.data)
-    rc = {"name": rep.name, "config": dict(rep.config), "cache": kw}
-    return train_x.float(), (val_x.float() if val_x is not None else None), rc
-
-
 def cmd_train(args: argparse.Namespace) -> int:
-    from .model import ModelConfig
-    from .train import TrainConfig, train_diffusion
+    from gshoi.diffusion.model import ModelConfig
+    from gshoi.diffusion.train import TrainConfig, train_diffusion
+    from gshoi.reprs.cache import load_training_data
 
-    train_x, val_x, rc = _load_data(args)
+    train_x, val_x, rc = load_training_data(
+        data=args.data, train_cache=args.train_cache, val_cache=args.val_cache, repr_name=args.repr,
+        window=args.window, stride=args.stride, draws=args.draws, seed=args.seed,
+        progress=not args.no_progress,
+    )  # fmt: skip
     if train_x.dim() != 5:
         raise ShapeError(f"training data must be [N, F, 21, A, C], got {tuple(train_x.shape)}")
     try:
@@ -170,23 +126,3 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"(loss {summary['final_loss']}, val {val}); checkpoint: {args.out}"
         )
     return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Standalone entry: ``python -m gshoi.diffusion.cli train ...`` (used with torchrun)."""
-    parser = argparse.ArgumentParser(prog="gshoi")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=os.environ.get("GSHOI_LOG", "WARNING"), format="%(levelname)s %(name)s: %(message)s"
-    )
-    try:
-        return int(args.func(args))
-    except GshoiError as exc:
-        print(f"gshoi: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

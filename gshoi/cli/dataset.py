@@ -62,6 +62,7 @@ def sim_accept_factory(no_sim_filter: bool = False) -> Callable | None:
 
 def _cmd_make(args: argparse.Namespace) -> int:
     from gshoi.data.build import build_dataset
+    from gshoi.data.dataset import manifest_summary
 
     mesh_options = {"rescale": _rescale(args.rescale), "repair": args.repair}
     manifest = build_dataset(
@@ -71,29 +72,8 @@ def _cmd_make(args: argparse.Namespace) -> int:
         resume=not args.no_resume, mesh_options=mesh_options if args.meshes else None,
         command=shlex.join(["gshoi", *sys.argv[1:]]) if sys.argv else None,
     )  # fmt: skip
-    print(json.dumps(summary(manifest), indent=None if args.quiet else 2))
+    print(json.dumps(manifest_summary(manifest), indent=None if args.quiet else 2))
     return 0
-
-
-def summary(manifest: dict) -> dict:
-    """Counts per split, the noise calibration and the timings of a dataset manifest."""
-    objs, seqs = manifest["objects"], manifest["sequences"]
-    noise = manifest.get("noise") or {}
-    cal = noise.get("calibration") or {}
-    count = lambda d, s: sum(e.get("split") == s for e in d.values())  # noqa: E731
-    return {
-        "command": manifest.get("command"),
-        "preset": manifest.get("preset"),
-        "objects": {s: count(objs, s) for s in ("train", "val", "test")},
-        "sequences": {s: count(seqs, s) for s in ("train", "val", "test")},
-        "held_out_families": manifest.get("held_out_families"),
-        "pose_std": (noise.get("paper") or {}).get("pose_std"),
-        "pose_unit": (noise.get("paper") or {}).get("pose_unit"),
-        "calibration_mpjpe_mm": cal.get("mpjpe_mm"),
-        "achieved_mpjpe_mm": noise.get("achieved_mpjpe_mm"),
-        "nominal_pose_std_0.4_mpjpe_mm": noise.get("nominal_pose_std_0.4_mpjpe_mm"),
-        "timings_s": {k: v for k, v in (manifest.get("timings") or {}).items() if isinstance(v, float)},
-    }
 
 
 def _cmd_show(args: argparse.Namespace) -> int:

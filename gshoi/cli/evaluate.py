@@ -1,7 +1,8 @@
 """``gshoi evaluate``: score method tracks on a dataset split; JSON report + markdown table.
 
-This is a composition root: with ``--sim`` it imports :mod:`sim.evaluate` lazily and passes
-its six-direction test into :func:`gshoi.eval.dataset.evaluate_dataset` as ``sim_fn``.
+With ``--sim`` it imports :mod:`sim.evaluate` lazily and passes its six-direction test
+(:func:`sim.evaluate.track_sim_metrics`) into :func:`gshoi.eval.dataset.evaluate_dataset`
+as ``sim_fn``: the core never imports ``sim`` itself.
 """
 
 from __future__ import annotations
@@ -15,26 +16,9 @@ from pathlib import Path
 
 from gshoi.errors import GshoiError
 
-__all__ = ["register", "run_evaluate", "sim_metrics"]
+__all__ = ["register", "run_evaluate"]
 
 log = logging.getLogger(__name__)
-
-
-def sim_metrics(track, mesh_path: Path, frames: str, *, workers: int = 1) -> dict:
-    """MuJoCo metrics of a track's chosen frames (means over them).
-
-    ``sim_disp_mm``: object displacement under gravity −z; ``success_6dir``: fraction of the
-    six gravity directions that hold; ``sim_all6``: fraction of frames where all six hold.
-    """
-    from sim.evaluate import evaluate_track
-
-    rep = evaluate_track(track, mesh_path, frames=frames, workers=workers, progress=False)
-    agg, counts = rep["aggregate"], rep["counts"]
-    return {
-        "sim_disp_mm": agg["sim_disp_mm"]["mean"],
-        "success_6dir": agg["success_6dir"]["mean"],
-        "sim_all6": counts["all_six_succeed"] / max(1, counts["frames"]),
-    }
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
@@ -73,7 +57,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
         from gshoi.errors import require
 
         require("mujoco", "sim")
-        sim_fn = sim_metrics
+        from sim.evaluate import track_sim_metrics
+
+        sim_fn = track_sim_metrics
     t0 = time.perf_counter()
     report = evaluate_dataset(
         args.data,

@@ -5,11 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import time
 from pathlib import Path
 
 from gshoi.errors import GshoiError, MissingFileError
-from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
 
@@ -68,67 +66,14 @@ def _cmd_denoise(args: argparse.Namespace) -> int:
         print(json.dumps({"output": str(args.output), "frames": len(track), "timings_s": res.timings,
                           "gdp": res.gdp}, indent=1, default=str))  # fmt: skip
         return 0
-    return denoise_dataset(
-        den,
-        args.data,
-        args.split,
-        args.name,
-        source=args.source,
-        limit=args.limit,
+    from gshoi.denoiser import denoise_split
+
+    summary = denoise_split(
+        den, args.data, args.split, args.name, source=args.source, limit=args.limit,
         diffused_name=args.diffused_name,
-    )
-
-
-def denoise_dataset(
-    den,
-    data: str,
-    split: str,
-    name: str,
-    *,
-    source: str = "noisy",
-    limit: int | None = None,
-    diffused_name: str | None = None,
-) -> int:
-    """Denoise every sequence of a split, writing ``sequences/<sid>/<name>.npz``; failures are counted.
-
-    ``diffused_name`` also writes the pose before GDP (one run gives both ablation rows).
-    """
-    from tqdm import tqdm
-
-    from gshoi.data.dataset import Dataset, check_name
-
-    ds = Dataset.open(data)
-    check_name(name, "--name")
-    if diffused_name is not None:
-        check_name(diffused_name, "--diffused-name")
-    sids = ds.sequences(split)[: limit or None]
-    if not sids:
-        raise GshoiError(f"{data}: split {split!r} has no sequences")
-    cache: dict[str, object] = {}
-    failed: dict[str, str] = {}
-    times = []
-    for sid in tqdm(sids, desc=f"denoise {split} → {name}", unit="seq"):
-        try:
-            oid = ds.object_of(sid)
-            if oid not in cache:
-                cache.clear()
-                cache[oid] = ds.object_gaussians(oid)
-            t = time.perf_counter()
-            res = den(ds.load_track(sid, source), cache[oid])
-            times.append(time.perf_counter() - t)
-            ds.save_track(sid, name, res.track)
-            if diffused_name is not None:
-                ds.save_track(sid, diffused_name, res.diffused)
-        except GshoiError as exc:
-            failed[sid] = str(exc)
-            log.warning("sequence %s: %s", sid, exc)
-    summary = {
-        "split": split, "name": name, "sequences": len(sids), "failed": failed,
-        "mean_s_per_sequence": sum(times) / max(len(times), 1), "denoiser": den.describe(),
-        "versions": installed_versions(),
-    }  # fmt: skip
+    )  # fmt: skip
     print(json.dumps(summary, indent=1, default=str))
-    return 0 if not failed else 1
+    return 0 if not summary["failed"] else 1
 
 
 def register(sub) -> None:

@@ -1,0 +1,98 @@
+"""The ``gshoi`` command: the one composition root (docs/architecture.md).
+
+Each command group is a module of :mod:`gshoi.cli` with ``register(subparsers)``; it parses
+arguments and calls into the library. Registration imports only argparse-level code: torch,
+mujoco and the device packages are imported inside the handlers that need them, and ``sim``
+and ``hardware`` are imported only here, in the CLI, lazily.
+
+Command names are ``gshoi <verb>`` for the main jobs (demo, denoise, evaluate, train,
+render) and ``gshoi <group> <verb>`` for the rest (hand, object, dataset, sim, servo,
+tracker, emulate). Older spellings stay as hidden aliases for one release
+(:data:`ALIASES`). User errors (:class:`gshoi.errors.GshoiError`) are printed without a
+traceback and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from gshoi.cli import dataset, demo, denoise, evaluate, hand, train
+from gshoi.errors import GshoiError
+
+log = logging.getLogger("gshoi")
+
+#: Command modules in the order ``gshoi --help`` lists them.
+COMMANDS = (demo, denoise, evaluate, train, hand, dataset)
+
+
+def _legacy_modules() -> list:
+    """Command modules not yet moved into gshoi.cli (interim; see docs/architecture.md)."""
+    import importlib
+
+    names = ("gshoi.gaussians.object_cli", "gshoi.gaussians.render_cli", "sim.cli", "hardware.servo.cli",
+             "hardware.trackers.cli")  # fmt: skip
+    return [importlib.import_module(n) for n in names]
+
+
+#: Hidden old spellings → the arguments they stand for (kept for one release).
+ALIASES: dict[str, tuple[str, ...]] = {}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from gshoi.versions import version_line
+
+    parser = argparse.ArgumentParser(
+        prog="gshoi", description="gshoi: denoise, render and check hand-object grasps."
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=version_line(), help="versions, then exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    legacy = _legacy_modules()
+    for module in (*COMMANDS, *legacy):
+        if hasattr(module, "register"):
+            module.register(sub)
+    emulating = [m for m in legacy if hasattr(m, "register_emulators")]
+    if emulating:
+        emulate = sub.add_parser("emulate", help="run a device emulator for dry runs and tests")
+        esub = emulate.add_subparsers(dest="device", required=True)
+        for m in emulating:
+            m.register_emulators(esub)
+    return parser
+
+
+def _expand_alias(argv: list[str]) -> list[str]:
+    """``gshoi sim-eval ...`` → ``gshoi sim eval ...`` (with a deprecation warning)."""
+    for i, arg in enumerate(argv):
+        if arg.startswith("-"):
+            continue
+        if arg in ALIASES:
+            new = ALIASES[arg]
+            log.warning("'gshoi %s' is deprecated; use 'gshoi %s'", arg, " ".join(new))
+            return [*argv[:i], *new, *argv[i + 1 :]]
+        return argv
+    return argv
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    raw = list(sys.argv[1:] if argv is None else argv)
+    logging.basicConfig(
+        level=logging.DEBUG if "-v" in raw or "--verbose" in raw else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    parser = build_parser()
+    args = parser.parse_args(_expand_alias(raw))
+    try:
+        return int(args.func(args) or 0)
+    except GshoiError as exc:
+        print(f"gshoi: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # e.g. `gshoi hand info | head`
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
