@@ -6,13 +6,11 @@ measured trade-offs. :func:`build_cache` precomputes clean training features.
 
 from __future__ import annotations
 
-from typing import Any
-
-from gshoi.errors import GshoiError
 from gshoi.reprs.anchor_offsets import LENGTH_SCALE, AnchorRepresentation
 from gshoi.reprs.anchor_selection import AnchorSelection, select_anchors, trajectory_distance
 from gshoi.reprs.base import ReprContext, Representation, window_starts
 from gshoi.reprs.j2gs import J2GSRepresentation
+from gshoi.reprs.registry import REPRESENTATIONS, get_representation
 
 __all__ = [
     "LENGTH_SCALE",
@@ -28,21 +26,6 @@ __all__ = [
     "trajectory_distance",
     "window_starts",
 ]
-
-REPRESENTATIONS = {"j2gs": J2GSRepresentation, "anchor": AnchorRepresentation}
-
-
-def get_representation(name: str, **cfg: Any) -> Representation:
-    """The representation ``name`` ("j2gs" or "anchor") with settings ``cfg`` (see each class).
-
-    ``get_representation(**rep.config)`` rebuilds ``rep``.
-    """
-    if name not in REPRESENTATIONS:
-        raise GshoiError(f"unknown representation {name!r}; choose one of {sorted(REPRESENTATIONS)}")
-    try:
-        return REPRESENTATIONS[name](**cfg)
-    except TypeError as exc:
-        raise GshoiError(f"bad settings for representation {name!r}: {exc}") from exc
 
 
 def __getattr__(attr: str):  # the cache pulls in safetensors/tqdm: import it on first use

@@ -216,7 +216,7 @@ def load_training_data(
     if not data:
         raise GshoiError("training needs --data DIR (a gshoi dataset) or --train-cache FILE")
     from gshoi.data.dataset import Dataset
-    from gshoi.reprs import get_representation
+    from gshoi.reprs.registry import get_representation
 
     ds = Dataset.open(data)
     rep = get_representation(repr_name)
