@@ -76,7 +76,7 @@ def _fall(cfg, t: float) -> float:
 
 
 def test_fitted_power_grasp_holds(firm):
-    """Issue 4: displacement < 10 mm and at least 5 of 6 gravity directions held."""
+    """Acceptance: displacement < 10 mm and at least 5 of 6 gravity directions held."""
     _state, r = firm
     assert r["finite"]
     assert r["sim_disp_mm"] < 10.0

@@ -1,4 +1,4 @@
-"""The benchmark dataset directory (DESIGN.md "Dataset"): reading and writing.
+"""The benchmark dataset directory (docs/formats.md, "Dataset"): reading and writing.
 
 Layout::
 

@@ -1,6 +1,6 @@
 """Pose tracks: one hand's pose sequence near one object, stored as ``.npz``.
 
-Keys (DESIGN.md): ``global_orient [F,3]``, ``finger_pose [F,15,3]``, ``trans [F,3]``,
+Keys (docs/formats.md): ``global_orient [F,3]``, ``finger_pose [F,15,3]``, ``trans [F,3]``,
 ``shape [S]``, ``keypoints [F,21,3]`` (derived, for convenience), ``hand_model`` (str),
 ``object_id`` (str), ``fps`` (float); gshoi also writes ``side`` (str) and
 ``format_version`` (int). Everything is in the object's canonical frame, metres, radians.
