@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
-import types
 
 import numpy as np
 import pytest
@@ -412,12 +410,10 @@ def test_cli_train_builds_caches_with_representation(tmp_path, monkeypatch):
         calls.append((str(data_dir), split, rep.name, kw["window"]))
         return {"x": _data(4 if split == "train" else 2, seed=len(calls))}
 
-    reprs = types.ModuleType("gshoi.reprs")
-    reprs.get_representation = lambda name, **cfg: FakeRepr()
-    cache = types.ModuleType("gshoi.reprs.cache")
-    cache.build_cache = build_cache
-    monkeypatch.setitem(sys.modules, "gshoi.reprs", reprs)
-    monkeypatch.setitem(sys.modules, "gshoi.reprs.cache", cache)
+    from gshoi.reprs import cache, registry
+
+    monkeypatch.setattr(registry, "get_representation", lambda name, **cfg: FakeRepr())
+    monkeypatch.setattr(cache, "build_cache", build_cache)
 
     from gshoi.data import dataset
 

@@ -65,7 +65,7 @@ def make_sequence(g, pose, trans, normal, rng: np.random.Generator, *, frames: i
     appr_euler = torch.stack([e_open + float(s) * (euler_g - e_open) for s in s_f])
     appr_pose = torch.stack([g.pose_of(e, go) for e in appr_euler])
     V, _ = g.skin(appr_pose, torch.as_tensor(appr_trans))
-    s, _ = g.sdf(V[:-1].reshape(-1, 3))  # the last approach frame is the grasp itself
+    s = g.sdf.distance(V[:-1].reshape(-1, 3))  # the last approach frame is the grasp itself
     appr_pen = float(max(0.0, -s.min()) * 1e3)
     if appr_pen > MAX_PEN_MM:
         return None
@@ -87,7 +87,7 @@ def make_sequence(g, pose, trans, normal, rng: np.random.Generator, *, frames: i
         hold_pose = torch.stack([g.pose_of(e_h[i], go_h[i]) for i in range(H)])
         hold_trans = trans_g[None] + dtr
         V, _ = g.skin(hold_pose, torch.as_tensor(hold_trans))
-        s, _ = g.sdf(V.reshape(-1, 3))
+        s = g.sdf.distance(V.reshape(-1, 3))
         hold_pen = float(max(0.0, -s.min()) * 1e3)
         if hold_pen <= MAX_PEN_MM:
             break
