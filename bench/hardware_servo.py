@@ -118,9 +118,13 @@ def run(seconds: float = 2.0) -> dict:
 
     out: dict = {"servos": N_SERVOS, "baudrate": BAUD, "seconds_per_measurement": seconds}
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    cmd = [sys.executable, "-m", "hardware.emulators.dynamixel_bus", "--ids", f"0-{N_SERVOS - 1}"]
+    # The emulator in its own process, as `gshoi emulate dynamixel` runs it (first line: the port).
+    code = (
+        "import sys; from hardware.emulators.runner import run_dynamixel; "
+        "run_dynamixel(sys.argv[1], return_delay_time=0, seconds=float(sys.argv[2]))"
+    )
     proc = subprocess.Popen(
-        [*cmd, "--return-delay", "0", "--seconds", str(6 * seconds + 30)],
+        [sys.executable, "-c", code, f"0-{N_SERVOS - 1}", str(6 * seconds + 30)],
         stdout=subprocess.PIPE,
         text=True,
         env=env,

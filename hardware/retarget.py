@@ -34,7 +34,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError, ShapeError
+from gshoi.config import read_yaml
+from gshoi.errors import FileFormatError, GshoiError, ShapeError
 from gshoi.hand.topology import FINGER_KEYPOINTS, KEYPOINT_NAMES, NUM_KEYPOINTS
 from hardware.constants import LEAP_JOINT_NAMES
 from hardware.robots.chain import ChainHand, load_robot_spec
@@ -189,18 +190,10 @@ class RetargetConfig:
     @classmethod
     def from_yaml(cls, path: str | Path) -> RetargetConfig:
         """Read a config from YAML: the mapping itself or under a top-level ``retarget`` key."""
-        import yaml
-
-        p = Path(path)
-        if not p.is_file():
-            raise MissingFileError(f"retarget config {p} does not exist")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise FileFormatError(f"{p}: not valid YAML ({exc})") from exc
-        if isinstance(data, dict) and isinstance(data.get("retarget"), dict):
+        data = read_yaml(path, "retarget config")
+        if isinstance(data.get("retarget"), dict):
             data = data["retarget"]
-        return cls.from_dict(data, str(p))
+        return cls.from_dict(data, str(path))
 
     def to_dict(self) -> dict:
         d = asdict(self)

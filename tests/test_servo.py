@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 
 from gshoi.errors import GshoiError, ShapeError
 from hardware.constants import LEAP_JOINT_NAMES, NUM_LEAP_JOINTS
+from hardware.errors import DeviceError, NoResponseError
 from hardware.servo import ConfigError, ServoConfig, load_servo_config, open_servo
 from hardware.servo.base import CommandFilter
 from hardware.servo.config import config_from_dict
@@ -105,7 +106,7 @@ def test_config_file_problems(tmp_path):
     with pytest.raises(GshoiError, match="does not exist"):
         load_servo_config(tmp_path / "nope.yaml")
     (tmp_path / "x.yaml").write_text("joints: [a, : b")
-    with pytest.raises(ConfigError, match=r"x\.yaml: not valid YAML"):
+    with pytest.raises(ConfigError, match=r"x\.yaml: not a readable servo config YAML file"):
         load_servo_config(tmp_path / "x.yaml")
 
 
@@ -368,11 +369,11 @@ def _yaml(path):
 
 def test_no_servo_answering_is_a_clear_error(leap):
     with DynamixelBusEmulator([40]) as emu:
-        with pytest.raises(GshoiError, match=r"no servo answered.*servo scan"):
+        with pytest.raises(NoResponseError, match=r"no servo answered.*servo scan"):
             with DynamixelServoHand(leap, port=emu.port):
                 pass
         assert emu.get(40, "torque_enable") == 0
-    with pytest.raises(GshoiError, match="cannot open"):
+    with pytest.raises(DeviceError, match="cannot open"):
         DynamixelServoHand(leap, port="/dev/does-not-exist").connect()
 
 
@@ -563,7 +564,7 @@ def test_cli_play_streams_a_track_and_writes_stats(small_track, tmp_path, capsys
 
 
 def test_cli_play_generic_hand_through_sources(small_track, tmp_path):
-    from hardware.servo.cli import play_track
+    from hardware.servo.playback import play_track
 
     with DynamixelBusEmulator(range(11, 17), model="XM430-W350", baudrate=1_000_000) as emu:
         stats = play_track(f"dynamixel:{emu.port}", GENERIC_YAML, small_track, rate=200)

@@ -11,11 +11,12 @@ import pytest
 import torch
 
 from gshoi import geometry as geo
-from gshoi.errors import GshoiError, ShapeError
+from gshoi.errors import ShapeError
 from gshoi.hand import OpenHand
 from gshoi.hand.poses import named_euler
 from hardware.emulators.glove import GloveEmulator, GloveState, constant_script, sine_script
-from hardware.trackers.base import open_tracker
+from hardware.errors import DeviceError
+from hardware.trackers import open_tracker
 from hardware.trackers.coupling import GlovePoser, NumpyHandFK, curls_to_euler
 from hardware.trackers.lucidgloves import (
     GloveCalibration,
@@ -305,5 +306,5 @@ def test_reader_reopens_a_failed_port():
 
 
 def test_missing_port_is_a_clear_error():
-    with pytest.raises(GshoiError, match="cannot open the LucidGloves serial port"):
+    with pytest.raises(DeviceError, match="cannot open the LucidGloves serial port"):
         LucidGlovesTracker("/dev/gshoi-no-such-port").connect()

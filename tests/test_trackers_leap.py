@@ -12,7 +12,7 @@ import pytest
 from gshoi.errors import GshoiError
 from gshoi.hand import OpenHand
 from hardware.emulators.leap_ws_server import GARBAGE_KINDS, LeapWsEmulator
-from hardware.trackers.base import open_tracker
+from hardware.trackers import open_tracker
 from hardware.trackers.leap_frame import LeapTransform
 from hardware.trackers.leap_ws import LeapParseError, backoff_delays, parse_leap_message
 

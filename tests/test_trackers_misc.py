@@ -25,8 +25,9 @@ from gshoi.hand import OpenHand, named_pose
 from gshoi.hand.topology import KEYPOINT_PARENTS
 from hardware.emulators.glove import GloveEmulator, constant_script
 from hardware.emulators.leap_ws_server import LeapWsEmulator
+from hardware.errors import NoResponseError
+from hardware.trackers import Tracker, open_tracker
 from hardware.trackers import cli as tracker_cli
-from hardware.trackers.base import Tracker, open_tracker
 from hardware.trackers.hid_glove import HidGloveTracker, load_hid_layout, parse_hid_layout
 from hardware.trackers.synthetic import CLEAN, SyntheticMotion, SyntheticTracker, TrackerNoise
 
@@ -447,7 +448,7 @@ def test_probe_without_frames_is_a_user_error(tmp_path, capsys):
     track.side = "left"
     path = track.save(tmp_path / "left.npz")
     args = _parser().parse_args(["tracker", "probe", "--tracker", f"replay:{path}", "--seconds", "0.2"])
-    with pytest.raises(GshoiError, match="no right hand frames"):
+    with pytest.raises(NoResponseError, match="no right hand frames"):
         args.func(args)
     assert json.loads(capsys.readouterr().out)["frames_saved"] == 0
 

@@ -2,6 +2,9 @@
 
 * :mod:`hardware.emulators.dynamixel_bus` — a DYNAMIXEL Protocol 2.0 bus on a pseudo-terminal
   (``DynamixelBusEmulator``, ``FaultConfig``); ``gshoi emulate dynamixel`` runs it from the shell.
+* :mod:`hardware.emulators.leap_ws_server` — a Leap v6 WebSocket server (``LeapWsEmulator``).
+* :mod:`hardware.emulators.glove` — a LucidGloves glove on a pseudo-terminal (``GloveEmulator``).
+* :mod:`hardware.emulators.runner` — run one of them until stopped (``gshoi emulate …``).
 
 Modules are imported on use so that one emulator's optional dependencies never burden another.
 """

@@ -12,6 +12,7 @@ Time(9) and Status Return Level(68) are honoured.
 Present position follows Goal Position with first-order dynamics (time constant ``time_constant_s``)
 while torque is on. Faults (seeded): dropped replies, corrupted CRCs, dead IDs, added latency,
 garbage bytes. The pty has no bit timing: throughput here is not that of a real 4 Mbaud bus.
+From the shell: ``gshoi emulate dynamixel`` (:func:`hardware.emulators.runner.run_dynamixel`).
 """
 
 from __future__ import annotations
@@ -564,18 +565,3 @@ class DynamixelBusEmulator:
                 self._emit_all(self.process(data))
             except Exception:  # a bug here must not kill the bus silently
                 log.exception("dynamixel emulator: error while handling %r", data[:64])
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m hardware.emulators.dynamixel_bus [--ids 0-15] [--faults …]`: `gshoi emulate dynamixel`."""
-    import argparse
-
-    from hardware.servo.cli import add_emulator_args, run_emulator
-
-    ap = argparse.ArgumentParser(description="DYNAMIXEL Protocol 2.0 bus emulator on a pseudo-terminal")
-    add_emulator_args(ap)
-    return run_emulator(ap.parse_args(argv))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -21,7 +21,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError, ShapeError
+from gshoi.config import read_yaml
+from gshoi.errors import FileFormatError, GshoiError, ShapeError
 from gshoi.hand.topology import KEYPOINT_NAMES
 
 _UNITS = {"mm": 1e-3, "m": 1.0}
@@ -162,16 +163,8 @@ def parse_robot_spec(data: dict, path: str = "<dict>") -> RobotSpec:
 
 def load_robot_spec(path: str | Path) -> RobotSpec:
     """Read a robot-hand YAML file (format: see ``leap_hand.yaml``)."""
-    import yaml
-
-    p = Path(path)
-    if not p.is_file():
-        raise MissingFileError(f"robot hand file {p} does not exist")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise FileFormatError(f"{p}: not valid YAML ({exc})") from exc
-    return parse_robot_spec(data, str(p))
+    data = read_yaml(path, "robot hand", hint="see hardware/robots/leap_hand.yaml for the format")
+    return parse_robot_spec(data, str(path))
 
 
 class _Ops:

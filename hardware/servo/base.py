@@ -1,10 +1,11 @@
 """The servo-hand interface: one context manager for every robot hand that gshoi drives.
 
-``with open_servo("dynamixel:/dev/ttyUSB0", "configs/leap_hand.yaml") as hand:`` connects and
-enables torque; leaving the block, an exception, SIGINT or SIGTERM disables torque (signal
-handlers are restored afterwards). ``hand.send(q)`` never puts a NaN, an infinity, a huge value,
-an out-of-limit angle or a jump larger than ``max_step_rad`` on the wire: it returns the command
-actually in effect. ``hand.read()`` returns present position/velocity/current.
+``with open_servo("dynamixel:/dev/ttyUSB0", "configs/leap_hand.yaml") as hand:`` (see
+:mod:`hardware.servo.factory`) connects and enables torque; leaving the block, an exception,
+SIGINT or SIGTERM disables torque (signal handlers are restored afterwards). ``hand.send(q)``
+never puts a NaN, an infinity, a huge value, an out-of-limit angle or a jump larger than
+``max_step_rad`` on the wire: it returns the command actually in effect. ``hand.read()``
+returns present position/velocity/current.
 """
 
 from __future__ import annotations
@@ -15,31 +16,17 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from gshoi.errors import GshoiError, ShapeError
+from gshoi.errors import ShapeError
+from hardware.errors import DeviceError
 
-from .config import ConfigError, JointConfig, ServoConfig, load_servo_config
+from .config import ServoConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = [
-    "CommandFilter",
-    "ConfigError",
-    "DeviceError",
-    "JointConfig",
-    "ServoConfig",
-    "ServoHand",
-    "ServoState",
-    "load_servo_config",
-    "open_servo",
-]
-
-
-class DeviceError(GshoiError):
-    """A device could not be opened or does not answer; the message says what to check."""
+__all__ = ["CommandFilter", "FilterResult", "ServoHand", "ServoState"]
 
 
 @dataclass
@@ -273,29 +260,3 @@ class ServoHand(ABC):
     @abstractmethod
     def _emergency_stop(self) -> None:
         """Disable torque as fast as possible (called from a signal handler)."""
-
-
-def open_servo(spec: str, config_path: str | Path | ServoConfig) -> ServoHand:
-    """A servo hand from a spec: ``dynamixel:PORT[@BAUD]``, ``dynamixel`` (port from config) or ``sim``."""
-    config = config_path if isinstance(config_path, ServoConfig) else load_servo_config(config_path)
-    kind, _, rest = spec.partition(":")
-    if kind == "sim":
-        from .sim import SimServoHand
-
-        return SimServoHand(config)
-    if kind == "dynamixel":
-        from .dynamixel import DynamixelServoHand
-
-        port, _, baud = rest.rpartition("@") if "@" in rest else (rest, "", "")
-        port = port or config.port
-        if not port:
-            raise GshoiError(
-                f"servo spec {spec!r} names no port and {config.source} has no 'port'; "
-                "use dynamixel:/dev/ttyUSB0 (find it with `gshoi servo scan`)"
-            )
-        try:
-            baudrate = int(baud) if baud else None
-        except ValueError as exc:
-            raise GshoiError(f"servo spec {spec!r}: baud rate {baud!r} is not a number") from exc
-        return DynamixelServoHand(config, port=port, baudrate=baudrate)
-    raise GshoiError(f"unknown servo spec {spec!r}; use 'dynamixel:PORT', 'dynamixel:PORT@BAUD' or 'sim'")

@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError
+from gshoi.config import read_yaml
+from gshoi.errors import FileFormatError, GshoiError
 
 from .xseries import BAUD_TO_CODE, MAX_ID, OPERATING_MODES, TICKS_PER_RAD
 
@@ -320,18 +321,13 @@ def config_from_dict(data: Any, source: str = "<dict>") -> ServoConfig:
 
 
 def load_servo_config(path: str | Path) -> ServoConfig:
-    """Read and validate a servo-hand YAML file."""
-    import yaml
-
+    """Read and validate a servo-hand YAML file; anything wrong in it is a :class:`ConfigError`."""
     path = Path(path)
-    if not path.exists():
-        raise MissingFileError(
-            f"servo config {path} does not exist (see configs/leap_hand.yaml for the format)"
-        )
+    hint = "see configs/leap_hand.yaml for the format"
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
+        data = read_yaml(path, "servo config", mapping=False, hint=hint)
+    except FileFormatError as exc:  # unreadable YAML: still a servo config error
+        raise ConfigError(str(exc)) from exc
     try:
         return config_from_dict(data, str(path))
     except GshoiError:

@@ -20,9 +20,10 @@ from typing import Protocol
 import numpy as np
 
 from gshoi.errors import require
+from hardware.errors import DeviceError, NoResponseError
 
 from . import xseries as X
-from .base import DeviceError, ServoHand, ServoState
+from .base import ServoHand, ServoState
 from .config import ServoConfig
 
 log = logging.getLogger(__name__)
@@ -274,7 +275,7 @@ class DynamixelServoHand(ServoHand):
             self._models[j.id] = model
             self._alive[i] = True
         if len(missing) == self.config.num_joints:
-            raise DeviceError(
+            raise NoResponseError(
                 f"no servo answered on {self.port} at {self.baudrate} baud (IDs {self.config.ids}); "
                 "check power, "
                 f"cable and baud rate, or list what is on the bus with `gshoi servo scan --port {self.port}`"

@@ -3,6 +3,7 @@
 synthetic source. Pick one with a spec string: :func:`open_tracker`. See docs/trackers.md.
 """
 
-from hardware.trackers.base import HandFrame, Tracker, open_tracker
+from hardware.trackers.base import HandFrame, Tracker
+from hardware.trackers.factory import open_tracker
 
 __all__ = ["HandFrame", "Tracker", "open_tracker"]

@@ -6,16 +6,8 @@ in metres in gshoi's frame (MediaPipe order, see :mod:`gshoi.hand.topology`); an
 reader could not turn into such a frame (malformed message, out-of-range value, NaN/Inf, a
 frame without a hand) is skipped and counted in :meth:`Tracker.stats`.
 
-Spec strings select a tracker (:func:`open_tracker`)::
-
-    leap-ws:ws://127.0.0.1:6437/v6.json    Leap legacy WebSocket (also the Gemini-era bridge)
-    leapc                                  LeapC through Ultraleap's Python bindings
-    lucidgloves:/dev/ttyUSB0@115200        LucidGloves over serial
-    hid:VID:PID:layout.yaml                HID glove described by a YAML report layout
-    replay:FILE.npz                        a recorded PoseTrack
-    synthetic:SEED                         seeded synthetic motion + tracker-like noise
-
-Options follow a ``?``: ``lucidgloves:/dev/ttyUSB0@115200?esp32=true&side=left``.
+Spec strings select a tracker: :func:`hardware.trackers.factory.open_tracker`. A device that
+cannot be opened raises :class:`hardware.errors.DeviceError` from :meth:`Tracker.connect`.
 """
 
 from __future__ import annotations
@@ -150,7 +142,7 @@ class Tracker:
 
     # -- subclass hooks ------------------------------------------------------------------
     def _open(self) -> None:
-        """Synchronous setup before the reader starts (raise GshoiError on failure)."""
+        """Synchronous setup before the reader starts (raise DeviceError if the device won't open)."""
 
     def _run(self) -> None:
         raise NotImplementedError
@@ -306,103 +298,3 @@ class Tracker:
             out["last_error"] = self._last_error
         out.update(self._extra_stats())
         return out
-
-
-# -- spec strings ------------------------------------------------------------------------------
-def _coerce(text: str) -> Any:
-    low = text.lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
-
-
-def parse_options(query: str) -> dict[str, Any]:
-    """``"esp32=true&side=left"`` → ``{"esp32": True, "side": "left"}`` (a bare key is True)."""
-    out: dict[str, Any] = {}
-    for part in filter(None, query.split("&")):
-        key, eq, value = part.partition("=")
-        out[key.strip().replace("-", "_")] = _coerce(value.strip()) if eq else True
-    return out
-
-
-def _split_spec(spec: str) -> tuple[str, str, dict[str, Any]]:
-    kind, _, rest = spec.strip().partition(":")
-    rest, _, query = rest.partition("?")
-    return kind.lower(), rest, parse_options(query)
-
-
-TRACKER_KINDS = ("leap-ws", "leapc", "lucidgloves", "hid", "replay", "synthetic")
-
-
-def open_tracker(spec: str, **overrides: Any) -> Tracker:
-    """Build (not yet connected) the tracker a spec string names; see the module docstring.
-
-    ``overrides`` are passed to the tracker's constructor and win over ``?key=value`` options.
-    Use the result as a context manager: ``with open_tracker(spec) as tr: tr.latest()``.
-    """
-    kind, rest, options = _split_spec(spec)
-    options.update(overrides)
-    try:
-        tracker = _build(kind, rest, options, spec)
-    except TypeError as exc:  # an unknown ?option
-        raise GshoiError(f"tracker spec {spec!r}: {exc}") from exc
-    tracker.spec = spec
-    return tracker
-
-
-def _build(kind: str, rest: str, options: dict[str, Any], spec: str) -> Tracker:
-    if kind in ("leap-ws", "leap", "leapws"):
-        from hardware.trackers.leap_ws import DEFAULT_URL, LeapWsTracker
-
-        return LeapWsTracker(rest or DEFAULT_URL, **options)
-    if kind == "leapc":
-        from hardware.trackers.leapc import LeapCTracker
-
-        return LeapCTracker(**options)
-    if kind in ("lucidgloves", "glove"):
-        from hardware.trackers.lucidgloves import LucidGlovesTracker
-
-        port, at, baud = rest.rpartition("@")
-        if not at:
-            port, baud = rest, "115200"
-        if not port:
-            raise GshoiError(
-                f"tracker spec {spec!r} names no serial port: use lucidgloves:/dev/ttyUSB0@115200"
-            )
-        try:
-            return LucidGlovesTracker(port, int(baud), **options)
-        except ValueError as exc:
-            raise GshoiError(f"tracker spec {spec!r}: baud rate {baud!r} is not an integer") from exc
-    if kind == "hid":
-        from hardware.trackers.hid_glove import HidGloveTracker
-
-        parts = rest.split(":", 2)
-        if len(parts) != 3:
-            raise GshoiError(f"tracker spec {spec!r}: use hid:VID:PID:layout.yaml (VID/PID in hex)")
-        try:
-            vid, pid = int(parts[0], 16), int(parts[1], 16)
-        except ValueError as exc:
-            raise GshoiError(f"tracker spec {spec!r}: VID and PID must be hex numbers such as 1d50") from exc
-        return HidGloveTracker(vid, pid, parts[2], **options)
-    if kind == "replay":
-        from hardware.trackers.replay import ReplayTracker
-
-        if not rest:
-            raise GshoiError(f"tracker spec {spec!r} names no file: use replay:TRACK.npz")
-        return ReplayTracker(rest, **options)
-    if kind == "synthetic":
-        from hardware.trackers.synthetic import SyntheticTracker
-
-        try:
-            seed = int(rest) if rest else 0
-        except ValueError as exc:
-            raise GshoiError(f"tracker spec {spec!r}: the seed must be an integer") from exc
-        return SyntheticTracker(seed, **options)
-    raise GshoiError(f"unknown tracker spec {spec!r}; use one of {', '.join(k + ':' for k in TRACKER_KINDS)}")

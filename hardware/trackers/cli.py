@@ -1,6 +1,7 @@
 """CLI registration for trackers: ``gshoi tracker probe`` and ``gshoi emulate leap|glove``.
 
-Registration is argparse only; handlers import the tracker and emulator modules lazily.
+Registration is argparse only; handlers call into :mod:`hardware.trackers.probe` and
+:mod:`hardware.emulators.runner`, imported lazily.
 """
 
 from __future__ import annotations
@@ -8,9 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import time
-
-from gshoi.errors import GshoiError
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +29,7 @@ def _json_default(o):
 
 
 def _cmd_probe(args: argparse.Namespace) -> int:
+    from hardware.errors import NoResponseError
     from hardware.trackers.probe import probe
 
     report, track = probe(
@@ -47,7 +46,7 @@ def _cmd_probe(args: argparse.Namespace) -> int:
     print(json.dumps(report, indent=2, default=_json_default))
     if track is None:
         hint = "start one with `gshoi emulate leap` or `gshoi emulate glove` for a dry run"
-        raise GshoiError(
+        raise NoResponseError(
             f"no {args.side} hand frames from {args.tracker!r} in {args.seconds} s "
             f"(see the stats above); is the device connected? {hint}"
         )
@@ -75,21 +74,14 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_probe)
 
 
-def _run_for(seconds: float, tick=None) -> None:
-    end = None if seconds <= 0 else time.monotonic() + seconds
-    try:
-        while end is None or time.monotonic() < end:
-            time.sleep(0.05)
-            if tick is not None:
-                tick()
-    except KeyboardInterrupt:
-        pass
+def _until(seconds: float) -> float | None:
+    return seconds if seconds > 0 else None  # --seconds 0: until Ctrl-C
 
 
 def _cmd_emulate_leap(args: argparse.Namespace) -> int:
-    from hardware.emulators.leap_ws_server import LeapWsEmulator
+    from hardware.emulators.runner import run_leap
 
-    emu = LeapWsEmulator(
+    stats = run_leap(
         args.track,
         port=args.port,
         fps=args.fps,
@@ -98,42 +90,27 @@ def _cmd_emulate_leap(args: argparse.Namespace) -> int:
         seed=args.seed,
         garbage_every=args.garbage_every,
         drop_every=args.drop_every,
+        seconds=_until(args.seconds),
     )
-    with emu:
-        print(f"Leap v6 WebSocket emulator listening on {emu.url}", flush=True)
-        print(f"connect with: --tracker leap-ws:{emu.url}", flush=True)
-        _run_for(args.seconds)
-        stats = {k: v for k, v in emu.stats.items() if k != "client_messages"}
     print(json.dumps(stats), flush=True)
     return 0
 
 
 def _cmd_emulate_glove(args: argparse.Namespace) -> int:
-    from hardware.emulators.glove import GloveEmulator, sine_script
+    from hardware.emulators.runner import run_glove
 
-    emu = GloveEmulator(
-        sine_script(args.period),
+    stats = run_glove(
         esp32=args.esp32,
+        legacy=args.legacy,
         rate=args.rate,
-        encoding="legacy" if args.legacy else "alpha",
+        period=args.period,
+        seed=args.seed,
         garbage_every=args.garbage_every,
         truncate_every=args.truncate_every,
         out_of_range_every=args.out_of_range_every,
-        seed=args.seed,
+        seconds=_until(args.seconds),
     )
-    with emu:
-        board = "ESP32, 0-4095" if args.esp32 else "AVR, 0-1023"
-        print(f"LucidGloves emulator ({board}) on serial port {emu.port}", flush=True)
-        print(f"connect with: --tracker {emu.spec}", flush=True)
-        seen = [0]
-
-        def report_ff() -> None:
-            while seen[0] < len(emu.force_feedback):
-                print(f"force feedback received: {emu.force_feedback[seen[0]]}", flush=True)
-                seen[0] += 1
-
-        _run_for(args.seconds, report_ff)
-    print(json.dumps(emu.stats), flush=True)
+    print(json.dumps(stats), flush=True)
     return 0
 
 

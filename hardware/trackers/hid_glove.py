@@ -34,8 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError, require
+from gshoi.config import read_yaml
+from gshoi.errors import FileFormatError, require
 from gshoi.hand.topology import FINGERS, MANO_JOINT_NAMES
+from hardware.errors import DeviceError
 from hardware.trackers.base import Tracker
 from hardware.trackers.coupling import FingerCoupling, GlovePoser
 
@@ -182,16 +184,8 @@ def parse_hid_layout(data: dict, where: str = "HID layout") -> HidLayout:
 
 
 def load_hid_layout(path: str | Path) -> HidLayout:
-    import yaml
-
-    path = Path(path)
-    if not path.exists():
-        raise MissingFileError(f"HID glove layout {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise FileFormatError(f"{path}: not valid YAML ({exc})") from exc
-    return parse_hid_layout(data, str(path))
+    """Read and validate an HID glove layout YAML file (format: see docs/trackers.md)."""
+    return parse_hid_layout(read_yaml(path, "HID glove layout"), str(path))
 
 
 class ReportError(ValueError):
@@ -228,7 +222,7 @@ class HidTransport:
         try:
             self._dev.open(vid, pid)
         except OSError as exc:
-            raise GshoiError(
+            raise DeviceError(
                 f"cannot open HID device {vid:04x}:{pid:04x}: {exc}; check that it is plugged in and "
                 "that you may access it (udev rule for /dev/hidraw*)"
             ) from exc

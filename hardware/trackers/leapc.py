@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gshoi.errors import GshoiError, MissingDependencyError
+from hardware.errors import DeviceError
 from hardware.trackers.base import Tracker
 from hardware.trackers.leap_frame import LeapTransform, keypoints_from_leap
 
@@ -129,7 +130,7 @@ class LeapCTracker(Tracker):
             self._connection.add_listener(self._make_listener())
             self._connection.connect(auto_poll=True, timeout=self.connect_timeout)
         except Exception as exc:  # the bindings raise their own LeapError family
-            raise GshoiError(
+            raise DeviceError(
                 f"cannot connect to the Ultraleap tracking service through LeapC: {exc}; "
                 "is the service running and a device plugged in?"
             ) from exc

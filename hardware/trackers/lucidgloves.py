@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError, ShapeError, require
+from hardware.errors import DeviceError
 from hardware.trackers.base import Tracker
 from hardware.trackers.coupling import FingerCoupling, GlovePoser
 
@@ -332,7 +333,7 @@ class LucidGlovesTracker(Tracker):
         try:
             self._ser = self._make_serial()
         except (OSError, ValueError) as exc:  # serial.SerialException is an OSError
-            raise GshoiError(
+            raise DeviceError(
                 f"cannot open the LucidGloves serial port {self.port!r} at {self.baud} baud: {exc}; "
                 "check the cable, the port name and your permission (e.g. the dialout group)"
             ) from exc
@@ -447,7 +448,7 @@ class LucidGlovesTracker(Tracker):
         with self._write_lock:
             ser = self._ser
             if ser is None:
-                raise GshoiError(f"LucidGloves port {self.port} is not open: connect() first")
+                raise DeviceError(f"LucidGloves port {self.port} is not open: connect() first")
             ser.write(msg)
             flush = getattr(ser, "flush", None)
             if flush is not None:

@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 from gshoi.errors import GshoiError
-from hardware.trackers.base import HandFrame, open_tracker
+from hardware.trackers.base import HandFrame
+from hardware.trackers.factory import open_tracker
 
 log = logging.getLogger(__name__)
 
