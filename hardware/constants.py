@@ -1,4 +1,4 @@
-"""Shared hardware constants (issue 7 contract): the LEAP hand's joint order.
+"""Shared hardware constants: the LEAP hand's joint order, which trackers, retargeting and servo hands share.
 
 Servo IDs 0–15 follow this order; angles are radians with 0 = flat hand (servo at 2048 ticks = π rad).
 """

@@ -13,7 +13,7 @@ import json
 import logging
 from pathlib import Path
 
-from . import xseries as X
+import hardware.servo.xseries as X
 
 log = logging.getLogger(__name__)
 

@@ -19,10 +19,10 @@ from typing import Protocol
 
 import numpy as np
 
+import hardware.servo.xseries as X
 from gshoi.errors import require
 from hardware.errors import DeviceError, NoResponseError
 
-from . import xseries as X
 from .base import ServoHand, ServoState
 from .config import ServoConfig
 

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import time
 
+import hardware.servo.xseries as X
 from gshoi.errors import require
 from hardware.errors import DeviceError
-
-from . import xseries as X
 
 
 def scan_bus(
