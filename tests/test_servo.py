@@ -502,13 +502,12 @@ def test_open_servo_specs(leap, tmp_path):
 
 # --- CLI ------------------------------------------------------------------------------------------
 def _parser():
-    from hardware.servo.cli import register, register_emulators
+    from gshoi.cli import emulate, servo
 
     p = argparse.ArgumentParser(prog="gshoi")
     sub = p.add_subparsers(dest="command", required=True)
-    register(sub)
-    emulate = sub.add_parser("emulate").add_subparsers(dest="device", required=True)
-    register_emulators(emulate)
+    servo.register(sub)
+    emulate.register(sub)
     return p
 
 

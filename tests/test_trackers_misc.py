@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 import torch
 
+from gshoi.cli import emulate as emulate_cli
+from gshoi.cli import tracker as tracker_cli
 from gshoi.data.track import PoseTrack
 from gshoi.errors import FileFormatError, GshoiError, MissingDependencyError
 from gshoi.hand import OpenHand, named_pose
@@ -27,7 +29,6 @@ from hardware.emulators.glove import GloveEmulator, constant_script
 from hardware.emulators.leap_ws_server import LeapWsEmulator
 from hardware.errors import NoResponseError
 from hardware.trackers import Tracker, open_tracker
-from hardware.trackers import cli as tracker_cli
 from hardware.trackers.hid_glove import HidGloveTracker, load_hid_layout, parse_hid_layout
 from hardware.trackers.synthetic import CLEAN, SyntheticMotion, SyntheticTracker, TrackerNoise
 
@@ -397,8 +398,7 @@ def _parser():
     parser = argparse.ArgumentParser(prog="gshoi")
     sub = parser.add_subparsers(dest="command", required=True)
     tracker_cli.register(sub)
-    emulate = sub.add_parser("emulate")
-    tracker_cli.register_emulators(emulate.add_subparsers(dest="device", required=True))
+    emulate_cli.register(sub)
     return parser
 
 

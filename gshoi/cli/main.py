@@ -19,21 +19,20 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from gshoi.cli import dataset, demo, denoise, evaluate, hand, train
+from gshoi.cli import dataset, demo, denoise, emulate, evaluate, hand, servo, tracker, train
 from gshoi.errors import GshoiError
 
 log = logging.getLogger("gshoi")
 
 #: Command modules in the order ``gshoi --help`` lists them.
-COMMANDS = (demo, denoise, evaluate, train, hand, dataset)
+COMMANDS = (demo, denoise, evaluate, train, hand, dataset, servo, tracker, emulate)
 
 
 def _legacy_modules() -> list:
     """Command modules not yet moved into gshoi.cli (interim; see docs/architecture.md)."""
     import importlib
 
-    names = ("gshoi.gaussians.object_cli", "gshoi.gaussians.render_cli", "sim.cli", "hardware.servo.cli",
-             "hardware.trackers.cli")  # fmt: skip
+    names = ("gshoi.gaussians.object_cli", "gshoi.gaussians.render_cli", "sim.cli")
     return [importlib.import_module(n) for n in names]
 
 
@@ -54,12 +53,6 @@ def build_parser() -> argparse.ArgumentParser:
     for module in (*COMMANDS, *legacy):
         if hasattr(module, "register"):
             module.register(sub)
-    emulating = [m for m in legacy if hasattr(m, "register_emulators")]
-    if emulating:
-        emulate = sub.add_parser("emulate", help="run a device emulator for dry runs and tests")
-        esub = emulate.add_subparsers(dest="device", required=True)
-        for m in emulating:
-            m.register_emulators(esub)
     return parser
 
 

@@ -1,9 +1,7 @@
-"""``gshoi servo scan|play`` and ``gshoi emulate dynamixel``: argument parsing only.
+"""``gshoi servo scan|play``: DYNAMIXEL bus scan and pose-track playback on a servo hand.
 
-``gshoi.cli`` adds :func:`register` to the top-level parser and :func:`register_emulators` to the
-``gshoi emulate`` sub-parsers. Handlers call into :mod:`hardware.servo.scan`,
-:mod:`hardware.servo.playback` and :mod:`hardware.emulators.runner`, return an exit code and
-raise GshoiError for user errors.
+Argument parsing only; the handlers import :mod:`hardware.servo.scan` and
+:mod:`hardware.servo.playback` when they run.
 """
 
 from __future__ import annotations
@@ -13,14 +11,12 @@ import json
 import logging
 from pathlib import Path
 
-import hardware.servo.xseries as X
-
 log = logging.getLogger(__name__)
 
 
 # --- gshoi servo scan ------------------------------------------------------------------------------
 def cmd_scan(args: argparse.Namespace) -> int:
-    from .scan import scan_bus
+    from hardware.servo.scan import scan_bus
 
     res = scan_bus(args.port, args.baud, individual=args.individual, progress=not args.json)
     if args.json:
@@ -52,7 +48,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 # --- gshoi servo play ------------------------------------------------------------------------------
 def cmd_play(args: argparse.Namespace) -> int:
-    from .playback import play_track
+    from hardware.servo.playback import play_track
 
     res = play_track(
         args.servo,
@@ -92,41 +88,3 @@ def register(subparsers) -> None:
     play.add_argument("--retargeter", choices=("auto", "leap", "fallback"), default="auto")
     play.add_argument("--out", help="write the stats JSON here")
     play.set_defaults(func=cmd_play)
-
-
-# --- gshoi emulate dynamixel ---------------------------------------------------------------------
-def add_emulator_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--ids", default="0-15", help="servo IDs, e.g. 0-15 or 1,3,5-7")
-    p.add_argument("--model", default="XC330-M288", help=f"one of {', '.join(X.MODELS)}")
-    p.add_argument("--baud", type=int, default=4_000_000, help="the servos' baud rate")
-    p.add_argument(
-        "--faults", default="", help="e.g. drop=0.05,crc=0.01,dead=3:7,latency_ms=2,jitter_ms=1,garbage=0.01"
-    )
-    p.add_argument("--seed", type=int, default=0, help="fault RNG seed")
-    p.add_argument("--tau", type=float, default=0.05, help="position time constant, s")
-    p.add_argument("--return-delay", type=int, default=250, help="initial Return Delay Time(9), 2 us units")
-    p.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
-
-
-def run_emulator(args: argparse.Namespace) -> int:
-    from hardware.emulators.runner import run_dynamixel
-
-    stats = run_dynamixel(
-        args.ids,
-        model=args.model,
-        baudrate=args.baud,
-        faults=args.faults,
-        seed=args.seed,
-        time_constant_s=args.tau,
-        return_delay_time=args.return_delay,
-        seconds=args.seconds,
-    )
-    print(json.dumps({"emulator_stats": stats}), flush=True)
-    return 0
-
-
-def register_emulators(emulate_subparsers) -> None:
-    """Add ``dynamixel`` to the ``gshoi emulate`` sub-parsers."""
-    p = emulate_subparsers.add_parser("dynamixel", help="DYNAMIXEL Protocol 2.0 bus on a pseudo-terminal")
-    add_emulator_args(p)
-    p.set_defaults(func=run_emulator)

@@ -1,77 +1,49 @@
-"""CLI registration for trackers: ``gshoi tracker probe`` and ``gshoi emulate leap|glove``.
+"""``gshoi emulate dynamixel|leap|glove``: device emulators that speak the real protocols, for dry
+runs and tests (a DYNAMIXEL bus or a glove on a pseudo-terminal, a Leap WebSocket server).
 
-Registration is argparse only; handlers call into :mod:`hardware.trackers.probe` and
-:mod:`hardware.emulators.runner`, imported lazily.
+Argument parsing only; the handlers call :mod:`hardware.emulators.runner` when they run.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import logging
-
-log = logging.getLogger(__name__)
-
-SPEC_HELP = (
-    "tracker spec: leap-ws:ws://127.0.0.1:6437/v6.json, leapc, lucidgloves:/dev/ttyUSB0@115200, "
-    "hid:VID:PID:layout.yaml, replay:TRACK.npz, synthetic:SEED (options after '?', e.g. ?esp32=true)"
-)
 
 
-def _json_default(o):
-    import numpy as np
-
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
-
-
-def _cmd_probe(args: argparse.Namespace) -> int:
-    from hardware.errors import NoResponseError
-    from hardware.trackers.probe import probe
-
-    report, track = probe(
-        args.tracker,
-        args.seconds,
-        side=args.side,
-        fit=args.fit,
-        fit_window=args.fit_window,
-        smooth_weight=args.smooth,
-        iterations=args.iterations,
+def _dynamixel_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ids", default="0-15", help="servo IDs, e.g. 0-15 or 1,3,5-7")
+    p.add_argument("--model", default="XC330-M288", help="X-series model (hardware.servo.xseries.MODELS)")
+    p.add_argument("--baud", type=int, default=4_000_000, help="the servos' baud rate")
+    p.add_argument(
+        "--faults", default="", help="e.g. drop=0.05,crc=0.01,dead=3:7,latency_ms=2,jitter_ms=1,garbage=0.01"
     )
-    if track is not None and args.out:
-        report["out"] = str(track.save(args.out))
-    print(json.dumps(report, indent=2, default=_json_default))
-    if track is None:
-        hint = "start one with `gshoi emulate leap` or `gshoi emulate glove` for a dry run"
-        raise NoResponseError(
-            f"no {args.side} hand frames from {args.tracker!r} in {args.seconds} s "
-            f"(see the stats above); is the device connected? {hint}"
-        )
+    p.add_argument("--seed", type=int, default=0, help="fault RNG seed")
+    p.add_argument("--tau", type=float, default=0.05, help="position time constant, s")
+    p.add_argument("--return-delay", type=int, default=250, help="initial Return Delay Time(9), 2 us units")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
+
+
+def _cmd_emulate_dynamixel(args: argparse.Namespace) -> int:
+    from hardware.emulators.runner import run_dynamixel
+
+    stats = run_dynamixel(
+        args.ids,
+        model=args.model,
+        baudrate=args.baud,
+        faults=args.faults,
+        seed=args.seed,
+        time_constant_s=args.tau,
+        return_delay_time=args.return_delay,
+        seconds=args.seconds,
+    )
+    print(json.dumps({"emulator_stats": stats}), flush=True)
     return 0
 
 
-def register(subparsers) -> None:
-    """Add ``tracker probe``."""
-    tracker = subparsers.add_parser("tracker", help="hand trackers (Leap, gloves, replay, synthetic)")
-    tsub = tracker.add_subparsers(dest="tracker_command", required=True)
-    p = tsub.add_parser(
-        "probe",
-        help="connect, read for S seconds, print JSON stats, save a pose track",
-        description="Read a tracker for a few seconds, print its statistics as JSON and save a PoseTrack "
-        "whose keypoints are the tracker's own (metres, gshoi frame) with the fitted pose beside them.",
-    )
-    p.add_argument("--tracker", required=True, help=SPEC_HELP)
-    p.add_argument("--seconds", type=float, default=2.0, help="how long to read (s)")
-    p.add_argument("--out", help="write the PoseTrack .npz here")
-    p.add_argument("--fit", action="store_true", help="fit the OpenHand pose to the frames (fit_pose)")
-    p.add_argument("--side", choices=("right", "left"), default="right", help="which hand to record")
-    p.add_argument("--fit-window", type=int, default=16, help="frames per warm-started fit window")
-    p.add_argument("--smooth", type=float, default=0.01, help="fit_pose smoothness weight")
-    p.add_argument("--iterations", type=int, default=20, help="fit_pose iterations per window")
-    p.set_defaults(func=_cmd_probe)
+def _register_dynamixel(emulate_subparsers) -> None:
+    p = emulate_subparsers.add_parser("dynamixel", help="DYNAMIXEL Protocol 2.0 bus on a pseudo-terminal")
+    _dynamixel_args(p)
+    p.set_defaults(func=_cmd_emulate_dynamixel)
 
 
 def _until(seconds: float) -> float | None:
@@ -114,8 +86,7 @@ def _cmd_emulate_glove(args: argparse.Namespace) -> int:
     return 0
 
 
-def register_emulators(emulate_subparsers) -> None:
-    """Add ``emulate leap`` and ``emulate glove``."""
+def _register_trackers(emulate_subparsers) -> None:
     leap = emulate_subparsers.add_parser("leap", help="a Leap v6 WebSocket server on 127.0.0.1")
     leap.add_argument("--port", type=int, default=6437, help="TCP port on 127.0.0.1 (0: any free port)")
     leap.add_argument("--track", help="PoseTrack .npz to serve (default: seeded synthetic motion)")
@@ -139,3 +110,11 @@ def register_emulators(emulate_subparsers) -> None:
     glove.add_argument("--truncate-every", type=int, default=0)
     glove.add_argument("--out-of-range-every", type=int, default=0)
     glove.set_defaults(func=_cmd_emulate_glove)
+
+
+def register(subparsers) -> None:
+    """Add ``gshoi emulate dynamixel|leap|glove``."""
+    emulate = subparsers.add_parser("emulate", help="run a device emulator for dry runs and tests")
+    esub = emulate.add_subparsers(dest="device", required=True)
+    _register_dynamixel(esub)
+    _register_trackers(esub)
