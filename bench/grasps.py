@@ -33,8 +33,8 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
 
+    from gshoi.data.families import make_object
     from gshoi.data.grasps import synthesize_grasps, track_penetration_mm
-    from gshoi.data.objects import make_object
     from gshoi.hand import OpenHand
 
     hand = OpenHand()

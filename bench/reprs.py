@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def setup(family: str, synthetic: bool, windows: int):
-    from gshoi.data.objects import make_object
+    from gshoi.data.families import make_object
     from gshoi.hand import load_hand
 
     mesh = make_object(family, 0)

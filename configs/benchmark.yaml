@@ -7,7 +7,7 @@
 presets:
   small:
     description: every family once, 2 grasps each, light fits (< 15 min, 2 cores)
-    families: all                 # or a list of family names (gshoi.data.objects.FAMILIES)
+    families: all                 # or a list of family names (gshoi.data.families.FAMILIES)
     instances_per_family: 1       # --objects
     sequences_per_object: 2       # --sequences-per-object
     frames: 40                    # per sequence, at fps (the paper keeps the last 40 frames)

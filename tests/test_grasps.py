@@ -10,8 +10,8 @@ import pytest
 import torch
 import trimesh
 
+from gshoi.data.families import make_object
 from gshoi.data.grasps import GRASP_KINDS, synthesize_grasps
-from gshoi.data.objects import make_object
 from gshoi.errors import GshoiError
 from gshoi.hand import OpenHand
 from gshoi.hand.topology import FINGER_JOINTS, FINGERS, PART_OF_JOINT

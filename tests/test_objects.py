@@ -8,17 +8,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from gshoi.data.objects import (
+from gshoi.data.families import (
     FAMILIES,
     MAX_FACES,
     MIN_FACES,
-    iter_user_meshes,
-    load_user_mesh,
     make_object,
     object_id,
     object_meta,
     parse_object_id,
 )
+from gshoi.data.user_mesh import iter_user_meshes, load_user_mesh
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
 from gshoi.mesh import buried_fraction, winding_number
 

@@ -173,7 +173,7 @@ def _resolve(spec: str | Callable) -> Callable:
 
 def _build_object(job: dict[str, Any]) -> dict[str, Any]:
     """Write one object (mesh, Gaussians, meta), its GT sequences and its ``done`` marker."""
-    from gshoi.data.objects import make_object, object_meta
+    from gshoi.data.families import make_object, object_meta
     from gshoi.hand import OpenHand
 
     t0 = time.perf_counter()
@@ -237,7 +237,8 @@ def _finished(root: Path, oid: str) -> dict | None:
 # -- planning ---------------------------------------------------------------------------------
 def _plan_objects(cfg: dict, seed: int, meshes, mesh_options: dict) -> list[dict]:
     """Object jobs (without the build settings): procedural families × instances, then user meshes."""
-    from gshoi.data.objects import FAMILIES, iter_user_meshes, object_id
+    from gshoi.data.families import FAMILIES, object_id
+    from gshoi.data.user_mesh import iter_user_meshes
 
     fams = cfg["families"]
     fams = list(FAMILIES) if fams == "all" else list(fams or [])
@@ -305,7 +306,7 @@ def build_dataset(
 
     ``families`` / ``objects`` (instances per procedural family) / ``sequences_per_object``
     override the preset. With ``meshes`` (a directory of user meshes, loaded with
-    ``mesh_options`` for :func:`~gshoi.data.objects.load_user_mesh`) and no ``families``,
+    ``mesh_options`` for :func:`~gshoi.data.user_mesh.load_user_mesh`) and no ``families``,
     only the user meshes are built. ``accept_factory(mesh, hand) -> accept`` makes the
     per-object grasp filter (must be picklable when ``workers > 1``). ``resume=False``
     rebuilds objects that are already finished.
@@ -327,7 +328,7 @@ def build_dataset(
         raise GshoiError(f"--workers must be ≥ 1, got {workers}")
     _check_out(root)
     jobs = _plan_objects(cfg, int(seed), meshes, dict(mesh_options or {}))
-    from gshoi.data.objects import FAMILIES
+    from gshoi.data.families import FAMILIES
 
     sp = cfg["splits"]
     bad = [f for f in sp["held_out_families"] if f not in FAMILIES and f != "user"]

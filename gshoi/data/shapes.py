@@ -5,7 +5,7 @@ torus (a ring) and a mug with a handle. Every mesh is watertight, outward-facing
 metres, resting with its base at z = 0 and centred on the z axis (the mug's body, not its
 handle; world z-up), and carries per-vertex RGBA colours for photometric fitting.
 
-Toolkit (used by :mod:`gshoi.data.objects`): 2-D cross-sections made symmetric about the
+Toolkit (used by :mod:`gshoi.data.families`): 2-D cross-sections made symmetric about the
 axis, hollowed into uniform walls and revolved (:func:`revolve`); circles swept along
 curves (:func:`tube`); refinement to a triangle budget (:func:`refine`); seeded per-vertex
 texture (:func:`paint_vertices`). Everything goes through ``manifold3d``, whose outputs
@@ -94,7 +94,7 @@ def make_shape(name: str, *, scale: float = 1.0, seed: int = 0) -> trimesh.Trime
     return _finish(mesh, rgb, seed, name, centre=name != "mug")  # the mug's body axis is z
 
 
-# -- mesh toolkit for the procedural families (gshoi.data.objects) ---------------------------
+# -- mesh toolkit for the procedural families (gshoi.data.families) --------------------------
 def manifold_api():
     """``(CrossSection, Manifold)`` from manifold3d (imported on first use)."""
     from manifold3d import CrossSection, Manifold

@@ -13,11 +13,8 @@
 
 Turned objects are revolved 2-D cross-sections (booleans and offsets in 2-D give uniform
 walls); tubes (banana, mug handle) are swept circles; everything is combined with
-``manifold3d`` (the toolkit is in :mod:`gshoi.data.shapes`).
-
-User meshes (:func:`load_user_mesh`, :func:`iter_user_meshes`) are read with trimesh,
-cleaned, optionally repaired or voxel-remeshed, rescaled and placed by the same
-conventions; the repair policy is documented on :func:`load_user_mesh` and in docs/objects.md.
+``manifold3d`` (the toolkit is in :mod:`gshoi.data.shapes`). Instances are named by
+:func:`object_id` (``mug-0003``); user meshes live in :mod:`gshoi.data.user_mesh`.
 """
 
 from __future__ import annotations
@@ -26,9 +23,8 @@ import logging
 import math
 import re
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -47,16 +43,17 @@ from gshoi.data.shapes import (
     tube,
     weld,
 )
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError
+from gshoi.errors import GshoiError
 
 log = logging.getLogger(__name__)
+
 
 GENERATOR_VERSION = 2  # 2: mugs and mallets welded after booleans, revolved poles closed exactly
 MIN_FACES, MAX_FACES = 2_000, 20_000
 
 
 class ObjectBuildError(GshoiError):
-    """A procedural generator produced an invalid mesh (a bug in gshoi.data.objects)."""
+    """A procedural generator produced an invalid mesh (a bug in gshoi.data.families)."""
 
 
 @dataclass(frozen=True)
@@ -93,12 +90,15 @@ class Family:
     build: Callable[[dict, np.random.Generator], object]
 
     def sample(self, seed: int) -> dict[str, float]:
-        rng = _rng(self.name, seed, 0)
+        rng = object_rng(self.name, seed, 0)
         return {k: p.sample(rng) for k, p in self.params.items()}
 
 
-def _rng(family: str, seed: int, stream: int) -> np.random.Generator:
-    """Independent streams per (family, seed, purpose): mug-3 and can-3 are unrelated."""
+def object_rng(family: str, seed: int, stream: int) -> np.random.Generator:
+    """Independent random streams per (family, seed, purpose): mug-3 and can-3 are unrelated.
+
+    Streams: 0 samples the parameters, 1 feeds the builder, 2 paints the texture.
+    """
     return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(family.encode()), stream]))
 
 
@@ -325,6 +325,8 @@ _LOOK = {
     "fruit": (_FRUIT, ("spots",)),
     "wood": (_WOOD, ("bands", "spots")),
 }
+#: Palette of user meshes that come without colours (:func:`gshoi.data.user_mesh.load_user_mesh`).
+USER_PALETTE = _BRIGHT + _CERAMIC
 
 
 def _family(name, description, genus, axis, extents, look, build, **params) -> Family:
@@ -490,7 +492,7 @@ def make_object(family: str, seed: int = 0, *, params: dict[str, float] | None =
                 "%s.%s = %g is outside the documented range [%g, %g]", family, k, val, rng_k.lo, rng_k.hi
             )
         p[k] = int(val) if rng_k.integer else float(val)
-    m = fam.build(p, _rng(family, seed, 1))
+    m = fam.build(p, object_rng(family, seed, 1))
     out = m.to_mesh64()
     mesh = trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=True)
     mesh = trimesh.Trimesh(mesh.vertices, _flip_slivers(np.asarray(mesh.faces), mesh.vertices), process=False)
@@ -498,7 +500,7 @@ def make_object(family: str, seed: int = 0, *, params: dict[str, float] | None =
     _validate(mesh, oid, fam.genus)
     cx, cy = (0.0, 0.0) if fam.axis == "revolution" else mesh.bounds[:, :2].mean(0)
     mesh.apply_translation([-cx, -cy, -mesh.bounds[0, 2]])
-    rgba, colour = paint_vertices(mesh.vertices, fam.palette, fam.patterns, _rng(family, seed, 2))
+    rgba, colour = paint_vertices(mesh.vertices, fam.palette, fam.patterns, object_rng(family, seed, 2))
     mesh.visual.vertex_colors = rgba
     mesh.metadata.update(
         family=family, seed=int(seed), id=oid, params=p, genus=fam.genus, axis=fam.axis,
@@ -555,7 +557,7 @@ def _validate(mesh: trimesh.Trimesh, oid: str, genus: int) -> None:
         problems.append(f"{len(mesh.faces)} faces, outside [{MIN_FACES}, {MAX_FACES}]")
     if problems:
         raise ObjectBuildError(
-            f"object {oid} came out invalid ({'; '.join(problems)}); a bug in gshoi.data.objects"
+            f"object {oid} came out invalid ({'; '.join(problems)}); a bug in gshoi.data.families"
         )
 
 
@@ -578,333 +580,17 @@ def make_library(families=None, seeds=range(3)) -> list[trimesh.Trimesh]:
     return [make_object(f, s) for f in (families or list(FAMILIES)) for s in seeds]
 
 
-# -- user meshes ------------------------------------------------------------------------------
-MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
-REPAIR_MODES = ("none", "fix", "remesh")
-#: Unit factors tried by ``rescale="auto"`` (metres, centimetres, millimetres, inches), in order.
-AUTO_UNITS = ((1.0, "m"), (0.01, "cm"), (0.001, "mm"), (0.0254, "in"))
-AUTO_RANGE = (0.02, 0.4)  # longest side (m) a graspable object should have
-AUTO_FALLBACK = 0.15  # longest side (m) when no unit lands in AUTO_RANGE
-
-
-def _read_mesh(path: Path) -> trimesh.Trimesh:
-    """Read one file into a single Trimesh (scenes baked and concatenated; textures → vertex colours)."""
-    try:
-        loaded = trimesh.load(str(path), process=False)
-    except Exception as exc:  # trimesh raises many types for garbage; all mean "unreadable"
-        raise FileFormatError(f"{path}: not a readable mesh ({type(exc).__name__}: {exc})") from exc
-    geoms = loaded.dump() if isinstance(loaded, trimesh.Scene) else [loaded]
-    meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces)]
-    if not meshes:
-        raise FileFormatError(f"{path}: contains no triangles (point cloud, lines or an empty file?)")
-    for g in meshes:
-        if g.visual.kind == "texture":
-            try:
-                g.visual = g.visual.to_color()
-            except Exception as exc:  # a missing or odd texture image: keep the geometry
-                log.warning("%s: could not sample the texture into vertex colours (%s)", path, exc)
-                g.visual = trimesh.visual.ColorVisuals(g)
-    mesh = meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
-    return mesh
-
-
-def _vertex_colours(mesh: trimesh.Trimesh) -> np.ndarray | None:
-    """[V, 4] uint8 colours if the file had any (per-vertex or per-face), else None."""
-    vis = mesh.visual
-    if vis.kind in ("vertex", "face"):
-        return np.asarray(vis.vertex_colors, dtype=np.uint8).copy()
-    return None
-
-
-def _clean(V: np.ndarray, F: np.ndarray, C: np.ndarray | None) -> tuple[trimesh.Trimesh, list[str]]:
-    """Always applied: drop non-finite vertices, merge duplicates, remove degenerate/duplicate faces."""
-    notes = []
-    bad = ~np.isfinite(V).all(1)
-    if bad.any():
-        F = F[~bad[F].any(1)]
-        notes.append(f"dropped {int(bad.sum())} non-finite vertices")
-    m = trimesh.Trimesh(V, F, vertex_colors=C, process=False)
-    n_v, n_f = len(m.vertices), len(m.faces)
-    m.merge_vertices()
-    m.update_faces(m.nondegenerate_faces())
-    m.update_faces(m.unique_faces())
-    m.remove_unreferenced_vertices()
-    if len(m.vertices) < n_v or len(m.faces) < n_f:
-        notes.append(f"merged/removed {n_v - len(m.vertices)} vertices and {n_f - len(m.faces)} faces")
-    return m, notes
-
-
-def _cap_holes(m: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
-    """Close each boundary loop with a fan around its centroid (holes of any size, roughly flat).
-
-    Returns the mesh and the number of loops capped; 0 and the input if the boundary is not
-    a set of simple loops (non-manifold), which capping cannot fix.
-    """
-    F = np.asarray(m.faces)
-    directed = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key = directed[:, 0].astype(np.int64) * len(m.vertices) + directed[:, 1]
-    rkey = directed[:, 1].astype(np.int64) * len(m.vertices) + directed[:, 0]
-    boundary = directed[~np.isin(key, rkey)]
-    if len(boundary) == 0:
-        return m, 0
-    nxt: dict[int, int] = {}
-    for a, b in boundary.tolist():
-        if a in nxt:
-            return m, 0
-        nxt[a] = b
-    V = [np.asarray(m.vertices)]
-    C = _vertex_colours(m)
-    new_f, new_c, loops = [], [], 0
-    while nxt:
-        start = next(iter(nxt))
-        loop = [start]
-        while True:
-            b = nxt.pop(loop[-1], None)
-            if b is None:
-                return m, 0
-            if b == start:
-                break
-            loop.append(b)
-        if len(loop) < 3:
-            return m, 0
-        centre = len(m.vertices) + loops
-        V.append(np.asarray(m.vertices)[loop].mean(0, keepdims=True))
-        if C is not None:
-            new_c.append(C[loop].mean(0, keepdims=True).astype(np.uint8))
-        ring = np.asarray(loop)
-        # A boundary edge a→b belongs to an existing face; the cap's face must hold b→a.
-        new_f.append(np.stack([np.roll(ring, -1), ring, np.full(len(ring), centre)], -1))
-        loops += 1
-    out = trimesh.Trimesh(
-        np.concatenate(V),
-        np.concatenate([F, *new_f]),
-        vertex_colors=None if C is None else np.concatenate([C, *new_c]),
-        process=False,
-    )
-    return out, loops
-
-
-def voxel_remesh(mesh: trimesh.Trimesh, resolution: int = 64) -> trimesh.Trimesh:
-    """Watertight remesh of any triangle soup: marching cubes of its winding-number field.
-
-    The generalised winding number (:func:`gshoi.mesh.winding_number`, ≈ 1 inside, ≈ 0
-    outside, robust to holes and flipped faces) is sampled on a grid with ``resolution``
-    cells along the longest side (plus 2 cells of padding) and contoured at 0.5 with
-    scikit-image. Detail below one cell is lost; colours transfer from the nearest input vertex.
-    """
-    from scipy.spatial import cKDTree
-    from skimage.measure import marching_cubes
-
-    from gshoi.mesh import winding_number
-
-    lo, hi = mesh.bounds
-    pitch = float((hi - lo).max()) / resolution
-    n = np.ceil((hi - lo) / pitch).astype(int) + 5
-    origin = lo - 2 * pitch
-    axes = [origin[k] + pitch * np.arange(n[k]) for k in range(3)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    w = winding_number(mesh.vertices, mesh.faces, pts).reshape(*n)
-    if w.max() < 0.5:
-        raise GshoiError("voxel remesh found no inside: the mesh encloses no volume (a flat or open sheet?)")
-    verts, faces, _, _ = marching_cubes(w, level=0.5, spacing=(pitch, pitch, pitch))
-    out = trimesh.Trimesh(verts + origin, faces, process=True)
-    if out.volume < 0:
-        out.invert()
-    C = _vertex_colours(mesh)
-    if C is not None:
-        _, idx = cKDTree(mesh.vertices).query(out.vertices)
-        out.visual.vertex_colors = C[idx]
-    return out
-
-
-def _overlapping(m: trimesh.Trimesh, max_checked: int = 5000, tolerance: float = 2e-3) -> bool:
-    """True if surface lies inside the mesh's own volume: overlapping parts or self-intersection.
-
-    Closed parts that pass through each other (a handle modelled as a separate body) count
-    volume twice and give wrong signed distances. Up to ``max_checked`` vertices are pushed
-    0.1 % of the object size outwards; more than ``tolerance`` of them landing inside is an overlap.
-    """
-    from gshoi.mesh import buried_fraction
-
-    offset = 1e-3 * float(m.extents.max())
-    frac, _ = buried_fraction(
-        m.vertices, m.faces, offset=offset, stride=max(1, len(m.vertices) // max_checked)
-    )
-    return frac > tolerance
-
-
-def _auto_scale(longest: float) -> tuple[float, str]:
-    for factor, unit in AUTO_UNITS:
-        if AUTO_RANGE[0] <= longest * factor <= AUTO_RANGE[1]:
-            return factor, unit
-    return AUTO_FALLBACK / longest, f"fit to {AUTO_FALLBACK} m"
-
-
-def load_user_mesh(
-    path: str | Path,
-    *,
-    rescale: str | float | None = None,
-    repair: str = "fix",
-    resolution: int = 64,
-    seed: int = 0,
-) -> trimesh.Trimesh:
-    """Read a user's object mesh (obj, ply, stl, glb/gltf, off) into the library's conventions.
-
-    What happens, in order (each step is listed in ``metadata["repairs"]``):
-
-    1. **read** with trimesh; scenes (glb) are baked and concatenated, textures sampled into
-       vertex colours. Unreadable or triangle-free files raise :class:`FileFormatError`.
-    2. **clean** (always): drop non-finite vertices, merge duplicate vertices (STL has none
-       shared), remove degenerate and duplicate faces and unused vertices.
-    3. **repair** if the result is not a closed, consistently wound solid:
-       ``"none"`` raises :class:`GshoiError`; ``"fix"`` (default) caps each boundary loop with
-       a fan and fixes winding and outward normals, and raises if it is still not a clean
-       solid (non-manifold edges, or several closed parts overlapping each other, which
-       breaks signed distances); ``"remesh"`` does the same but then falls back to
-       :func:`voxel_remesh` (``resolution`` cells on the longest side) instead of raising.
-    4. **degenerate** check: fewer than 4 faces, a flat box or (near) zero volume raises.
-    5. **rescale**: ``None`` keeps the file's units (metres expected; a warning if the
-       longest side is outside 2 cm–40 cm); a float multiplies; ``"auto"`` takes the first of
-       m, cm, mm, inch that puts the longest side in 2–40 cm, else scales it to 15 cm.
-    6. **place**: lowest point at z = 0, bounding box centred on the z axis.
-    7. **colour**: file colours are kept; a mesh without any gets seeded procedural texture.
-
-    The result's metadata: ``family="user"``, ``id="user-<file stem>"``, ``source``,
-    ``scale``, ``repairs``, ``colour``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(f"mesh file {path} does not exist")
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise FileFormatError(f"{path}: unsupported mesh type {path.suffix!r}; use one of {MESH_SUFFIXES}")
-    if repair not in REPAIR_MODES:
-        raise GshoiError(f"repair must be one of {REPAIR_MODES}, got {repair!r}")
-    raw = _read_mesh(path)
-    colours = _vertex_colours(raw)
-    mesh, notes = _clean(np.asarray(raw.vertices, dtype=np.float64), np.asarray(raw.faces), colours)
-    if len(mesh.faces) < 4:
-        raise GshoiError(f"{path}: degenerate mesh ({len(mesh.faces)} usable faces); nothing to grasp")
-
-    def solid(m: trimesh.Trimesh) -> bool:
-        return bool(m.is_watertight and m.is_winding_consistent and m.volume > 0 and not _overlapping(m))
-
-    if not solid(mesh):
-        why = (
-            "open (has holes)"
-            if not mesh.is_watertight
-            else "inconsistently wound or inside-out"
-            if not (mesh.is_winding_consistent and mesh.volume > 0)
-            else "made of overlapping closed parts"
-        )
-        if repair == "none":
-            raise GshoiError(f"{path}: mesh is {why}; load it with repair='fix' or 'remesh' (--repair)")
-        mesh, capped = _cap_holes(mesh)
-        if capped:
-            notes.append(f"capped {capped} hole(s)")
-        trimesh.repair.fix_normals(mesh, multibody=True)
-        notes.append("fixed winding and normals")
-        if not solid(mesh):
-            if repair == "fix":
-                raise GshoiError(
-                    f"{path}: mesh is still not a closed solid after capping holes and fixing normals "
-                    "(non-manifold edges or overlapping parts); load it with repair='remesh' to voxel-remesh"
-                )
-            mesh = voxel_remesh(mesh, resolution)
-            notes.append(f"voxel-remeshed (winding number, {resolution} cells on the longest side)")
-            if not solid(mesh):
-                raise GshoiError(f"{path}: voxel remesh did not give a closed solid; check the file")
-    ext = mesh.extents
-    if ext.min() <= 1e-6 * ext.max() or mesh.volume <= 1e-6 * float(np.prod(ext)):
-        raise GshoiError(f"{path}: degenerate mesh (flat or zero volume, extents {ext}); nothing to grasp")
-    longest = float(ext.max())
-    if rescale is None:
-        scale, how = 1.0, "none"
-        if not AUTO_RANGE[0] <= longest <= AUTO_RANGE[1]:
-            log.warning(
-                "%s: longest side is %.4g (metres assumed); pass rescale='auto' or a factor if not",
-                path, longest,
-            )  # fmt: skip
-    elif rescale == "auto":
-        scale, how = _auto_scale(longest)
-    elif isinstance(rescale, int | float) and not isinstance(rescale, bool) and rescale > 0:
-        scale, how = float(rescale), "factor"
-    else:
-        raise GshoiError(f"rescale must be None, 'auto' or a positive number, got {rescale!r}")
-    if scale != 1.0:
-        mesh.apply_scale(scale)
-        notes.append(f"scaled by {scale:g} ({how})")
-    cx, cy = mesh.bounds[:, :2].mean(0)
-    mesh.apply_translation([-cx, -cy, -mesh.bounds[0, 2]])
-    if _vertex_colours(mesh) is None:
-        rgba, colour = paint_vertices(
-            mesh.vertices, _BRIGHT + _CERAMIC, ("bands", "spots"), _rng("user", seed, 2)
-        )
-        mesh.visual.vertex_colors = rgba
-        colour["procedural"] = True
-    else:
-        colour = {"procedural": False}
-    stem = re.sub(r"[^a-z0-9_]+", "_", path.stem.lower()).strip("_") or "mesh"
-    mesh.metadata.clear()
-    mesh.metadata.update(
-        family="user", seed=int(seed), id=f"user-{stem}", source=str(path), scale=scale,
-        repairs=notes, colour=colour, genus=round(1 - mesh.euler_number / 2),
-    )  # fmt: skip
-    if notes:
-        log.info("%s: %s", path, "; ".join(notes))
-    return mesh
-
-
-def iter_user_meshes(
-    directory: str | Path,
-    *,
-    recursive: bool = False,
-    on_error: str = "raise",
-    **kwargs,
-) -> Iterator[trimesh.Trimesh]:
-    """Every mesh file in ``directory`` (sorted by name), loaded with :func:`load_user_mesh`.
-
-    ``kwargs`` go to :func:`load_user_mesh`. ``on_error="skip"`` logs a warning and moves on
-    instead of raising. Ids stay unique: a clash (``cup.obj`` and ``cup.stl``) appends the suffix.
-    """
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise MissingFileError(f"mesh directory {directory} does not exist")
-    if on_error not in ("raise", "skip"):
-        raise GshoiError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
-    files = sorted(
-        p for p in (directory.rglob("*") if recursive else directory.iterdir())
-        if p.is_file() and p.suffix.lower() in MESH_SUFFIXES
-    )  # fmt: skip
-    if not files:
-        raise MissingFileError(f"{directory} holds no mesh files ({', '.join(MESH_SUFFIXES)})")
-    seen: set[str] = set()
-    for f in files:
-        try:
-            mesh = load_user_mesh(f, **kwargs)
-        except GshoiError as exc:
-            if on_error == "raise":
-                raise
-            log.warning("skipping %s: %s", f, exc)
-            continue
-        oid = mesh.metadata["id"]
-        if oid in seen:
-            oid = f"{oid}_{f.suffix.lower().lstrip('.')}"
-            mesh.metadata["id"] = oid
-        seen.add(oid)
-        yield mesh
-
-
 __all__ = [
     "FAMILIES",
+    "GENERATOR_VERSION",
+    "USER_PALETTE",
     "Family",
     "ObjectBuildError",
     "Param",
-    "iter_user_meshes",
-    "load_user_mesh",
     "make_library",
     "make_object",
     "object_id",
     "object_meta",
+    "object_rng",
     "parse_object_id",
-    "voxel_remesh",
 ]
