@@ -1,9 +1,10 @@
 """Plot the paper's Fig. 4 on gshoi's Gaussians and print one JSON object of its statistics.
 
-    python bench/fig4.py [--ply OBJ.ply --mesh MESH|shape:NAME] [--out docs/img/fig4_j2gs.png]
+    python bench/fig4.py [--ply OBJ.ply --mesh OBJECT] [--out docs/img/fig4_j2gs.png]
 
 Without --ply it uses synthetic as-if-trained Gaussians on a 40 mm sphere; with --ply it
-uses Gaussians fitted by ``gshoi object fit`` and their ground-truth mesh.
+uses Gaussians fitted by ``gshoi object fit`` and their ground-truth object (an object spec,
+docs/objects.md).
 """
 
 from __future__ import annotations
@@ -18,26 +19,19 @@ from gshoi.fig4 import fig4_curve
 from gshoi.versions import with_versions
 
 
-def load_mesh(spec: str) -> trimesh.Trimesh:
-    if spec.startswith("shape:"):
-        from gshoi.data.shapes import make_shape
-
-        return make_shape(spec.split(":", 1)[1])
-    return trimesh.load(spec, force="mesh")
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ply", help="object Gaussians (PLY) fitted to --mesh")
-    ap.add_argument("--mesh", default=None, help="ground-truth mesh file or shape:NAME")
+    ap.add_argument("--mesh", default=None, help="ground-truth object: shape:NAME, FAMILY-NNNN or mesh file")
     ap.add_argument("--out", default="docs/img/fig4_j2gs.png")
     ap.add_argument("--curves", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     if args.ply:
+        from gshoi.data.object_spec import load_object_mesh
         from gshoi.gaussians import read_ply
 
-        mesh, gaussians, source = load_mesh(args.mesh), read_ply(args.ply), args.ply
+        mesh, gaussians, source = load_object_mesh(args.mesh), read_ply(args.ply), args.ply
     else:
         from gshoi.gaussians.synthetic import synthetic_object_gaussians
 

@@ -79,7 +79,7 @@ def main() -> None:
         coacd = {}
         for name in BASIC_SHAPES:
             t = time.perf_counter()
-            obj = load_object(name, cfg.object)
+            obj = load_object(f"shape:{name}", cfg.object)
             coacd[name] = {
                 "seconds": round(time.perf_counter() - t, 3),
                 "pieces": len(obj.hulls),

@@ -72,13 +72,15 @@ def cmd_sim_eval(args: argparse.Namespace) -> int:
     """Run the physical checks on a track and write the JSON report."""
     from gshoi.data.track import PoseTrack
     from sim.evaluate import evaluate_track, hand_for_track
+    from sim.objects import load_object
 
     cfg = _config(args)
     track = PoseTrack.load(args.track)
     hand = hand_for_track(track, args.model)
+    obj = load_object(args.object, cfg.object, repair=args.repair)
     report = evaluate_track(
         track,
-        args.object,
+        obj,
         hand=hand,
         frames=args.frames,
         workers=args.workers,
@@ -93,9 +95,7 @@ def cmd_sim_eval(args: argparse.Namespace) -> int:
     out.write_text(json.dumps(report, indent=1))
     print_table(report)
     if args.picture:
-        path, backend = render_frame(
-            track, args.object, report["frames"][0]["frame"], hand, cfg, args.picture
-        )
+        path, backend = render_frame(track, obj, report["frames"][0]["frame"], hand, cfg, args.picture)
         print(f"picture: {path} ({backend})")
     print(f"wrote {out}")
     return 0
@@ -124,7 +124,7 @@ def cmd_sim_grasp(args: argparse.Namespace) -> int:
     from sim.grasps import side_grasp
     from sim.objects import load_mesh
 
-    mesh, name, _ = load_mesh(args.object)
+    mesh, name, _ = load_mesh(args.object, repair=args.repair)
     if args.scale != 1.0:
         mesh = mesh.copy()
         mesh.apply_scale(args.scale)
@@ -142,12 +142,13 @@ def cmd_sim_grasp(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``sim-eval`` and ``sim-grasp`` to the main CLI's subparsers."""
+    from gshoi.data.object_spec import SPEC_HELP, add_repair_option
+
     p = subparsers.add_parser(
         "sim-eval", help="physical grasp checks in MuJoCo (displacement, 6 directions, penetration)"
     )
-    p.add_argument(
-        "--object", required=True, help="object mesh file (.obj/.ply/.stl, metres) or a built-in shape name"
-    )
+    p.add_argument("--object", required=True, help=f"the object: {SPEC_HELP} (metres)")
+    add_repair_option(p)
     p.add_argument("--track", required=True, help="pose track .npz in the object's frame")
     p.add_argument("--frames", default="all", help="all, last or a frame index K (default all)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
@@ -164,7 +165,8 @@ def register(subparsers) -> None:
     g = subparsers.add_parser(
         "sim-grasp", help="construct a grasp of an object (fingers fitted to its surface)"
     )
-    g.add_argument("--object", required=True, help="object mesh file or built-in shape name")
+    g.add_argument("--object", required=True, help=f"the object: {SPEC_HELP} (metres)")
+    add_repair_option(g)
     g.add_argument("--out", required=True, help="pose track .npz to write")
     g.add_argument("--approach", default="+x", help="object side the palm rests on: ±x or ±y (default +x)")
     g.add_argument(

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError, require
+from gshoi.errors import FileFormatError, GshoiError, require
 from sim.config import ObjectConfig
 
 log = logging.getLogger(__name__)
@@ -60,24 +60,20 @@ class ObjectAsset:
         }
 
 
-def load_mesh(spec: str | Path | trimesh.Trimesh) -> tuple[trimesh.Trimesh, str, Path | None]:
-    """A mesh from a file path, a built-in shape name or a Trimesh → (mesh, name, file or None)."""
-    from gshoi.data.shapes import BASIC_SHAPES, make_shape
+def load_mesh(
+    spec: str | Path | trimesh.Trimesh, *, repair: str = "fix"
+) -> tuple[trimesh.Trimesh, str, Path | None]:
+    """A mesh from an object spec (:mod:`gshoi.data.object_spec`) or a Trimesh → (mesh, name, file or None).
+
+    Spec forms: ``shape:NAME``, a family instance ``FAMILY-NNNN`` or a mesh file (read with
+    ``repair``, kept in its own frame so that tracks made for it stay aligned).
+    """
+    from gshoi.data.object_spec import load_object_mesh, parse_object_spec
 
     if isinstance(spec, trimesh.Trimesh):
         return spec, str(spec.metadata.get("name", "mesh")), None
-    path = Path(spec)
-    if path.exists():
-        try:
-            mesh = trimesh.load(path, force="mesh", process=True)
-        except Exception as exc:  # trimesh raises many types for unreadable files
-            raise FileFormatError(f"{path}: cannot read mesh ({exc})") from exc
-        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            raise FileFormatError(f"{path}: no triangles found; give a triangle mesh (.obj, .ply, .stl)")
-        return mesh, path.stem if path.stem != "mesh" else path.parent.name, path
-    if str(spec) in BASIC_SHAPES:
-        return make_shape(str(spec)), str(spec), None
-    raise MissingFileError(f"object {spec!r} is neither a mesh file nor a built-in shape {BASIC_SHAPES}")
+    parsed = parse_object_spec(spec)
+    return load_object_mesh(parsed, repair=repair), parsed.label, parsed.path
 
 
 def cache_key(mesh: trimesh.Trimesh, cfg: ObjectConfig) -> str:
@@ -167,10 +163,16 @@ def _write_cache(path: Path, hulls: list[tuple[np.ndarray, np.ndarray]], convex:
         log.warning("could not write hull cache %s (%s); decomposition will be repeated", path, exc)
 
 
-def load_object(spec: str | Path | trimesh.Trimesh, cfg: ObjectConfig | None = None) -> ObjectAsset:
-    """Load (or make) an object mesh and its convex pieces, decomposing at most once per key."""
+def load_object(
+    spec: str | Path | trimesh.Trimesh, cfg: ObjectConfig | None = None, *, repair: str = "fix"
+) -> ObjectAsset:
+    """Load (or make) an object mesh and its convex pieces, decomposing at most once per key.
+
+    ``spec``: an object spec (``shape:NAME``, ``FAMILY-NNNN`` or a mesh file, read with
+    ``repair``) or a Trimesh.
+    """
     cfg = ObjectConfig() if cfg is None else cfg
-    mesh, name, source = load_mesh(spec)
+    mesh, name, source = load_mesh(spec, repair=repair)
     if not mesh.is_watertight:
         log.warning("object %s is not watertight: mass and intersection volume are approximate", name)
     if mesh.volume < 0:

@@ -11,9 +11,10 @@ import pytest
 import torch
 import trimesh
 
+from gshoi.data.object_spec import load_object_mesh
 from gshoi.data.shapes import make_shape
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
-from gshoi.gaussians.object_cli import load_mesh, register
+from gshoi.gaussians.object_cli import register
 from gshoi.gaussians.object_fit import (
     FitConfig,
     _relocate,
@@ -147,20 +148,20 @@ def test_cli_writes_ply_preview_and_json(tmp_path, capsys):
     assert im.shape[0] > 100 and im.shape[1] == 4 * im.shape[0] and im.std() > 5
 
 
-def test_load_mesh_errors_and_files(tmp_path):
+def test_load_object_mesh_errors_and_files(tmp_path):
     with pytest.raises(MissingFileError):
-        load_mesh(str(tmp_path / "nope.obj"))
+        load_object_mesh(str(tmp_path / "nope.obj"))
     with pytest.raises(GshoiError, match="unknown shape"):
-        load_mesh("shape:teapot")
+        load_object_mesh("shape:teapot")
     bad = tmp_path / "bad.stl"
     bad.write_text("this is not a mesh")
     with pytest.raises(FileFormatError):
-        load_mesh(str(bad))
+        load_object_mesh(str(bad))
     path = tmp_path / "box.ply"
     make_shape("box").export(path)
-    m = load_mesh(str(path))
+    m = load_object_mesh(str(path))
     assert len(m.faces) == len(make_shape("box").faces)
-    assert load_mesh("shape:torus").is_watertight
+    assert load_object_mesh("shape:torus").is_watertight
 
 
 @pytest.mark.slow

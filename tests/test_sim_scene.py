@@ -73,7 +73,7 @@ def _body_frames(scene, data) -> np.ndarray:
 def test_joint_angles_reproduce_the_hand_models_bone_frames(side, cache):
     """MuJoCo's kinematic tree with qpos = the pose's Euler angles gives OpenHand's posed frames."""
     hand = OpenHand(side=side)
-    scene = build_scene(hand, "box", config=quick_config(cache))
+    scene = build_scene(hand, "shape:box", config=quick_config(cache))
     data = mujoco.MjData(scene.model)
     pose, trans = _random_poses(hand, 4, seed=3)
     frames = hand.forward(pose, trans).frames.numpy()
@@ -89,7 +89,7 @@ def test_mano_hand_builds_and_matches_its_frames(cache):
 
     hand = ManoHand.from_dict(test_mano.make_model(seed=2))
     shape = torch.linspace(-1.0, 1.0, 10)
-    scene = build_scene(hand, "box", shape=shape.numpy(), config=quick_config(cache))
+    scene = build_scene(hand, "shape:box", shape=shape.numpy(), config=quick_config(cache))
     data = mujoco.MjData(scene.model)
     pose, trans = _random_poses(hand, 2, seed=5)
     frames = hand.forward(pose, trans, shape.double()).frames.numpy()
@@ -123,7 +123,7 @@ def test_capsules_follow_the_skin(hand):
 
 def test_no_hand_hand_contacts_but_hand_object_contacts(hand, cache):
     """A fist (fingers pressed on the palm) makes no hand–hand contact; a hand inside the box touches it."""
-    scene = build_scene(hand, "box", config=quick_config(cache))
+    scene = build_scene(hand, "shape:box", config=quick_config(cache))
     data = mujoco.MjData(scene.model)
     fist = named_pose(hand, "fist")[None]
     far = torch.tensor([[0.5, 0.5, 0.5]])
@@ -140,7 +140,7 @@ def test_no_hand_hand_contacts_but_hand_object_contacts(hand, cache):
 
 def test_box_mass_and_inertia_are_analytic(hand, cache):
     cfg = quick_config(cache)
-    scene = build_scene(hand, "box", config=cfg)
+    scene = build_scene(hand, "shape:box", config=cfg)
     m = scene.model
     body = scene.object_body
     a, b, c = 0.09, 0.06, 0.12

@@ -144,7 +144,8 @@ def test_sim_eval_cli_writes_the_report_with_workers(setup, firm, tmp_path, caps
     track = PoseTrack.from_pose(hand, pose, trans, object_id="cylinder")
     path = track.save(tmp_path / "track.npz")
     out = tmp_path / "report.json"
-    argv = ["sim-eval", "--object", "cylinder", "--track", str(path), "--workers", "2", "--out", str(out)]
+    argv = ["sim-eval", "--object", "shape:cylinder", "--track", str(path), "--workers", "2"]
+    argv += ["--out", str(out)]
     argv += ["--cache-dir", str(cfg.object.cache_dir), "--no-progress"]
     args = _parser().parse_args(argv)
     args.argv = argv
@@ -170,7 +171,8 @@ def test_sim_eval_cli_writes_the_report_with_workers(setup, firm, tmp_path, caps
     assert report["settings"]["voxel_pitch_mm"] == cfg.penetration.voxel_pitch_mm
 
     last = tmp_path / "last.json"
-    argv = ["sim-eval", "--object", "cylinder", "--track", str(path), "--frames", "last", "--out", str(last)]
+    argv = ["sim-eval", "--object", "shape:cylinder", "--track", str(path), "--frames", "last"]
+    argv += ["--out", str(last)]
     args = _parser().parse_args([*argv, "--cache-dir", str(cfg.object.cache_dir), "--no-progress"])
     assert args.func(args) == 0
     assert [f["frame"] for f in json.loads(last.read_text())["frames"]] == [1]
@@ -180,7 +182,7 @@ def test_sim_eval_cli_user_errors(setup, tmp_path):
     hand = setup.hand
     track = PoseTrack.from_pose(hand, named_pose(hand, "open")[None], torch.zeros(1, 3))
     path = track.save(tmp_path / "t.npz")
-    base = ["sim-eval", "--object", "cylinder", "--track", str(path), "--out", str(tmp_path / "r.json")]
+    base = ["sim-eval", "--object", "shape:cylinder", "--track", str(path), "--out", str(tmp_path / "r.json")]
     base += ["--cache-dir", str(tmp_path)]
     for extra, match in (
         (["--frames", "7"], "outside"),
@@ -193,7 +195,7 @@ def test_sim_eval_cli_user_errors(setup, tmp_path):
     args = _parser().parse_args(
         ["sim-eval", "--object", "no_such_shape", "--track", str(path), "--out", "x.json"]
     )
-    with pytest.raises(GshoiError, match="neither a mesh file"):
+    with pytest.raises(GshoiError, match="shape:NAME"):
         args.func(args)
 
 

@@ -459,9 +459,13 @@ def object_id(family: str, seed: int) -> str:
     return f"{family}-{int(seed):04d}"
 
 
+#: What an object id looks like (``family-NNNN``); :func:`parse_object_id` also checks the family.
+OBJECT_ID_PATTERN = re.compile(r"([a-z_]+)-(\d+)")
+
+
 def parse_object_id(oid: str) -> tuple[str, int]:
     """Inverse of :func:`object_id`: ``"wine_glass-0012"`` → ``("wine_glass", 12)``."""
-    m = re.fullmatch(r"([a-z_]+)-(\d+)", oid)
+    m = OBJECT_ID_PATTERN.fullmatch(oid)
     if m is None or m.group(1) not in FAMILIES:
         raise GshoiError(f"{oid!r} is not a procedural object id (family-NNNN, family in {sorted(FAMILIES)})")
     return m.group(1), int(m.group(2))
@@ -583,6 +587,7 @@ def make_library(families=None, seeds=range(3)) -> list[trimesh.Trimesh]:
 __all__ = [
     "FAMILIES",
     "GENERATOR_VERSION",
+    "OBJECT_ID_PATTERN",
     "USER_PALETTE",
     "Family",
     "ObjectBuildError",

@@ -1,4 +1,4 @@
-"""``gshoi object fit``: object Gaussians from a mesh file or a built-in shape."""
+"""``gshoi object fit``: object Gaussians of a basic shape, a procedural instance or a mesh file."""
 
 from __future__ import annotations
 
@@ -6,40 +6,15 @@ import argparse
 import json
 import logging
 import math
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from gshoi.errors import FileFormatError, GshoiError, MissingFileError
+from gshoi.errors import GshoiError
 
-__all__ = ["load_mesh", "preview_image", "register"]
+__all__ = ["preview_image", "register"]
 
 log = logging.getLogger(__name__)
-
-
-def load_mesh(spec: str):
-    """A trimesh from a file (obj/ply/stl/glb/...; scenes are merged) or ``shape:NAME``."""
-    import trimesh
-
-    if spec.startswith("shape:"):
-        from gshoi.data.shapes import make_shape
-
-        return make_shape(spec[len("shape:") :])
-    path = Path(spec)
-    if not path.is_file():
-        raise MissingFileError(f"mesh file {path} does not exist (or use shape:NAME for a built-in shape)")
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as exc:
-        raise FileFormatError(f"could not read mesh {path}: {exc}") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise FileFormatError(f"{path} holds no triangles; give a triangle mesh (obj/ply/stl/glb)")
-    if not mesh.is_watertight:
-        log.warning(
-            "%s is not watertight: the centre signed distances in the stats may have wrong signs", path
-        )
-    return mesh
 
 
 def preview_image(
@@ -116,13 +91,14 @@ def preview_image(
 
 
 def _cmd_object_fit(args: argparse.Namespace) -> int:
+    from gshoi.data.object_spec import load_object_mesh
     from gshoi.gaussians.object_fit import fit_object_gaussians
     from gshoi.gaussians.ply import write_ply
     from gshoi.render.preview import save_png
 
     if args.gaussians < 1 or args.views < 1 or args.iters < 0 or args.size < 4:
         raise GshoiError("--gaussians and --views must be ≥ 1, --iters ≥ 0 and --size ≥ 4")
-    mesh = load_mesh(args.mesh)
+    mesh = load_object_mesh(args.mesh, repair=args.repair)
     g, stats = fit_object_gaussians(
         mesh,
         num_gaussians=args.gaussians,
@@ -144,12 +120,13 @@ def _cmd_object_fit(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``gshoi object fit`` to the main CLI's subparsers."""
+    from gshoi.data.object_spec import SPEC_HELP, add_repair_option
+
     obj = subparsers.add_parser("object", help="object Gaussians")
     osub = obj.add_subparsers(dest="object_cmd", required=True)
     p = osub.add_parser("fit", help="fit 2D Gaussian surfels to multi-view renders of a mesh")
-    p.add_argument(
-        "mesh", help="mesh file (obj/ply/stl/glb, metres) or shape:NAME (box, cylinder, sphere, torus, mug)"
-    )
+    p.add_argument("mesh", help=f"the object: {SPEC_HELP} (obj/ply/stl/glb/off, metres)")
+    add_repair_option(p)
     p.add_argument("--out", required=True, help="output PLY (2DGS layout)")
     p.add_argument("--gaussians", type=int, default=5000, help="number of surfels (fixed budget)")
     p.add_argument("--views", type=int, default=48, help="training views on a sphere around the object")
