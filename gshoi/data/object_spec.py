@@ -99,7 +99,8 @@ def parse_object_spec(text: str | Path) -> ObjectSpec:
     """Parse an object spec (see the module docstring); raises :class:`ObjectSpecError` if it is none.
 
     Only the syntax is checked (and that named shapes and families exist); a file is not
-    opened here, so a missing file is reported by :func:`load_object_mesh`.
+    opened here, so a missing file is reported by :func:`load_object_mesh`. A
+    :class:`~pathlib.Path` is always a file; so is text with a ``/`` or a file suffix.
     """
     from gshoi.data.families import FAMILIES, OBJECT_ID_PATTERN, object_id, parse_object_id
     from gshoi.data.shapes import BASIC_SHAPES
