@@ -1,6 +1,6 @@
 """Benchmark of geometry-aware de-penetration (GDP); prints ONE JSON object.
 
-A realistic case: a side grasp of a soda can (``sim.grasps.side_grasp``), repeated over a
+A realistic case: a side grasp of a soda can (``sim.constructed_grasp.side_grasp``), repeated over a
 10-frame window with extra flexion on every finger joint (growing over the window, plus a
 little seeded noise) so that most fingers push into the can. The can's Gaussians are the
 synthetic "as-if-trained" ones (surface surfels pushed slightly inwards plus interior ones).
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from gshoi.gdp import GDPConfig, depenetrate
     from gshoi.gdp.cameras import FINGER_JOINT_IDS
     from gshoi.hand import OpenHand
-    from sim.grasps import side_grasp
+    from sim.constructed_grasp import side_grasp
 
     hand = OpenHand()
     mesh = make_shape("cylinder")

@@ -4,7 +4,7 @@
 
 Setup: a procedural object (``make_object``) with Gaussians from a quick real 2DGS fit
 (``fit_object_gaussians``, 2000 surfels; ``--synthetic`` uses the as-if-trained builder
-instead), side grasps from ``sim.grasps.side_grasp`` (one per approach direction) held over
+instead), side grasps from ``sim.constructed_grasp.side_grasp`` (one per approach direction) held over
 10 frames while the hand slides 1 mm/frame, and noisy joints = GT + per-frame translation
 N(0, 10 mm) + per-joint N(0, 8 mm) per axis (input MPJPE ≈ 22 mm, like the benchmark's 23).
 
@@ -58,7 +58,7 @@ def setup(family: str, synthetic: bool, windows: int):
             mesh, num_gaussians=2000, iters=120, image_size=64, views=32, threads=1, progress=False
         )
     fit_s = time.perf_counter() - t0
-    from sim.grasps import side_grasp
+    from sim.constructed_grasp import side_grasp
 
     hand = load_hand("openhand")
     rng = np.random.default_rng(0)

@@ -57,7 +57,7 @@ def main() -> None:
     from gshoi.data.shapes import BASIC_SHAPES, make_shape
     from gshoi.hand import OpenHand
     from sim.config import load_config
-    from sim.grasps import side_grasp
+    from sim.constructed_grasp import side_grasp
     from sim.objects import load_object
     from sim.scene import build_scene, frame_states
     from sim.stability import evaluate_frames

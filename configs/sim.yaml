@@ -1,4 +1,4 @@
-# MuJoCo settings of gshoi's physical grasp checks (sim/: `gshoi sim-eval`).
+# MuJoCo settings of gshoi's physical grasp checks (sim/: `gshoi sim eval`).
 # SI units: metres, kilograms, seconds, radians. These values equal the defaults in
 # sim/config.py (a test checks it); edit a copy and pass it with --config.
 

@@ -1,4 +1,4 @@
-"""Evaluate a pose track against an object: the library form of ``gshoi sim-eval``.
+"""Evaluate a pose track against an object: the library form of ``gshoi sim eval``.
 
 The benchmark's batch form over a dataset calls :func:`evaluate_track` once per sequence.
 """
@@ -116,3 +116,41 @@ def track_sim_metrics(track, mesh_path: Path, frames: str, *, workers: int = 1) 
         "success_6dir": agg["success_6dir"]["mean"],
         "sim_all6": counts["all_six_succeed"] / max(1, counts["frames"]),
     }
+
+
+def _fmt(v, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def print_table(report: dict, out=None) -> None:
+    """Print a report of :func:`evaluate_track` as a per-frame table plus the aggregate row."""
+    import sys
+
+    out = out or sys.stdout
+    head = (
+        f"{'frame':>6} {'sim_disp_mm':>12} {'success_6dir':>13} {'pen_max_mm':>11} {'pen_mean_mm':>12} "
+        f"{'iv_cm3':>8}"
+    )
+    print(head, file=out)
+    for f in report["frames"]:
+        six = f["success_6dir"]
+        print(
+            f"{f['frame']:>6} {_fmt(f['sim_disp_mm'], '12.2f')} {round(6 * six):>9d}/6  "
+            f"{_fmt(f['pen_max_mm'], '11.2f')} {_fmt(f['pen_mean_mm'], '12.2f')} {_fmt(f['iv_cm3'], '8.3f')}",
+            file=out,
+        )
+    a = report["aggregate"]
+    print("-" * len(head), file=out)
+    print(
+        f"{'mean':>6} {_fmt(a['sim_disp_mm']['mean'], '12.2f')} {_fmt(a['success_6dir']['mean'], '13.3f')} "
+        f"{_fmt(a['pen_max_mm']['mean'], '11.2f')} {_fmt(a['pen_mean_mm']['mean'], '12.2f')} "
+        f"{_fmt(a['iv_cm3']['mean'], '8.3f')}",
+        file=out,
+    )
+    c = report["counts"]
+    print(
+        f"{c['frames']} frame(s); all six directions held in {c['all_six_succeed']}; "
+        f"diverged {c['diverged']}; object {report['object']['name']} "
+        f"({report['object']['mass_kg'] * 1e3:.0f} g, {report['object']['hulls']} convex piece(s))",
+        file=out,
+    )

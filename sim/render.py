@@ -186,3 +186,16 @@ def render_scene(
     tiles = [render_fallback(scene, data, size=size, azimuth=a, elevation=e) for a, e in views]
     save_png(np.concatenate(tiles, axis=1), path)
     return path, "numpy"
+
+
+def render_track_frame(track, obj, frame: int, hand, cfg, path) -> tuple[Path, str]:
+    """PNG of one frame of a pose track in its MuJoCo scene, at the frame's initial pose → (path, backend)."""
+    import mujoco
+
+    from sim.scene import apply_frame, build_scene, frame_states
+
+    scene = build_scene(hand, obj, track.shape, cfg)
+    state = frame_states(hand, track.pose.numpy()[[frame]], track.trans[[frame]], track.shape)[0]
+    data = mujoco.MjData(scene.model)
+    apply_frame(scene, data, state)
+    return render_scene(scene, data, path)

@@ -143,7 +143,7 @@ def evaluate_frames(
     indices = list(range(len(states))) if indices is None else list(indices)
     jobs = [(i, s, duration) for i, s in zip(indices, states, strict=True)]
     results: dict[int, dict] = {}
-    bar = tqdm(total=len(jobs), desc="sim-eval", unit="frame", disable=not progress or len(jobs) < 2)
+    bar = tqdm(total=len(jobs), desc="sim eval", unit="frame", disable=not progress or len(jobs) < 2)
     if workers == 1 or len(jobs) < 2:
         _init_worker(scene)
         for job in jobs:

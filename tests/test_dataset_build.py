@@ -46,7 +46,7 @@ _SIDE_GRASPS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
 def standin_grasps(hand, mesh, n, *, seed, kinds=None, frames=40, fps=30.0, object_id="", accept=None, **_):
     """A stand-in for gshoi.data.grasps.synthesize_grasps: side grasps from ±x/±y, held with
     small seeded finger motion (so the pose PCA has variance), filtered by ``accept``."""
-    from sim.grasps import side_grasp
+    from sim.constructed_grasp import side_grasp
 
     rng = np.random.default_rng(seed)
     out = []

@@ -1,4 +1,4 @@
-"""Tests for object Gaussians fitted to a mesh (gshoi.gaussians.object_fit / object_cli)."""
+"""Tests for object Gaussians fitted to a mesh (gshoi.gaussians.object_fit, gshoi object fit)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import pytest
 import torch
 import trimesh
 
+from gshoi.cli.object import register
 from gshoi.data.object_spec import load_object_mesh
 from gshoi.data.shapes import make_shape
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
-from gshoi.gaussians.object_cli import register
 from gshoi.gaussians.object_fit import (
     FitConfig,
     _relocate,

@@ -11,11 +11,12 @@ import pytest
 import torch
 from PIL import Image
 
+from gshoi.cli.render import register
 from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError
 from gshoi.gaussians import Gaussians, write_ply
-from gshoi.gaussians.render_cli import SceneView, frame_camera, parse_view, register, scene_radius
 from gshoi.hand import OpenHand
+from gshoi.render.scene import SceneView, frame_camera, parse_view, scene_radius
 
 RED = (0.85, 0.1, 0.1)
 

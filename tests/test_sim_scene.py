@@ -20,7 +20,7 @@ from gshoi.hand.topology import MANO_JOINT_NAMES  # noqa: E402
 from gshoi.mesh import winding_number  # noqa: E402
 from sim.config import SimConfig, load_config  # noqa: E402
 from sim.constants import DEFAULT_CONFIG  # noqa: E402
-from sim.grasps import side_grasp  # noqa: E402
+from sim.constructed_grasp import side_grasp  # noqa: E402
 from sim.objects import cache_key, decompose, load_object  # noqa: E402
 from sim.penetration import hand_object_contacts, intersection_volume  # noqa: E402
 from sim.scene import apply_frame, build_scene, frame_states, hand_geometry  # noqa: E402

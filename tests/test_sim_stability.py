@@ -1,4 +1,4 @@
-"""Grasp stability, penetration and ``gshoi sim-eval`` on constructed grasps of the built-in can."""
+"""Grasp stability, penetration and ``gshoi sim eval`` on constructed grasps of the built-in can."""
 
 from __future__ import annotations
 
@@ -13,14 +13,14 @@ import torch
 
 mujoco = pytest.importorskip("mujoco")
 
+from gshoi.cli.sim import register  # noqa: E402
 from gshoi.data.shapes import make_shape  # noqa: E402
 from gshoi.data.track import PoseTrack  # noqa: E402
 from gshoi.errors import GshoiError  # noqa: E402
 from gshoi.hand import OpenHand, named_pose  # noqa: E402
-from sim.cli import register  # noqa: E402
 from sim.config import load_config  # noqa: E402
 from sim.constants import METRIC_KEYS  # noqa: E402
-from sim.grasps import side_grasp  # noqa: E402
+from sim.constructed_grasp import side_grasp  # noqa: E402
 from sim.render import render_scene  # noqa: E402
 from sim.scene import apply_frame, build_scene, frame_states  # noqa: E402
 from sim.stability import drop_test, evaluate_frame, initial_penetration  # noqa: E402
@@ -144,7 +144,7 @@ def test_sim_eval_cli_writes_the_report_with_workers(setup, firm, tmp_path, caps
     track = PoseTrack.from_pose(hand, pose, trans, object_id="cylinder")
     path = track.save(tmp_path / "track.npz")
     out = tmp_path / "report.json"
-    argv = ["sim-eval", "--object", "shape:cylinder", "--track", str(path), "--workers", "2"]
+    argv = ["sim", "eval", "--object", "shape:cylinder", "--track", str(path), "--workers", "2"]
     argv += ["--out", str(out)]
     argv += ["--cache-dir", str(cfg.object.cache_dir), "--no-progress"]
     args = _parser().parse_args(argv)
@@ -154,7 +154,7 @@ def test_sim_eval_cli_writes_the_report_with_workers(setup, firm, tmp_path, caps
     for key in METRIC_KEYS:
         assert key in printed
     report = json.loads(out.read_text())
-    assert report["command"].startswith("gshoi sim-eval")
+    assert report["command"].startswith("gshoi sim eval")
     assert report["versions"]["mujoco"] not in ("", "not installed")
     assert [f["frame"] for f in report["frames"]] == [0, 1]
     for key in METRIC_KEYS:
@@ -171,7 +171,7 @@ def test_sim_eval_cli_writes_the_report_with_workers(setup, firm, tmp_path, caps
     assert report["settings"]["voxel_pitch_mm"] == cfg.penetration.voxel_pitch_mm
 
     last = tmp_path / "last.json"
-    argv = ["sim-eval", "--object", "shape:cylinder", "--track", str(path), "--frames", "last"]
+    argv = ["sim", "eval", "--object", "shape:cylinder", "--track", str(path), "--frames", "last"]
     argv += ["--out", str(last)]
     args = _parser().parse_args([*argv, "--cache-dir", str(cfg.object.cache_dir), "--no-progress"])
     assert args.func(args) == 0
@@ -182,7 +182,16 @@ def test_sim_eval_cli_user_errors(setup, tmp_path):
     hand = setup.hand
     track = PoseTrack.from_pose(hand, named_pose(hand, "open")[None], torch.zeros(1, 3))
     path = track.save(tmp_path / "t.npz")
-    base = ["sim-eval", "--object", "shape:cylinder", "--track", str(path), "--out", str(tmp_path / "r.json")]
+    base = [
+        "sim",
+        "eval",
+        "--object",
+        "shape:cylinder",
+        "--track",
+        str(path),
+        "--out",
+        str(tmp_path / "r.json"),
+    ]
     base += ["--cache-dir", str(tmp_path)]
     for extra, match in (
         (["--frames", "7"], "outside"),
@@ -193,7 +202,7 @@ def test_sim_eval_cli_user_errors(setup, tmp_path):
         with pytest.raises(GshoiError, match=match):
             args.func(args)
     args = _parser().parse_args(
-        ["sim-eval", "--object", "no_such_shape", "--track", str(path), "--out", "x.json"]
+        ["sim", "eval", "--object", "no_such_shape", "--track", str(path), "--out", "x.json"]
     )
     with pytest.raises(GshoiError, match="shape:NAME"):
         args.func(args)

@@ -19,25 +19,18 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from gshoi.cli import dataset, demo, denoise, emulate, evaluate, hand, servo, tracker, train
+from gshoi.cli import dataset, demo, denoise, emulate, evaluate, hand, render, servo, sim, tracker, train
+from gshoi.cli import object as object_cmd
 from gshoi.errors import GshoiError
 
 log = logging.getLogger("gshoi")
 
 #: Command modules in the order ``gshoi --help`` lists them.
-COMMANDS = (demo, denoise, evaluate, train, hand, dataset, servo, tracker, emulate)
-
-
-def _legacy_modules() -> list:
-    """Command modules not yet moved into gshoi.cli (interim; see docs/architecture.md)."""
-    import importlib
-
-    names = ("gshoi.gaussians.object_cli", "gshoi.gaussians.render_cli", "sim.cli")
-    return [importlib.import_module(n) for n in names]
+COMMANDS = (demo, denoise, evaluate, train, render, hand, object_cmd, dataset, sim, servo, tracker, emulate)
 
 
 #: Hidden old spellings → the arguments they stand for (kept for one release).
-ALIASES: dict[str, tuple[str, ...]] = {}
+ALIASES: dict[str, tuple[str, ...]] = {"sim-eval": ("sim", "eval"), "sim-grasp": ("sim", "grasp")}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,10 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("--version", action="version", version=version_line(), help="versions, then exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    legacy = _legacy_modules()
-    for module in (*COMMANDS, *legacy):
-        if hasattr(module, "register"):
-            module.register(sub)
+    for module in COMMANDS:
+        module.register(sub)
     return parser
 
 

@@ -11,7 +11,7 @@ For each candidate (:func:`synthesize_grasps`):
    the palm's skin is outside the object. Fingers close until they touch the object or the
    table; a cheap contact/opposition pre-check then drops hopeless candidates before the
    refinement (most of the cost).
-2. **Refinement** (like :func:`sim.grasps.wrap_grasp`, but on the hand's own skin): a few
+2. **Refinement** (like :func:`sim.constructed_grasp.wrap_grasp`, but on the hand's own skin): a few
    rounds of (a) per finger segment, the skin vertex nearest the object; contact segments
    of the kind are moved along the surface normal so that this vertex sits ``CONTACT_DEPTH``
    inside, every other segment whose skin is deeper than ``PUSH_DEPTH`` is pushed out;

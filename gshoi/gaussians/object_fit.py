@@ -374,3 +374,74 @@ def _fit(
         "time_s": time.perf_counter() - t0,
     }
     return g, stats
+
+
+def preview_image(
+    mesh,
+    gaussians,
+    *,
+    size: int = 320,
+    azimuth_deg: float = 35.0,
+    elevation_deg: float = 25.0,
+    background: tuple[float, float, float] = (0.55, 0.6, 0.68),
+):
+    """[H, 4W, 3] uint8: shaded mesh, mesh albedo, fitted Gaussians and their normals, one view.
+
+    The mesh goes through :func:`gshoi.render.preview.render_mesh`; the Gaussians through the
+    reference rasteriser with the same camera (extrinsics and intrinsics of
+    :func:`gshoi.render.preview.camera`).
+    """
+    from gshoi.render.preview import camera, grid, render_mesh
+    from gshoi.render.reference import rasterize_gaussians
+
+    V = np.asarray(mesh.vertices, dtype=np.float64)
+    centre = 0.5 * (V.min(0) + V.max(0))
+    radius = float(np.linalg.norm(V - centre, axis=1).max())
+    fov = 40.0
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    eye = centre + radius / math.sin(math.radians(fov) / 2) * 1.1 * np.array(
+        [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
+    )
+    corner = None
+    try:
+        corner = np.asarray(mesh.visual.vertex_colors, dtype=np.float64)[:, :3] / 255.0
+    except Exception:  # meshes without vertex colours render in the default tone
+        pass
+    shaded = render_mesh(
+        mesh.vertices,
+        mesh.faces,
+        eye=eye,
+        target=centre,
+        fov_deg=fov,
+        width=size,
+        height=size,
+        colors=corner,
+        background=background,
+    )
+    R, t, K = camera(eye, centre, (0, 0, 1), fov, size, size)
+    vm = np.eye(4)
+    vm[:3, :3], vm[:3, 3] = R, t
+    cams = Cameras(
+        torch.tensor(vm, dtype=torch.float32), torch.tensor(K, dtype=torch.float32), size, size, 1e-3, 10.0
+    )
+    gt = render_mesh_views(mesh, cams, supersample=2)
+    bg = torch.tensor(background, dtype=torch.float32)
+    albedo = gt["rgb"][0] + (1.0 - gt["alpha"][0, ..., None]) * bg
+    g = gaussians.to(dtype=torch.float32)
+    out = rasterize_gaussians(g, cams, background=bg)
+    nrm = out.normals[0] / out.alpha[0, ..., None].clamp_min(1e-6)
+    light = torch.nn.functional.normalize(
+        torch.tensor(centre - eye, dtype=torch.float32) - 0.35 * cams.viewmats[0, 1, :3], dim=0
+    )
+    shade = (0.35 + 0.65 * (nrm @ -light).abs())[..., None] * torch.tensor([0.9, 0.9, 0.9])
+    shade = shade * out.alpha[0, ..., None] + (1.0 - out.alpha[0, ..., None]) * bg
+    to8 = lambda x: np.round(np.clip(x.detach().cpu().numpy(), 0, 1) * 255).astype(np.uint8)  # noqa: E731
+    shade_rgb = to8(shade)
+    panels = [shaded, to8(albedo), to8(out.rgb[0]), shade_rgb]
+    captions = [
+        "mesh (shaded)",
+        "mesh albedo (target)",
+        f"2DGS fit ({g.num} surfels)",
+        "2DGS normals (shaded)",
+    ]
+    return grid(panels, cols=4, captions=captions)

@@ -1,4 +1,4 @@
-"""The interface every hand–object representation implements (docs/architecture.md, "Adding a representation").
+"""The interface every hand–object representation implements (docs/architecture.md, "Extending").
 
 A representation turns a window of hand joints ``[F, 21, 3]`` (object frame, metres) into
 per-(frame, joint, anchor) features ``x [F, 21, A, C]`` that the diffusion model denoises,

@@ -1,7 +1,8 @@
-"""``gshoi sim-eval`` (physical checks of a pose track) and ``gshoi sim-grasp`` (a constructed grasp).
+"""``gshoi sim eval`` (physical checks of a pose track) and ``gshoi sim grasp`` (a constructed grasp).
 
-The lead wires :func:`register` into ``gshoi/cli.py``; handlers return an exit code and raise
-:class:`~gshoi.errors.GshoiError` for user errors.
+Argument parsing and output only; the work is in :mod:`sim.evaluate`, :mod:`sim.constructed_grasp`
+and :mod:`sim.render`, imported when a handler runs. ``sim-eval`` and ``sim-grasp`` are the
+old spellings (hidden aliases in :mod:`gshoi.cli.main`).
 """
 
 from __future__ import annotations
@@ -13,46 +14,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from gshoi.errors import GshoiError
 from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
-
-
-def _fmt(v, spec: str) -> str:
-    return "-" if v is None else format(v, spec)
-
-
-def print_table(report: dict, out=None) -> None:
-    """A per-frame table plus the aggregate row."""
-    out = out or sys.stdout
-    head = (
-        f"{'frame':>6} {'sim_disp_mm':>12} {'success_6dir':>13} {'pen_max_mm':>11} {'pen_mean_mm':>12} "
-        f"{'iv_cm3':>8}"
-    )
-    print(head, file=out)
-    for f in report["frames"]:
-        six = f["success_6dir"]
-        print(
-            f"{f['frame']:>6} {_fmt(f['sim_disp_mm'], '12.2f')} {round(6 * six):>9d}/6  "
-            f"{_fmt(f['pen_max_mm'], '11.2f')} {_fmt(f['pen_mean_mm'], '12.2f')} {_fmt(f['iv_cm3'], '8.3f')}",
-            file=out,
-        )
-    a = report["aggregate"]
-    print("-" * len(head), file=out)
-    print(
-        f"{'mean':>6} {_fmt(a['sim_disp_mm']['mean'], '12.2f')} {_fmt(a['success_6dir']['mean'], '13.3f')} "
-        f"{_fmt(a['pen_max_mm']['mean'], '11.2f')} {_fmt(a['pen_mean_mm']['mean'], '12.2f')} "
-        f"{_fmt(a['iv_cm3']['mean'], '8.3f')}",
-        file=out,
-    )
-    c = report["counts"]
-    print(
-        f"{c['frames']} frame(s); all six directions held in {c['all_six_succeed']}; "
-        f"diverged {c['diverged']}; object {report['object']['name']} "
-        f"({report['object']['mass_kg'] * 1e3:.0f} g, {report['object']['hulls']} convex piece(s))",
-        file=out,
-    )
 
 
 def _config(args):
@@ -71,7 +35,7 @@ def _config(args):
 def cmd_sim_eval(args: argparse.Namespace) -> int:
     """Run the physical checks on a track and write the JSON report."""
     from gshoi.data.track import PoseTrack
-    from sim.evaluate import evaluate_track, hand_for_track
+    from sim.evaluate import evaluate_track, hand_for_track, print_table
     from sim.objects import load_object
 
     cfg = _config(args)
@@ -95,24 +59,12 @@ def cmd_sim_eval(args: argparse.Namespace) -> int:
     out.write_text(json.dumps(report, indent=1))
     print_table(report)
     if args.picture:
-        path, backend = render_frame(track, obj, report["frames"][0]["frame"], hand, cfg, args.picture)
+        from sim.render import render_track_frame
+
+        path, backend = render_track_frame(track, obj, report["frames"][0]["frame"], hand, cfg, args.picture)
         print(f"picture: {path} ({backend})")
     print(f"wrote {out}")
     return 0
-
-
-def render_frame(track, obj, frame: int, hand, cfg, path) -> tuple[Path, str]:
-    """PNG of one frame's scene at its initial pose."""
-    import mujoco
-
-    from sim.render import render_scene
-    from sim.scene import apply_frame, build_scene, frame_states
-
-    scene = build_scene(hand, obj, track.shape, cfg)
-    state = frame_states(hand, track.pose.numpy()[[frame]], track.trans[[frame]], track.shape)[0]
-    data = mujoco.MjData(scene.model)
-    apply_frame(scene, data, state)
-    return render_scene(scene, data, path)
 
 
 def cmd_sim_grasp(args: argparse.Namespace) -> int:
@@ -121,7 +73,7 @@ def cmd_sim_grasp(args: argparse.Namespace) -> int:
 
     from gshoi.data.track import PoseTrack
     from gshoi.hand import load_hand
-    from sim.grasps import side_grasp
+    from sim.constructed_grasp import side_grasp
     from sim.objects import load_mesh
 
     mesh, name, _ = load_mesh(args.object, repair=args.repair)
@@ -141,11 +93,13 @@ def cmd_sim_grasp(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``sim-eval`` and ``sim-grasp`` to the main CLI's subparsers."""
+    """Add ``gshoi sim eval`` and ``gshoi sim grasp``."""
     from gshoi.data.object_spec import SPEC_HELP, add_repair_option
 
-    p = subparsers.add_parser(
-        "sim-eval", help="physical grasp checks in MuJoCo (displacement, 6 directions, penetration)"
+    sim = subparsers.add_parser("sim", help="MuJoCo: physical grasp checks and constructed grasps")
+    ssub = sim.add_subparsers(dest="sim_command", required=True)
+    p = ssub.add_parser(
+        "eval", help="physical grasp checks in MuJoCo (displacement, 6 directions, penetration)"
     )
     p.add_argument("--object", required=True, help=f"the object: {SPEC_HELP} (metres)")
     add_repair_option(p)
@@ -162,9 +116,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sim_eval)
 
-    g = subparsers.add_parser(
-        "sim-grasp", help="construct a grasp of an object (fingers fitted to its surface)"
-    )
+    g = ssub.add_parser("grasp", help="construct a grasp of an object (fingers fitted to its surface)")
     g.add_argument("--object", required=True, help=f"the object: {SPEC_HELP} (metres)")
     add_repair_option(g)
     g.add_argument("--out", required=True, help="pose track .npz to write")
@@ -177,22 +129,3 @@ def register(subparsers) -> None:
     g.add_argument("--model", default="openhand", help="'openhand' or a MANO .pkl path")
     g.add_argument("--side", choices=("right", "left"), default="right")
     g.set_defaults(func=cmd_sim_grasp)
-
-
-def main(argv=None) -> int:
-    """Stand-alone entry (``python -m sim.cli``) until the main CLI wires :func:`register`."""
-    parser = argparse.ArgumentParser(prog="gshoi")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        return int(args.func(args) or 0)
-    except GshoiError as exc:
-        print(f"gshoi: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
