@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from gshoi.cli import main
@@ -76,3 +77,28 @@ def test_user_errors_exit_2_without_traceback(tmp_path):
         text=True,
     )
     assert proc.returncode == 2 and "MANO_RIGHT.pkl" in proc.stderr
+
+
+def test_registration_imports_nothing_heavy():
+    """`gshoi --help` must stay fast: no torch, mujoco, numba, device packages, sim or hardware."""
+    code = (
+        "import sys; from gshoi.cli.main import build_parser; build_parser(); "
+        "print(sorted(k for k in ('torch', 'mujoco', 'numba', 'serial', 'dynamixel_sdk', 'hid', "
+        "'websockets', 'trimesh', 'sim', 'hardware') if k in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_old_command_names_are_hidden_aliases(caplog, capsys):
+    from gshoi.cli.main import ALIASES, _expand_alias, build_parser
+
+    assert _expand_alias(["-v", "sim-eval", "--frames", "last"]) == ["-v", "sim", "eval", "--frames", "last"]
+    assert "deprecated; use 'gshoi sim eval'" in caplog.text
+    assert _expand_alias(["demo", "sim-eval"]) == ["demo", "sim-eval"]  # only the command word
+    help_text = build_parser().format_help()
+    for old, new in ALIASES.items():
+        assert old not in help_text and new[0] in help_text
+        with pytest.raises(SystemExit):  # the alias reaches the new command's own parser
+            main([old, "--help"])
+        assert f"gshoi {' '.join(new)}" in capsys.readouterr().out

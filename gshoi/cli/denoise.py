@@ -14,7 +14,7 @@ log = logging.getLogger(__name__)
 
 def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     """Options shared by ``gshoi denoise`` and ``gshoi demo``."""
-    from gshoi.denoiser import GDP_METHODS, SAMPLERS, DenoiseConfig
+    from gshoi.denoiser_config import GDP_METHODS, SAMPLERS, DenoiseConfig
 
     d = DenoiseConfig()
     p.add_argument("--checkpoint", help="checkpoint directory (default: the shipped one for --repr)")

@@ -24,8 +24,7 @@ log = logging.getLogger(__name__)
 
 
 def add_train_args(p: argparse.ArgumentParser) -> None:
-    from gshoi.diffusion.model import ModelConfig
-    from gshoi.diffusion.train import TrainConfig
+    from gshoi.diffusion.config import ModelConfig, TrainConfig
 
     m, t = ModelConfig(), TrainConfig()
     p.add_argument("--data", help="dataset directory (gshoi dataset make)")

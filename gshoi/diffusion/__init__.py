@@ -5,10 +5,7 @@
 ``train_diffusion`` (AdamW, EMA, checkpoints, resume, DDP) and safetensors checkpoints.
 """
 
-from .checkpoint import load_checkpoint, read_config, save_checkpoint
-from .model import DenoiserNet, ModelConfig
-from .schedule import GaussianDiffusion
-from .train import TrainConfig, train_diffusion
+from gshoi.diffusion.config import ModelConfig, TrainConfig
 
 __all__ = [
     "DenoiserNet",
@@ -23,7 +20,28 @@ __all__ = [
 ]
 
 
+_LAZY = {
+    "DenoiserNet": "gshoi.diffusion.model",
+    "GaussianDiffusion": "gshoi.diffusion.schedule",
+    "load_checkpoint": "gshoi.diffusion.checkpoint",
+    "read_config": "gshoi.diffusion.checkpoint",
+    "save_checkpoint": "gshoi.diffusion.checkpoint",
+    "train_diffusion": "gshoi.diffusion.train",
+}
+
+
+def __getattr__(name: str):  # torch-backed parts load on first use; the configs need no torch
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'gshoi.diffusion' has no attribute {name!r}")
+
+
 def load_diffusion(directory, device=None):
     """(model, GaussianDiffusion, config) of a checkpoint directory, ready for ``denoise``."""
+    from gshoi.diffusion.checkpoint import load_checkpoint
+    from gshoi.diffusion.schedule import GaussianDiffusion
+
     model, cfg = load_checkpoint(directory, device=device)
     return model, GaussianDiffusion.from_config(cfg.get("diffusion", {})), cfg

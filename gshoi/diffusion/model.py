@@ -19,68 +19,15 @@ added to every token.
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
-from gshoi.errors import FileFormatError, ShapeError
+from gshoi.diffusion.config import ModelConfig
+from gshoi.errors import ShapeError
 
 __all__ = ["DenoiserNet", "ModelConfig", "timestep_embedding"]
-
-
-@dataclass
-class ModelConfig:
-    """Network sizes. ``anchors`` is the nominal A (the network accepts any A)."""
-
-    frames: int = 10
-    joints: int = 21
-    anchors: int = 25
-    channels: int = 4
-    width: int = 128
-    layers: int = 4
-    heads: int = 4
-    ff: int = 256
-    dropout: float = 0.0
-    anchor_width: int = 32
-
-    def __post_init__(self) -> None:
-        for name in (
-            "frames",
-            "joints",
-            "anchors",
-            "channels",
-            "width",
-            "layers",
-            "heads",
-            "ff",
-            "anchor_width",
-        ):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"ModelConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.width % self.heads:
-            raise ValueError(f"ModelConfig.width ({self.width}) must be divisible by heads ({self.heads})")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout}")
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> ModelConfig:
-        """Build from a JSON dict; unknown keys are an error (a newer or foreign checkpoint)."""
-        if not isinstance(d, dict):
-            raise FileFormatError(f"model config must be a JSON object, got {type(d).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise FileFormatError(f"model config has unknown keys {unknown}; known: {sorted(names)}")
-        try:
-            return cls(**d)
-        except (TypeError, ValueError) as exc:
-            raise FileFormatError(f"invalid model config {d}: {exc}") from exc
 
 
 def timestep_embedding(t: Tensor, dim: int, max_period: float = 10000.0) -> Tensor:

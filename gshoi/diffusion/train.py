@@ -18,12 +18,12 @@ import os
 import shlex
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch import Tensor, nn
 
+from gshoi.diffusion.config import TrainConfig
 from gshoi.errors import GshoiError, ShapeError
 from gshoi.versions import installed_versions
 
@@ -34,49 +34,6 @@ from .schedule import GaussianDiffusion
 __all__ = ["TrainConfig", "channel_stats", "lr_at", "param_hash", "train_diffusion", "validation_loss"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class TrainConfig:
-    """Optimisation settings. ``batch`` is the global batch (split across DDP ranks)."""
-
-    steps: int = 10000
-    batch: int = 32
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    warmup: int = 200
-    schedule: str = "cosine"  # "cosine" | "constant" (both after a linear warmup)
-    min_lr_ratio: float = 0.05
-    grad_clip: float = 1.0
-    ema_decay: float = 0.999
-    val_every: int = 500
-    val_windows: int = 256
-    val_timesteps: int = 8
-    val_seed: int = 1234
-    ckpt_every: int = 1000
-    log_every: int = 50
-    seed: int = 0
-    threads: int | None = None  # None: torch's default alone, cores // world_size under DDP
-    normalize: bool = True
-
-    def __post_init__(self) -> None:
-        if self.schedule not in ("cosine", "constant"):
-            raise GshoiError(f"TrainConfig.schedule must be 'cosine' or 'constant', got {self.schedule!r}")
-        for name in (
-            "steps",
-            "batch",
-            "val_every",
-            "ckpt_every",
-            "log_every",
-            "val_timesteps",
-            "val_windows",
-        ):
-            if int(getattr(self, name)) < 1:
-                raise GshoiError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.lr <= 0 or not 0 <= self.ema_decay < 1:
-            raise GshoiError(
-                f"TrainConfig needs lr > 0 and 0 <= ema_decay < 1, got {self.lr}, {self.ema_decay}"
-            )
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:

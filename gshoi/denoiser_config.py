@@ -1,0 +1,43 @@
+"""The denoiser's inference settings, importable without torch (the CLI shows their defaults)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gshoi.errors import GshoiError
+
+__all__ = ["GDP_METHODS", "SAMPLERS", "DenoiseConfig"]
+
+GDP_METHODS = ("off", "paper", "fast")
+SAMPLERS = ("ddim", "ddpm")
+
+
+@dataclass
+class DenoiseConfig:
+    """Inference settings (defaults measured on the benchmark; see docs/denoise.md)."""
+
+    t0: int = 300
+    sampler: str = "ddim"
+    steps: int = 10
+    seeds: int = 1
+    window: int = 10
+    stride: int = 5
+    gdp: str = "fast"
+    fit_iterations: int = 30
+    smooth_weight: float = 0.3
+    diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
+    refine: int = 0  # J2GS: rebuild the surface points at the decoded joints and decode again
+    threads: int | None = 1  # torch CPU threads during a call (restored after); None: leave as is
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise GshoiError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.gdp not in GDP_METHODS:
+            raise GshoiError(f"gdp must be one of {GDP_METHODS}, got {self.gdp!r}")
+        if not 0 <= self.t0 < 1000:
+            raise GshoiError(f"t0 must be in [0, 1000), got {self.t0}")
+        if self.steps < 1 or self.seeds < 1 or self.fit_iterations < 1:
+            raise GshoiError("steps, seeds and fit_iterations must be >= 1")
+        if not 1 <= self.stride <= self.window:
+            raise GshoiError(f"need 1 <= stride <= window, got stride {self.stride}, window {self.window}")

@@ -1,0 +1,105 @@
+"""Network and training settings, importable without torch (the CLI shows their defaults)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from gshoi.errors import FileFormatError, GshoiError
+
+__all__ = ["ModelConfig", "TrainConfig"]
+
+
+@dataclass
+class ModelConfig:
+    """Network sizes. ``anchors`` is the nominal A (the network accepts any A)."""
+
+    frames: int = 10
+    joints: int = 21
+    anchors: int = 25
+    channels: int = 4
+    width: int = 128
+    layers: int = 4
+    heads: int = 4
+    ff: int = 256
+    dropout: float = 0.0
+    anchor_width: int = 32
+
+    def __post_init__(self) -> None:
+        for name in (
+            "frames",
+            "joints",
+            "anchors",
+            "channels",
+            "width",
+            "layers",
+            "heads",
+            "ff",
+            "anchor_width",
+        ):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ModelConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.width % self.heads:
+            raise ValueError(f"ModelConfig.width ({self.width}) must be divisible by heads ({self.heads})")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        """Build from a JSON dict; unknown keys are an error (a newer or foreign checkpoint)."""
+        if not isinstance(d, dict):
+            raise FileFormatError(f"model config must be a JSON object, got {type(d).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise FileFormatError(f"model config has unknown keys {unknown}; known: {sorted(names)}")
+        try:
+            return cls(**d)
+        except (TypeError, ValueError) as exc:
+            raise FileFormatError(f"invalid model config {d}: {exc}") from exc
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings. ``batch`` is the global batch (split across DDP ranks)."""
+
+    steps: int = 10000
+    batch: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup: int = 200
+    schedule: str = "cosine"  # "cosine" | "constant" (both after a linear warmup)
+    min_lr_ratio: float = 0.05
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    val_every: int = 500
+    val_windows: int = 256
+    val_timesteps: int = 8
+    val_seed: int = 1234
+    ckpt_every: int = 1000
+    log_every: int = 50
+    seed: int = 0
+    threads: int | None = None  # None: torch's default alone, cores // world_size under DDP
+    normalize: bool = True
+
+    def __post_init__(self) -> None:
+        if self.schedule not in ("cosine", "constant"):
+            raise GshoiError(f"TrainConfig.schedule must be 'cosine' or 'constant', got {self.schedule!r}")
+        for name in (
+            "steps",
+            "batch",
+            "val_every",
+            "ckpt_every",
+            "log_every",
+            "val_timesteps",
+            "val_windows",
+        ):
+            if int(getattr(self, name)) < 1:
+                raise GshoiError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or not 0 <= self.ema_decay < 1:
+            raise GshoiError(
+                f"TrainConfig needs lr > 0 and 0 <= ema_decay < 1, got {self.lr}, {self.ema_decay}"
+            )
