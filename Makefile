@@ -35,6 +35,7 @@ test: $(STAMP)
 	GSHOI_LOCKED=1 $(PY) -m pytest -q
 
 # The newest releases that pyproject.toml's ranges allow, torch excepted, in a fresh venv.
+# GSHOI_UNLOCKED: tests/test_lock.py checks the lock `make lock` would write from this venv.
 test-latest:
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (or: make PYTHON=python3)"; exit 1; }
 	$(PYTHON) -m venv --clear $(LATEST)
@@ -42,7 +43,7 @@ test-latest:
 	$(LPY) $(PIP) $(TORCH)
 	$(LPY) $(PIP) --no-build-isolation -e ".[dev]"
 	$(LPY) -m pip check
-	$(LPY) -m pytest -q
+	GSHOI_UNLOCKED=1 $(LPY) -m pytest -q
 
 # Rewrite the lock from the venv test-latest just ran green; then `make test` reinstalls.
 lock: test-latest
@@ -55,4 +56,4 @@ bench: $(STAMP)
 	for b in hand splat sim hardware fig4; do $(PY) bench/$$b.py || exit 1; done
 
 clean:
-	rm -rf $(VENV) $(LATEST) out .pytest_cache
+	rm -rf $(VENV) $(LATEST) out .pytest_cache *.egg-info

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
+import sys
 import tomllib
 from importlib import metadata
 from pathlib import Path
@@ -96,8 +98,13 @@ def required_closure(roots: list[Requirement]) -> set[str]:
     return {k.split("[", 1)[0] for k in seen}
 
 
-def test_lock_agrees_with_pyproject_and_makefile():
-    assert lock_problems(ROOT / "pyproject.toml", ROOT / "requirements.lock", ROOT / "Makefile") == []
+def test_lock_agrees_with_pyproject_and_makefile(tmp_path):
+    lock = ROOT / "requirements.lock"
+    if os.environ.get("GSHOI_UNLOCKED"):
+        # `make test-latest`: check the lock that `make lock` would write from this venv instead.
+        lock = tmp_path / "requirements.lock"
+        subprocess.run([sys.executable, str(ROOT / "tools" / "write_lock.py"), "--out", str(lock)], check=True)
+    assert lock_problems(ROOT / "pyproject.toml", lock, ROOT / "Makefile") == []
 
 
 def test_checker_catches_each_kind_of_disagreement(tmp_path):
