@@ -103,7 +103,8 @@ def test_lock_agrees_with_pyproject_and_makefile(tmp_path):
     if os.environ.get("GSHOI_UNLOCKED"):
         # `make test-latest`: check the lock that `make lock` would write from this venv instead.
         lock = tmp_path / "requirements.lock"
-        subprocess.run([sys.executable, str(ROOT / "tools" / "write_lock.py"), "--out", str(lock)], check=True)
+        writer = ROOT / "tools" / "write_lock.py"
+        subprocess.run([sys.executable, str(writer), "--out", str(lock)], check=True)
     assert lock_problems(ROOT / "pyproject.toml", lock, ROOT / "Makefile") == []
 
 
