@@ -88,7 +88,11 @@ def required_closure(roots: list[Requirement]) -> set[str]:
         if key in seen:
             continue
         seen.add(key)
-        for sub in metadata.requires(name) or []:
+        try:
+            requires = metadata.requires(name) or []
+        except metadata.PackageNotFoundError:
+            continue  # not installed: the venv-vs-lock comparison reports it
+        for sub in requires:
             sub_req = Requirement(sub)
             marker = sub_req.marker
             if marker is not None and not any(marker.evaluate({"extra": e}) for e in (extras or {""})):
