@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from helpers import wait_until
 
 from gshoi import geometry as geo
 from gshoi.errors import ShapeError
@@ -27,15 +28,6 @@ from hardware.trackers.lucidgloves import (
 )
 
 CURLS = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
-
-
-def _wait(pred, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 # -- wire format ---------------------------------------------------------------------------------
@@ -170,6 +162,7 @@ def _expected_keypoints(curls, side="right"):
     return hand.forward(pose[None]).keypoints[0].double().numpy()
 
 
+@pytest.mark.usefixtures("pyserial")
 @pytest.mark.parametrize("esp32", [False, True])
 def test_reader_decodes_avr_and_esp32_gloves(esp32):
     with GloveEmulator(constant_script(CURLS), esp32=esp32, rate=200, splay=False) as emu:
@@ -184,16 +177,18 @@ def test_reader_decodes_avr_and_esp32_gloves(esp32):
     assert stats["malformed"] == 0 and stats["out_of_range"] == 0 and stats["max_value"] == m
 
 
+@pytest.mark.usefixtures("pyserial")
 def test_avr_reader_rejects_an_esp32_glove():
     with GloveEmulator(constant_script(CURLS), esp32=True, rate=200) as emu:
         with LucidGlovesTracker(emu.port) as tr:  # configured for AVR (0…1023)
-            assert _wait(lambda: tr.stats()["out_of_range"] >= 10)
+            assert wait_until(lambda: tr.stats()["out_of_range"] >= 10)
             assert tr.stats()["frames"] == 0 and tr.latest() is None
 
 
 _CLEAN = re.compile(rb"A(\d+)B(\d+)C(\d+)D(\d+)E(\d+)F(\d+)G(\d+)P(\d+)[H-O]*(?:\([A-E]B\)(\d+)){5}")
 
 
+@pytest.mark.usefixtures("pyserial")
 def test_faulty_lines_are_counted_and_skipped():
     emu = GloveEmulator(
         sine_script(0.5),
@@ -207,8 +202,8 @@ def test_faulty_lines_are_counted_and_skipped():
     )
     with emu, open_tracker(emu.spec) as tr:
         emu.resume()
-        assert _wait(lambda: emu.done, 10.0)
-        assert _wait(lambda: tr.stats()["lines"] >= len(b"".join(emu.sent_lines).split(b"\n")) - 1)
+        assert wait_until(lambda: emu.done, 10.0)
+        assert wait_until(lambda: tr.stats()["lines"] >= len(b"".join(emu.sent_lines).split(b"\n")) - 1)
         stats = tr.stats()
         frames = tr.drain()
     # An independent reference: classify the byte stream the glove sent with one regex.
@@ -224,6 +219,7 @@ def test_faulty_lines_are_counted_and_skipped():
         np.testing.assert_allclose(f.data["raw"], [int(g) for g in m.groups()[:5]])
 
 
+@pytest.mark.usefixtures("pyserial")
 def test_auto_calibration_stretches_a_partial_sensor_range():
     def glove():
         return GloveEmulator(sine_script(0.4, splay_amp=0.0), rate=250, sensor_range=(0.2, 0.7))
@@ -239,16 +235,18 @@ def test_auto_calibration_stretches_a_partial_sensor_range():
     assert late.min() == pytest.approx(0.0, abs=0.03) and late.max() == pytest.approx(1.0, abs=0.03)
 
 
+@pytest.mark.usefixtures("pyserial")
 def test_force_feedback_reaches_the_glove():
     with GloveEmulator(constant_script(CURLS), rate=100) as emu, open_tracker(emu.spec) as tr:
         assert tr.wait_frame(5.0) is not None
         sent = tr.send_force_feedback([100, 200.2, math.nan, 400, 1500])
-        assert _wait(lambda: len(emu.force_feedback) >= 1)
+        assert wait_until(lambda: len(emu.force_feedback) >= 1)
     assert sent == b"A100B200C0D400E1000\n"
     assert emu.force_feedback == [[100, 200, 0, 400, 1000]]
     assert emu.received == sent
 
 
+@pytest.mark.usefixtures("pyserial")
 def test_legacy_glove_end_to_end():
     def script(t):
         return GloveState(CURLS, joystick=(1.0, -1.0), buttons=frozenset({"a", "grab"}))
@@ -257,7 +255,7 @@ def test_legacy_glove_end_to_end():
         f = tr.wait_frame(5.0)
         assert f is not None
         tr.send_force_feedback([10, 20, 30, 40, 50])
-        assert _wait(lambda: len(emu.force_feedback) >= 1)
+        assert wait_until(lambda: len(emu.force_feedback) >= 1)
     np.testing.assert_allclose(f.data["curls"], np.rint(CURLS * 1023) / 1023)
     np.testing.assert_allclose(f.data["joystick"], [1.0, -1.0])
     assert f.data["buttons"] == ["a", "grab"]
@@ -299,12 +297,13 @@ def test_reader_reopens_a_failed_port():
     _FlakyPort.opened = 0
     tr = LucidGlovesTracker("/dev/fake", serial_factory=_FlakyPort, backoff=0.01)
     with tr:
-        assert _wait(lambda: tr.stats()["reconnects"] == 1 and tr.stats()["frames"] > 10)
+        assert wait_until(lambda: tr.stats()["reconnects"] == 1 and tr.stats()["frames"] > 10)
         stats = tr.stats()
     assert _FlakyPort.opened == 2 and stats["disconnects"] == 1
     assert stats["last_error"].endswith("device disconnected")
 
 
+@pytest.mark.usefixtures("pyserial")
 def test_missing_port_is_a_clear_error():
     with pytest.raises(DeviceError, match="cannot open the LucidGloves serial port"):
         LucidGlovesTracker("/dev/gshoi-no-such-port").connect()

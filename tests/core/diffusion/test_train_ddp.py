@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import torch
+from helpers import REPO_ROOT
 from safetensors.torch import save_file
 
 from gshoi.diffusion import load_checkpoint
@@ -66,7 +67,7 @@ def test_ddp_two_ranks_gloo(tmp_path: Path):
         "--anchor-width",
         "16",
     ]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO_ROOT)}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     s0 = json.loads((tmp_path / "s0.json").read_text())

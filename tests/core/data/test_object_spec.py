@@ -5,11 +5,11 @@ from __future__ import annotations
 import logging
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
+from helpers import REPO_ROOT
 
 from gshoi.data.families import make_object
 from gshoi.data.object_spec import ObjectSpec, ObjectSpecError, load_object_mesh, parse_object_spec
@@ -125,6 +125,7 @@ def test_sim_loader_uses_the_spec(tmp_path):
 def test_importing_the_parser_is_light():
     """CLI registration imports it for help texts: it must not pull in numpy or trimesh."""
     code = "import sys, gshoi.data.object_spec; print(sorted({'numpy', 'trimesh'} & set(sys.modules)))"
-    root = Path(__file__).resolve().parents[1]
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, check=True
+    )
     assert out.stdout.strip() == "[]"

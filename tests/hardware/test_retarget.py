@@ -29,11 +29,6 @@ def leap_yaml() -> dict:
     return yaml.safe_load(LEAP_YAML.read_text())
 
 
-@pytest.fixture(scope="module")
-def hand() -> OpenHand:
-    return OpenHand()
-
-
 def random_q(rng: np.random.Generator, n: int | None = None) -> np.ndarray:
     shape = (16,) if n is None else (n, 16)
     return LO + rng.random(shape) * (HI - LO)

@@ -9,21 +9,23 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from helpers import random_euler
+from synthetic_mano import make_model
 
-mujoco = pytest.importorskip("mujoco")
-pytest.importorskip("coacd")
+from gshoi.data.shapes import BASIC_SHAPES, make_shape
+from gshoi.errors import FileFormatError, GshoiError
+from gshoi.hand import OpenHand, named_pose
+from gshoi.hand.topology import MANO_JOINT_NAMES
+from gshoi.mesh import winding_number
+from sim.config import SimConfig, load_config
+from sim.constants import DEFAULT_CONFIG
+from sim.constructed_grasp import side_grasp
+from sim.objects import cache_key, decompose, is_convex, load_object
+from sim.penetration import hand_object_contacts, intersection_volume
+from sim.scene import apply_frame, build_scene, frame_states, hand_geometry
 
-from gshoi.data.shapes import BASIC_SHAPES, make_shape  # noqa: E402
-from gshoi.errors import FileFormatError, GshoiError  # noqa: E402
-from gshoi.hand import OpenHand, named_pose  # noqa: E402
-from gshoi.hand.topology import MANO_JOINT_NAMES  # noqa: E402
-from gshoi.mesh import winding_number  # noqa: E402
-from sim.config import SimConfig, load_config  # noqa: E402
-from sim.constants import DEFAULT_CONFIG  # noqa: E402
-from sim.constructed_grasp import side_grasp  # noqa: E402
-from sim.objects import cache_key, decompose, load_object  # noqa: E402
-from sim.penetration import hand_object_contacts, intersection_volume  # noqa: E402
-from sim.scene import apply_frame, build_scene, frame_states, hand_geometry  # noqa: E402
+# MuJoCo and CoACD come as the ``mujoco`` and ``coacd`` fixtures (tests/sim/conftest.py): the tests
+# that need neither (config, capsule sizes, voxel intersection volume) run without them.
 
 #: Quick CoACD settings: tests must not spend the default's time on decompositions.
 QUICK_COACD = {
@@ -40,25 +42,21 @@ def quick_config(cache_dir) -> SimConfig:
 
 
 @pytest.fixture(scope="module")
-def hand() -> OpenHand:
-    return OpenHand()
-
-
-@pytest.fixture(scope="module")
 def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("hulls")
 
 
 def _random_poses(hand, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    lim = hand.limits.double()
-    euler = lim[..., 0] + (lim[..., 1] - lim[..., 0]) * torch.rand(n, 15, 3, generator=g, dtype=torch.float64)
+    euler = random_euler(hand, n, g, torch.float64)
     go = torch.randn(n, 3, generator=g, dtype=torch.float64)
     trans = 0.1 * torch.randn(n, 3, generator=g, dtype=torch.float64)
     return hand.euler_to_pose(euler, go), trans
 
 
 def _body_frames(scene, data) -> np.ndarray:
+    import mujoco
+
     out = []
     for k in range(16):
         name = "hand_" + ("wrist" if k == 0 else MANO_JOINT_NAMES[k])
@@ -70,7 +68,7 @@ def _body_frames(scene, data) -> np.ndarray:
 
 
 @pytest.mark.parametrize("side", ["right", "left"])
-def test_joint_angles_reproduce_the_hand_models_bone_frames(side, cache):
+def test_joint_angles_reproduce_the_hand_models_bone_frames(side, cache, mujoco):
     """MuJoCo's kinematic tree with qpos = the pose's Euler angles gives OpenHand's posed frames."""
     hand = OpenHand(side=side)
     scene = build_scene(hand, "shape:box", config=quick_config(cache))
@@ -82,12 +80,11 @@ def test_joint_angles_reproduce_the_hand_models_bone_frames(side, cache):
         np.testing.assert_allclose(_body_frames(scene, data), frames[f], atol=2e-6)
 
 
-def test_mano_hand_builds_and_matches_its_frames(cache):
+def test_mano_hand_builds_and_matches_its_frames(cache, mujoco):
     """The scene is built from the HandModel interface alone: a (synthetic) MANO model works too."""
-    test_mano = pytest.importorskip("test_mano")
     from gshoi.hand.mano import ManoHand
 
-    hand = ManoHand.from_dict(test_mano.make_model(seed=2))
+    hand = ManoHand.from_dict(make_model(seed=2))
     shape = torch.linspace(-1.0, 1.0, 10)
     scene = build_scene(hand, "shape:box", shape=shape.numpy(), config=quick_config(cache))
     data = mujoco.MjData(scene.model)
@@ -121,7 +118,7 @@ def test_capsules_follow_the_skin(hand):
         assert r[0] > r[1] > r[2]
 
 
-def test_no_hand_hand_contacts_but_hand_object_contacts(hand, cache):
+def test_no_hand_hand_contacts_but_hand_object_contacts(hand, cache, mujoco):
     """A fist (fingers pressed on the palm) makes no hand–hand contact; a hand inside the box touches it."""
     scene = build_scene(hand, "shape:box", config=quick_config(cache))
     data = mujoco.MjData(scene.model)
@@ -138,6 +135,7 @@ def test_no_hand_hand_contacts_but_hand_object_contacts(hand, cache):
     assert all(d < 0 for _, _, d in contacts)
 
 
+@pytest.mark.usefixtures("mujoco")
 def test_box_mass_and_inertia_are_analytic(hand, cache):
     cfg = quick_config(cache)
     scene = build_scene(hand, "shape:box", config=cfg)
@@ -160,6 +158,7 @@ def _l_shape() -> trimesh.Trimesh:
     return trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts))
 
 
+@pytest.mark.usefixtures("coacd")
 def test_hull_cache_next_to_mesh_and_keyed_by_settings(tmp_path):
     mesh = _l_shape()
     path = tmp_path / "ell.obj"
@@ -191,6 +190,7 @@ def test_hull_cache_next_to_mesh_and_keyed_by_settings(tmp_path):
     assert covered[~solid].mean() < 0.05
 
 
+@pytest.mark.usefixtures("coacd")
 def test_coacd_with_a_fixed_seed_is_deterministic():
     cfg = load_config(overrides={"object": {"coacd": QUICK_COACD}}).object
     a, _ = decompose(_l_shape(), cfg)
@@ -201,10 +201,12 @@ def test_coacd_with_a_fixed_seed_is_deterministic():
 
 
 @pytest.mark.parametrize("name", BASIC_SHAPES)
-def test_every_builtin_object_loads_steps_one_second_and_stays_finite(name, hand, cache):
+def test_every_builtin_object_loads_steps_one_second_and_stays_finite(name, hand, cache, mujoco, request):
     """A hand resting against each built-in object; 1 s of simulation stays finite and bounded."""
     cfg = quick_config(cache)
     mesh = make_shape(name)
+    if not is_convex(mesh, cfg.object.convex_tolerance):
+        request.getfixturevalue("coacd")  # a non-convex object is decomposed by CoACD
     scene = build_scene(hand, mesh, config=cfg)
     pose, trans = side_grasp(hand, mesh, rounds=0)  # palm placed on the object, fingers not fitted
     state = frame_states(hand, pose[None], trans[None])[0]

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from helpers import REPO_ROOT
 
 from gshoi.data import build
 from gshoi.data.build import PRESETS, assign_splits, build_dataset, derive_seed, load_preset
@@ -19,18 +20,12 @@ from gshoi.data.noise import PosePCA, apply_noise, noise_from_dict
 from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = {"base": "small", "fit": {"num_gaussians": 200, "iters": 5, "image_size": 32, "views": 8},
         "noise": {"calibration_frames": 300}}  # fmt: skip
 FAMILIES = ["box", "torus"]  # torus is held out in both presets
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 @dataclass
@@ -106,7 +101,7 @@ def tiny(tmp_path_factory):
 
 # -- presets and splits -----------------------------------------------------------------------------
 def test_yaml_presets_match_embedded():
-    with open(ROOT / "configs" / "benchmark.yaml") as f:
+    with open(REPO_ROOT / "configs" / "benchmark.yaml") as f:
         cfg = yaml.safe_load(f)
     assert cfg["presets"] == PRESETS
 

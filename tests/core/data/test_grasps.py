@@ -13,13 +13,7 @@ import trimesh
 from gshoi.data.families import make_object
 from gshoi.data.grasps import GRASP_KINDS, synthesize_grasps
 from gshoi.errors import GshoiError
-from gshoi.hand import OpenHand
 from gshoi.hand.topology import FINGER_JOINTS, FINGERS, PART_OF_JOINT
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return OpenHand()
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,12 @@ import time
 
 import pytest
 
-dxl = pytest.importorskip("dynamixel_sdk")
+from hardware.emulators.dynamixel_bus import DynamixelBusEmulator, FaultConfig, parse_ids
+from hardware.servo import protocol2 as P
+from hardware.servo import xseries as X
 
-from hardware.emulators.dynamixel_bus import DynamixelBusEmulator, FaultConfig, parse_ids  # noqa: E402
-from hardware.servo import protocol2 as P  # noqa: E402
-from hardware.servo import xseries as X  # noqa: E402
+# The codec and the emulator are plain Python; the tests that check them against the unmodified
+# dynamixel-sdk take the ``dxl`` fixture (tests/hardware/conftest.py), which skips without it.
 
 # Example packets of the Protocol 2.0 e-manual (ID 1, an XM430-W210 with firmware 38).
 DOC_PING = "FF FF FD 00 01 03 00 01 19 4E"
@@ -44,7 +45,7 @@ def crc_bitwise(data: bytes) -> int:
 
 # --- codec ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("text", DOC_PACKETS)
-def test_crc_of_documented_packets(text):
+def test_crc_of_documented_packets(text, dxl):
     pkt = h(text)
     want = pkt[-2] | pkt[-1] << 8
     assert P.crc16(pkt[:-2]) == want
@@ -70,7 +71,7 @@ def test_build_reproduces_documented_packets():
     assert P.build_packet(0xFE, P.INST_SYNC_WRITE, params) == h(DOC_SYNC_WRITE)
 
 
-def test_byte_stuffing_hand_built_packet():
+def test_byte_stuffing_hand_built_packet(dxl):
     # WRITE to ID 1, address 116, data FF FF FD 00: the FD after FF FF gets a second FD.
     pkt = P.build_packet(1, P.INST_WRITE, h("74 00 FF FF FD 00"))
     body = h("03 74 00 FF FF FD FD 00")  # stuffed INST + PARAMS
@@ -179,7 +180,7 @@ def test_first_order_dynamics_follow_the_goal():
 
 # --- the unmodified SDK over the pty ------------------------------------------------------------------
 @pytest.fixture
-def bus():
+def bus(dxl):
     emu = DynamixelBusEmulator([1, 2, 3, 7], return_delay_time=0)
     emu.start()
     port = dxl.PortHandler(emu.port)
@@ -189,7 +190,7 @@ def bus():
     emu.stop()
 
 
-def test_sdk_ping_read_write_round_trip(bus):
+def test_sdk_ping_read_write_round_trip(bus, dxl):
     emu, port, ph = bus
     model, comm, err = ph.ping(port, 3)
     assert (model, comm, err) == (1240, dxl.COMM_SUCCESS, 0)
@@ -206,7 +207,7 @@ def test_sdk_ping_read_write_round_trip(bus):
     )
 
 
-def test_sdk_sync_and_bulk_round_trips(bus):
+def test_sdk_sync_and_bulk_round_trips(bus, dxl):
     emu, port, ph = bus
     goals = {1: 100, 2: 4000, 3: -5, 7: -131073}  # -131073 = FF FF FD FF: needs byte stuffing
     sw = dxl.GroupSyncWrite(port, ph, 116, 4)
@@ -238,7 +239,7 @@ def test_sdk_sync_and_bulk_round_trips(bus):
     assert (br.getData(1, 102, 2), br.getData(2, 65, 1), br.getData(3, 0, 2)) == (200, 1, 1240)
 
 
-def test_sdk_reg_write_action_and_id_change(bus):
+def test_sdk_reg_write_action_and_id_change(bus, dxl):
     emu, port, ph = bus
     assert ph.regWriteTxRx(port, 2, 102, 2, list(P.le_bytes(77, 2))) == (dxl.COMM_SUCCESS, 0)
     assert emu.get(2, "goal_current") != 77 and emu.get(2, "registered_instruction") == 1
@@ -249,7 +250,7 @@ def test_sdk_reg_write_action_and_id_change(bus):
     assert ph.ping(port, 7)[1] == dxl.COMM_RX_TIMEOUT
 
 
-def test_servos_ignore_a_host_at_the_wrong_baud_rate(bus):
+def test_servos_ignore_a_host_at_the_wrong_baud_rate(bus, dxl):
     _, port, ph = bus
     assert port.setBaudRate(57600)
     assert ph.ping(port, 1)[1] == dxl.COMM_RX_TIMEOUT
@@ -272,7 +273,7 @@ def test_host_packet_with_bad_crc_gets_crc_error_status(bus):
 
 
 # --- faults ------------------------------------------------------------------------------------------------
-def test_dropped_reply_is_an_sdk_timeout(bus):
+def test_dropped_reply_is_an_sdk_timeout(bus, dxl):
     emu, port, ph = bus
     emu.faults.drop_rate = 1.0
     t = time.perf_counter()
@@ -283,7 +284,7 @@ def test_dropped_reply_is_an_sdk_timeout(bus):
     assert emu.stats()["replies_dropped"] == 1
 
 
-def test_corrupted_crc_is_detected(bus):
+def test_corrupted_crc_is_detected(bus, dxl):
     emu, port, ph = bus
     emu.faults.crc_error_rate = 1.0
     assert ph.ping(port, 1)[1] == dxl.COMM_RX_CORRUPT
@@ -292,7 +293,7 @@ def test_corrupted_crc_is_detected(bus):
     assert ph.read4ByteTxRx(port, 1, 132) == (2048, dxl.COMM_SUCCESS, 0)
 
 
-def test_dead_id_is_silent_and_the_others_answer(bus):
+def test_dead_id_is_silent_and_the_others_answer(bus, dxl):
     emu, port, ph = bus
     emu.kill(2)
     assert ph.ping(port, 2)[1] == dxl.COMM_RX_TIMEOUT
@@ -308,7 +309,7 @@ def test_dead_id_is_silent_and_the_others_answer(bus):
     assert ph.ping(port, 2)[1] == dxl.COMM_SUCCESS
 
 
-def test_latency_delays_replies_and_garbage_is_skipped(bus):
+def test_latency_delays_replies_and_garbage_is_skipped(bus, dxl):
     emu, port, ph = bus
     emu.faults.latency_s = 0.01
     t = time.perf_counter()

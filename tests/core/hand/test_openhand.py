@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import random_euler
 
 from gshoi import geometry as geo
 from gshoi.errors import GshoiError, ShapeError
@@ -19,15 +20,9 @@ from gshoi.hand.topology import FINGER_JOINTS, FINGER_KEYPOINTS, KEYPOINT_PARENT
 PAR = list(KEYPOINT_PARENTS[1:])
 
 
-@pytest.fixture(scope="module")
-def hand() -> OpenHand:
-    return OpenHand()
-
-
 def random_pose(hand: OpenHand, n: int, seed: int, dtype=torch.float32) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
-    lim = hand.limits.to(dtype)
-    euler = lim[..., 0] + (lim[..., 1] - lim[..., 0]) * torch.rand(n, 15, 3, generator=g, dtype=dtype)
+    euler = random_euler(hand, n, g, dtype)
     go = torch.randn(n, 3, generator=g, dtype=dtype)
     return hand.euler_to_pose(euler, go)
 

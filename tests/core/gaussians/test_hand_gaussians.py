@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import random_euler
 from scipy.spatial import cKDTree
 
 from gshoi import geometry as geo
@@ -19,11 +20,6 @@ N = 6000
 
 
 @pytest.fixture(scope="module")
-def hand() -> OpenHand:
-    return OpenHand()
-
-
-@pytest.fixture(scope="module")
 def hg(hand) -> HandGaussians:
     return HandGaussians(hand, num=N, seed=0)
 
@@ -31,8 +27,7 @@ def hg(hand) -> HandGaussians:
 def random_poses(hand, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Uniform in-limit finger poses, random global orientations and translations."""
     g = torch.Generator().manual_seed(seed)
-    lim = hand.limits
-    euler = lim[..., 0] + (lim[..., 1] - lim[..., 0]) * torch.rand(n, 15, 3, generator=g)
+    euler = random_euler(hand, n, g)
     go = geo.matrix_to_axis_angle(geo.quaternion_to_matrix(torch.randn(n, 4, generator=g)))
     return hand.euler_to_pose(euler, go), 0.1 * torch.randn(n, 3, generator=g)
 

@@ -27,13 +27,7 @@ from gshoi.errors import FileFormatError, GshoiError, MissingFileError, ShapeErr
 TINY = dict(frames=4, joints=21, anchors=3, channels=4, width=32, layers=1, heads=2, ff=64, anchor_width=16)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models on a shared 2-core machine run fastest on one thread; restore afterwards."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _alphabar_numpy(T=1000, b0=1e-4, b1=0.02):

@@ -6,21 +6,15 @@ import math
 
 import pytest
 import torch
+from helpers import random_euler
 
 from gshoi import geometry as geo
 from gshoi.errors import ShapeError
 from gshoi.hand.fit import calibrate_shape, fit_pose, kabsch
-from gshoi.hand.openhand import OpenHand
-
-
-@pytest.fixture(scope="module")
-def hand() -> OpenHand:
-    return OpenHand()
 
 
 def random_pose(hand, n, g):
-    lim = hand.limits
-    euler = lim[..., 0] + (lim[..., 1] - lim[..., 0]) * torch.rand(n, 15, 3, generator=g)
+    euler = random_euler(hand, n, g)
     axis = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)
     angle = torch.rand(n, 1, generator=g) * math.pi
     return hand.euler_to_pose(euler, axis * angle)

@@ -2,7 +2,7 @@
 
 The real MANO files are licensed: the model here is random but valid (a hand-like
 skeleton, vertices around the joints, an averaging joint regressor, nearest-bone weights,
-an orthonormal PCA basis), as tests/test_mano.py builds them. Expected keypoints come from
+an orthonormal PCA basis: tests/synthetic_mano.py). Expected keypoints come from
 ManoHand.forward on the pose written into the file.
 """
 
@@ -14,68 +14,18 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from synthetic_mano import make_model, write
 
 from gshoi.data.formats import load_mano_sequence, read_params
 from gshoi.errors import FileFormatError, GshoiError, UnsafePickleError
 from gshoi.hand.mano import ManoHand
-from gshoi.hand.topology import FINGER_JOINTS, FINGERS, MANO_PARENTS, MANO_TIP_VERTEX_IDS
 
-V, NJ, F = 778, 16, 6
-
-
-def _model(seed: int = 0) -> dict:
-    rng = np.random.default_rng(seed)
-    J = np.zeros((NJ, 3))
-    tips = {}
-    base = {"index": 0.026, "middle": 0.006, "ring": -0.014, "pinky": -0.032, "thumb": 0.04}
-    for f in FINGERS:
-        p = np.array([0.066 if f != "thumb" else 0.025, 0.0 if f != "thumb" else 0.01, base[f]])
-        d = (
-            np.array([1.0, 0.0, 0.0])
-            if f != "thumb"
-            else np.array([0.7, 0.1, 0.7]) / np.linalg.norm([0.7, 0.1, 0.7])
-        )
-        for k in FINGER_JOINTS[f]:
-            J[k] = p
-            p = p + 0.03 * d
-        tips[f] = p
-    verts = np.zeros((V, 3))
-    free = [i for i in range(V) if i not in MANO_TIP_VERTEX_IDS]
-    reg = np.zeros((NJ, V))
-    for k in range(NJ):
-        ids = free[8 * k : 8 * k + 8]
-        off = rng.normal(size=(4, 3)) * 0.004
-        verts[ids] = J[k] + np.concatenate([off, -off])
-        reg[k, ids] = 1 / 8
-    for f, vid in zip(FINGERS, MANO_TIP_VERTEX_IDS, strict=True):
-        verts[vid] = tips[f]
-    rest = free[8 * NJ :]
-    verts[rest] = J[rng.integers(NJ, size=len(rest))] + rng.normal(size=(len(rest), 3)) * 0.006
-    d = np.linalg.norm(verts[:, None] - J[None], axis=-1)
-    w = np.exp(-((d / 0.01) ** 2)) + 1e-9
-    mean = np.zeros((15, 3))
-    mean[:, 2] = 0.25
-    parents = np.array(MANO_PARENTS, dtype=np.int64)
-    parents[0] = 2**32 - 1
-    return {
-        "v_template": verts,
-        "shapedirs": rng.normal(size=(V, 3, 10)) * 1e-3,
-        "posedirs": rng.normal(size=(V, 3, 135)) * 1e-3,
-        "J_regressor": reg,
-        "weights": w / w.sum(1, keepdims=True),
-        "kintree_table": np.stack([parents, np.arange(NJ)]),
-        "f": np.stack([rng.choice(V, 3, replace=False) for _ in range(1538)]).astype(np.int64),
-        "hands_components": np.linalg.qr(rng.normal(size=(45, 45)))[0],
-        "hands_mean": mean.ravel(),
-    }
+F = 6
 
 
 @pytest.fixture(scope="module")
 def mano_path(tmp_path_factory):
-    path = tmp_path_factory.mktemp("mano") / "MANO_RIGHT.pkl"
-    with open(path, "wb") as fh:
-        pickle.dump(_model(), fh, protocol=2)
-    return path
+    return write(tmp_path_factory.mktemp("mano") / "MANO_RIGHT.pkl", make_model())
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +72,7 @@ def test_geneoh_npz_axis_angle(tmp_path, hand, mano_path, seq):
 
 
 def test_pca_pkl_with_root_orient_and_per_frame_betas(tmp_path, hand, seq):
-    comps = _model()["hands_components"]
+    comps = make_model()["hands_components"]
     path = tmp_path / "toch.pkl"
     with open(path, "wb") as fh:
         pickle.dump(
@@ -147,7 +97,7 @@ def test_pca_pkl_with_root_orient_and_per_frame_betas(tmp_path, hand, seq):
 
 
 def test_grab_nested_npz_with_relaxed_mean(tmp_path, hand, seq):
-    model = _model()
+    model = make_model()
     path = tmp_path / "grab.npz"
     rhand = {"params": {"global_orient": seq["go"], "hand_pose": seq["pca"], "transl": seq["trans"]}}
     np.savez(path, rhand=np.array(rhand, dtype=object), framerate=np.array(120.0))  # object array: GRAB style

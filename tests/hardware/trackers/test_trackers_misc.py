@@ -12,12 +12,12 @@ import threading
 import time
 import types
 from enum import Enum
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
+from helpers import REPO_ROOT, wait_until
 
 from gshoi.cli import emulate as emulate_cli
 from gshoi.cli import tracker as tracker_cli
@@ -32,18 +32,8 @@ from hardware.trackers import Tracker, open_tracker
 from hardware.trackers.hid_glove import HidGloveTracker, load_hid_layout, parse_hid_layout
 from hardware.trackers.synthetic import CLEAN, SyntheticMotion, SyntheticTracker, TrackerNoise
 
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE_LAYOUT = ROOT / "configs" / "hid_glove_example.yaml"
+EXAMPLE_LAYOUT = REPO_ROOT / "configs" / "hid_glove_example.yaml"
 PARENTS = list(KEYPOINT_PARENTS[1:])
-
-
-def _wait(pred, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 # -- base tracker and specs ----------------------------------------------------------------------
@@ -66,7 +56,7 @@ def test_base_tracker_validates_publishes_and_goes_stale():
     bad[3, 1] = np.nan
     items = [(good, "right"), (bad, "right"), (np.zeros((20, 3)), "right"), (good + 1, "left")]
     with _ListTracker(items, stale_after=0.2) as tr:
-        assert _wait(lambda: tr.stats()["frames"] == 2)
+        assert wait_until(lambda: tr.stats()["frames"] == 2)
         assert tr.latest().side == "right" and tr.latest("left").keypoints[0, 0] == 1.0
         assert tr.latest("any").side == "left"  # the newest
         frames = tr.drain()
@@ -126,7 +116,7 @@ def test_hid_glove_through_an_injected_transport():
     fake = _FakeHid(reports)
     with HidGloveTracker(0x1D50, 0x615E, EXAMPLE_LAYOUT, transport=fake) as tr:
         f = tr.wait_frame(5.0, newer_than=0)
-        assert _wait(lambda: tr.stats()["messages"] == 4)
+        assert wait_until(lambda: tr.stats()["messages"] == 4)
         stats = tr.stats()
     assert fake.closed and stats["frames"] == 1 and stats["malformed"] == 2 and stats["out_of_range"] == 1
     hand = OpenHand()
@@ -272,7 +262,7 @@ def test_leapc_with_a_fake_leap_module(monkeypatch):
     fake.HandType = types_.HandType
     monkeypatch.setitem(sys.modules, "leap", fake)
     with open_tracker("leapc") as tr:
-        assert _wait(lambda: tr.stats()["messages"] == 4)
+        assert wait_until(lambda: tr.stats()["messages"] == 4)
         right, left = tr.latest("right", max_age=5), tr.latest("left", max_age=5)
         stats = tr.stats()
         mode = tr._connection.mode
@@ -305,7 +295,7 @@ def test_replay_plays_tracker_keypoints_at_the_track_rate(tmp_path):
     track = _track()
     path = track.save(tmp_path / "rec.npz")
     with open_tracker(f"replay:{path}") as tr:
-        assert _wait(lambda: tr.stats()["finished"], 5.0)
+        assert wait_until(lambda: tr.stats()["finished"], 5.0)
         frames = tr.drain()
         stats = tr.stats()
     assert len(frames) == 20 and stats["loops"] == 0
@@ -316,7 +306,7 @@ def test_replay_plays_tracker_keypoints_at_the_track_rate(tmp_path):
     assert 0.3 < span < 0.7  # 19 intervals at 50 fps = 0.38 s
     plain = _track(with_tracker_kp=False)
     with _replay(plain) as tr:
-        assert _wait(lambda: tr.stats()["loops"] >= 1, 5.0)
+        assert wait_until(lambda: tr.stats()["loops"] >= 1, 5.0)
         first = tr.drain()[0]
     np.testing.assert_allclose(first.keypoints, plain.keypoints[0], atol=1e-6)
 
@@ -331,7 +321,7 @@ def _replay(track):
 def _synthetic_frames(seed, n, noise="default"):
     tr = SyntheticTracker(seed, fps=60.0, realtime=False, duration=n / 60.0, noise=noise)
     with tr:
-        assert _wait(lambda: tr.frame_index >= n, 10.0)
+        assert wait_until(lambda: tr.frame_index >= n, 10.0)
         time.sleep(0.01)
         frames = tr.drain()
         stats = tr.stats()
@@ -409,6 +399,7 @@ def _probe(capsys, spec, out, *extra):
     return report, PoseTrack.load(out)
 
 
+@pytest.mark.usefixtures("websockets")
 def test_probe_leap(tmp_path, capsys):
     with LeapWsEmulator(fps=100.0, seed=4, synthetic_seconds=2.0) as emu:
         report, track = _probe(capsys, f"leap-ws:{emu.url}", tmp_path / "leap.npz", "--seconds", "0.6")
@@ -421,6 +412,7 @@ def test_probe_leap(tmp_path, capsys):
     np.testing.assert_allclose(track.trans, track.keypoints[:, 0], atol=2e-3)
 
 
+@pytest.mark.usefixtures("pyserial")
 def test_probe_glove(tmp_path, capsys):
     with GloveEmulator(constant_script([0.2, 0.4, 0.6, 0.8, 1.0]), rate=100) as emu:
         report, track = _probe(capsys, emu.spec, tmp_path / "glove.npz", "--seconds", "0.5")
@@ -453,6 +445,7 @@ def test_probe_without_frames_is_a_user_error(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["frames_saved"] == 0
 
 
+@pytest.mark.usefixtures("websockets")
 def test_emulate_commands_print_where_to_connect(capsys):
     for argv, needle in (
         (["emulate", "leap", "--port", "0", "--seconds", "0.2"], "--tracker leap-ws:ws://127.0.0.1:"),

@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from gshoi.errors import GshoiError
 from gshoi.hand import OpenHand
@@ -19,15 +20,6 @@ from hardware.trackers.leap_ws import LeapParseError, backoff_delays, parse_leap
 FPS = 100.0
 
 
-def _wait(pred, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
-
-
 def _leap_to_gshoi(p_mm) -> np.ndarray:
     """The documented desktop mapping, written out: (x, y, z) mm → (x, −z, y) m."""
     p = np.asarray(p_mm, dtype=np.float64) / 1000.0
@@ -35,7 +27,7 @@ def _leap_to_gshoi(p_mm) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def emulator():
+def emulator(websockets):
     with LeapWsEmulator(fps=FPS, seed=3, synthetic_seconds=4.0) as emu:
         yield emu
 
@@ -128,7 +120,7 @@ def test_backoff_doubles_up_to_the_cap():
 def test_handshake_and_frames_match_the_served_keypoints(emulator):
     with open_tracker(f"leap-ws:{emulator.url}?focused=true") as tr:
         assert tr.wait_frame(5.0) is not None
-        assert _wait(lambda: tr.stats()["frames"] >= 20)
+        assert wait_until(lambda: tr.stats()["frames"] >= 20)
         frames = tr.drain()
         stats = tr.stats()
     assert stats["handshakes"] == 1 and stats["server_version"] == 6 and stats["malformed"] == 0
@@ -158,19 +150,20 @@ def test_reconnects_after_a_dropped_connection(emulator):
     with open_tracker(f"leap-ws:{emulator.url}?backoff=0.05") as tr:
         assert tr.wait_frame(5.0) is not None
         emulator.drop_connections()
-        assert _wait(lambda: tr.stats()["reconnects"] >= 1)
+        assert wait_until(lambda: tr.stats()["reconnects"] >= 1)
         n = tr.stats()["frames"]
-        assert _wait(lambda: tr.stats()["frames"] > n + 5)
+        assert wait_until(lambda: tr.stats()["frames"] > n + 5)
         stats = tr.stats()
     assert stats["disconnects"] >= 1 and stats["handshakes"] >= 2 and stats["connected"]
 
 
+@pytest.mark.usefixtures("websockets")
 def test_connects_once_the_server_appears():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     with open_tracker(f"leap-ws:ws://127.0.0.1:{port}/v6.json?backoff=0.05&max_backoff=0.1") as tr:
-        assert _wait(lambda: tr.stats()["disconnects"] >= 2)
+        assert wait_until(lambda: tr.stats()["disconnects"] >= 2)
         assert tr.latest() is None and not tr.stats()["connected"]
         with LeapWsEmulator(port=port, fps=FPS, seed=1, synthetic_seconds=1.0):
             assert tr.wait_frame(5.0) is not None
@@ -181,9 +174,11 @@ def test_garbage_is_counted_and_skipped(emulator):
     with open_tracker(f"leap-ws:{emulator.url}") as tr:
         assert tr.wait_frame(5.0) is not None
         emulator.inject_garbage(len(GARBAGE_KINDS))
-        assert _wait(lambda: tr.stats()["malformed"] + tr.stats()["malformed_hands"] >= len(GARBAGE_KINDS))
+        assert wait_until(
+            lambda: tr.stats()["malformed"] + tr.stats()["malformed_hands"] >= len(GARBAGE_KINDS)
+        )
         n = tr.stats()["frames"]
-        assert _wait(lambda: tr.stats()["frames"] > n + 5)  # still tracking afterwards
+        assert wait_until(lambda: tr.stats()["frames"] > n + 5)  # still tracking afterwards
         stats = tr.stats()
         frames = tr.drain()
     # not_json, truncated, array, no_pointables and binary break the message; nan,
@@ -193,10 +188,11 @@ def test_garbage_is_counted_and_skipped(emulator):
     assert all(np.isfinite(f.keypoints).all() for f in frames)
 
 
+@pytest.mark.usefixtures("websockets")
 def test_left_and_right_hands():
     with LeapWsEmulator(fps=FPS, seed=2, synthetic_seconds=2.0, two_hands=True) as emu:
         with open_tracker(f"leap-ws:{emu.url}", side="left") as tr:
-            assert _wait(lambda: tr.latest("left") is not None and tr.latest("right") is not None)
+            assert wait_until(lambda: tr.latest("left") is not None and tr.latest("right") is not None)
             frames = tr.drain()
             stats = tr.stats()
     by_id: dict = {}
@@ -218,7 +214,7 @@ def test_vanishing_hand_goes_stale_then_returns(emulator):
         assert tr.wait_frame(5.0) is not None
         emulator.set_visible(False)
         try:
-            assert _wait(lambda: tr.stats()["no_hand"] >= 5)
+            assert wait_until(lambda: tr.stats()["no_hand"] >= 5)
             time.sleep(0.15)
             assert tr.latest() is None
             assert tr.stats()["stale"] >= 1

@@ -3,20 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 import trimesh
 
-from gshoi.hand.openhand import OpenHand
 from gshoi.hand.poses import NAMED_POSES, named_pose
 from gshoi.hand.regress import build_joint_regressor, regress_keypoints
 from gshoi.hand.topology import FINGER_JOINTS, NUM_PARTS
 from gshoi.mesh import buried_fraction, winding_number, winding_number_reference
-
-
-@pytest.fixture(scope="module")
-def hand() -> OpenHand:
-    return OpenHand()
 
 
 def test_skin_is_a_watertight_hand_sized_mesh(hand):

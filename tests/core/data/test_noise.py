@@ -26,19 +26,7 @@ from gshoi.errors import FileFormatError, GshoiError
 from gshoi.hand import OpenHand, named_pose
 from gshoi.hand.topology import FINGER_JOINTS, FINGERS, KEYPOINT_PARENTS
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Small batched FK runs far faster on one thread on a loaded 2-core box."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture(scope="module")
-def hand() -> OpenHand:
-    return OpenHand()
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

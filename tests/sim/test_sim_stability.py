@@ -11,19 +11,20 @@ import numpy as np
 import pytest
 import torch
 
-mujoco = pytest.importorskip("mujoco")
+from gshoi.cli.sim import register
+from gshoi.data.shapes import make_shape
+from gshoi.data.track import PoseTrack
+from gshoi.errors import GshoiError
+from gshoi.hand import OpenHand, named_pose
+from sim.config import load_config
+from sim.constants import METRIC_KEYS
+from sim.constructed_grasp import side_grasp
+from sim.render import render_scene
+from sim.scene import apply_frame, build_scene, frame_states
+from sim.stability import drop_test, evaluate_frame, initial_penetration
 
-from gshoi.cli.sim import register  # noqa: E402
-from gshoi.data.shapes import make_shape  # noqa: E402
-from gshoi.data.track import PoseTrack  # noqa: E402
-from gshoi.errors import GshoiError  # noqa: E402
-from gshoi.hand import OpenHand, named_pose  # noqa: E402
-from sim.config import load_config  # noqa: E402
-from sim.constants import METRIC_KEYS  # noqa: E402
-from sim.constructed_grasp import side_grasp  # noqa: E402
-from sim.render import render_scene  # noqa: E402
-from sim.scene import apply_frame, build_scene, frame_states  # noqa: E402
-from sim.stability import drop_test, evaluate_frame, initial_penetration  # noqa: E402
+# MuJoCo comes as the ``mujoco`` fixture (tests/sim/conftest.py): every test on the constructed grasp
+# needs it (through ``setup``); the CLI's argument checks run without it.
 
 RADIUS = 0.033  # the built-in can: Ø 66 mm × 122 mm, axis z, base at z = 0
 HEIGHT = 0.122
@@ -41,10 +42,9 @@ class Setup:
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory) -> Setup:
+def setup(tmp_path_factory, hand, mujoco) -> Setup:
     """The can, a power grasp constructed by fitting the fingers to its surface (stored as a
     one-frame track, float32 like every track) and the scene at the track's shape."""
-    hand = OpenHand()
     mesh = make_shape("cylinder")
     cfg = load_config(overrides={"object": {"cache_dir": str(tmp_path_factory.mktemp("hulls"))}})
     pose, trans = side_grasp(hand, mesh, approach="+x")
@@ -115,7 +115,7 @@ def test_penetration_depth_of_a_known_overlap(setup):
     assert pen - base == pytest.approx(6.0, abs=0.5)
 
 
-def test_gravity_direction_is_the_object_frames(setup):
+def test_gravity_direction_is_the_object_frames(setup, mujoco):
     """With no hand near it, the object falls along the requested gravity direction."""
     cfg, scene = setup.cfg, setup.scene
     state = setup.state(*_open_beside(setup.hand, gap=0.3))
@@ -178,8 +178,7 @@ def test_sim_eval_cli_writes_the_report_with_workers(setup, firm, tmp_path, caps
     assert [f["frame"] for f in json.loads(last.read_text())["frames"]] == [1]
 
 
-def test_sim_eval_cli_user_errors(setup, tmp_path):
-    hand = setup.hand
+def test_sim_eval_cli_user_errors(hand, tmp_path):
     track = PoseTrack.from_pose(hand, named_pose(hand, "open")[None], torch.zeros(1, 3))
     path = track.save(tmp_path / "t.npz")
     base = [
@@ -208,7 +207,7 @@ def test_sim_eval_cli_user_errors(setup, tmp_path):
         args.func(args)
 
 
-def test_picture_without_gl_uses_the_numpy_renderer(setup, firm, tmp_path):
+def test_picture_without_gl_uses_the_numpy_renderer(setup, firm, tmp_path, mujoco):
     from PIL import Image
 
     scene = setup.scene

@@ -17,24 +17,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import REPO_ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gshoi.errors import GshoiError, ShapeError
 from hardware.constants import LEAP_JOINT_NAMES, NUM_LEAP_JOINTS
+from hardware.emulators.dynamixel_bus import DynamixelBusEmulator
 from hardware.errors import DeviceError, NoResponseError
 from hardware.servo import ConfigError, ServoConfig, load_servo_config, open_servo
 from hardware.servo.base import CommandFilter
 from hardware.servo.config import config_from_dict
+from hardware.servo.dynamixel import DynamixelServoHand
 from hardware.servo.sim import SimServoHand
 
-dxl = pytest.importorskip("dynamixel_sdk")
-from hardware.emulators.dynamixel_bus import DynamixelBusEmulator  # noqa: E402
-from hardware.servo.dynamixel import DynamixelServoHand  # noqa: E402
+#: The driver talks to the bus (a real one or the emulator's pty) through dynamixel-sdk; the configs,
+#: the command filter, the simulated hand and the emulator alone do not need it.
+needs_sdk = pytest.mark.usefixtures("dxl")  # tests/hardware/conftest.py
 
-REPO = Path(__file__).resolve().parents[1]
-LEAP_YAML = REPO / "configs" / "leap_hand.yaml"
-GENERIC_YAML = REPO / "configs" / "dynamixel_generic_hand.yaml"
+LEAP_YAML = REPO_ROOT / "configs" / "leap_hand.yaml"
+GENERIC_YAML = REPO_ROOT / "configs" / "dynamixel_generic_hand.yaml"
 TPR = 4096 / (2 * math.pi)  # ticks per radian
 
 
@@ -140,6 +142,7 @@ def test_command_filter_bounds(target, last):
 
 
 # --- the DYNAMIXEL driver against the emulator ----------------------------------------------------
+@needs_sdk
 def test_connect_configures_with_torque_off_then_enables(leap):
     with DynamixelBusEmulator(range(16)) as emu:
         emu.set_position(6, 2048 + 300)  # a finger resting bent
@@ -174,6 +177,7 @@ def test_connect_configures_with_torque_off_then_enables(leap):
         assert [emu.get(i, "torque_enable") for i in range(16)] == [0] * 16
 
 
+@needs_sdk
 def test_send_moves_present_position_towards_goal_and_read_converts(tmp_path):
     import yaml
 
@@ -207,6 +211,7 @@ def test_send_moves_present_position_towards_goal_and_read_converts(tmp_path):
         assert np.all(np.abs(s.velocity) < 0.5) and np.all(np.abs(s.current) <= 350)
 
 
+@needs_sdk
 def test_random_targets_on_the_wire_stay_within_limits_and_step_cap(leap):
     """10,000 random targets (NaN, ±inf, huge, jumps): every goal the emulated servos received is
     inside the joint limits and within max_step_rad of the previous one."""
@@ -260,6 +265,7 @@ def test_random_targets_on_the_wire_stay_within_limits_and_step_cap(leap):
         assert st_["nonfinite_rejected"] > 0 and st_["clipped"] > 0 and st_["step_capped"] > 0
 
 
+@needs_sdk
 def test_out_of_limit_start_walks_back_at_the_step_cap(leap):
     with DynamixelBusEmulator(range(16)) as emu:
         emu.set_position(1, 2048 - 600)  # index MCP pushed to −0.92 rad, below its −0.314 limit
@@ -272,6 +278,7 @@ def test_out_of_limit_start_walks_back_at_the_step_cap(leap):
         assert np.abs(np.diff(q)).max() <= leap.max_step_rad + 1e-9 and q[-1] == pytest.approx(0, abs=1e-9)
 
 
+@needs_sdk
 def test_dead_servo_is_reported_others_keep_working_and_it_rejoins(leap, caplog):
     cfg = dataclasses.replace(leap, dead_retry_s=0.2)
     with (
@@ -309,6 +316,7 @@ def test_dead_servo_is_reported_others_keep_working_and_it_rejoins(leap, caplog)
         assert np.abs(np.diff(q5[n5:])).max() <= leap.max_step_rad + 1e-9
 
 
+@needs_sdk
 def test_fast_sync_read_driver_and_a_cut_chain(leap):
     data = _yaml(LEAP_YAML)
     cfg = config_from_dict({**data, "joints": data["joints"][:4], "fast_sync_read": True}, "fast.yaml")
@@ -327,6 +335,7 @@ def test_fast_sync_read_driver_and_a_cut_chain(leap):
         assert s.alive.tolist() == [True, True, False, True] and hand.stats()["dead_ids"] == [2]
 
 
+@needs_sdk
 def test_dropped_and_corrupted_replies_are_counted_and_retried(leap):
     with DynamixelBusEmulator(range(16)) as emu, DynamixelServoHand(leap, port=emu.port) as hand:
         emu.faults.drop_rate, emu.faults.crc_error_rate = 0.02, 0.02
@@ -340,6 +349,7 @@ def test_dropped_and_corrupted_replies_are_counted_and_retried(leap):
         assert s["dead_ids"] == [] and state.alive.all()  # transient errors never kill a servo
 
 
+@needs_sdk
 def test_latency_slows_reads_and_too_much_latency_is_reported(leap):
     with DynamixelBusEmulator([0, 1, 2, 3]) as emu:
         cfg = config_from_dict({**_yaml(LEAP_YAML), "joints": _yaml(LEAP_YAML)["joints"][:4]}, "four.yaml")
@@ -367,6 +377,7 @@ def _yaml(path):
     return yaml.safe_load(Path(path).read_text())
 
 
+@needs_sdk
 def test_no_servo_answering_is_a_clear_error(leap):
     with DynamixelBusEmulator([40]) as emu:
         with pytest.raises(NoResponseError, match=r"no servo answered.*servo scan"):
@@ -389,6 +400,7 @@ def test_shape_errors_and_not_connected(leap):
 
 
 # --- torque off on every exit ---------------------------------------------------------------------
+@needs_sdk
 def test_torque_off_after_exception_and_handlers_restored(leap):
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     with DynamixelBusEmulator(range(16)) as emu:
@@ -401,6 +413,7 @@ def test_torque_off_after_exception_and_handlers_restored(leap):
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
+@needs_sdk
 def test_signal_disables_torque_and_chains_to_the_previous_handler(leap):
     seen = []
     old = signal.signal(signal.SIGINT, lambda s, f: seen.append(s))
@@ -438,17 +451,18 @@ CHILD = textwrap.dedent(
 )
 
 
+@needs_sdk
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_torque_off_after_signal_in_a_subprocess(leap, sig):
     with DynamixelBusEmulator(range(16)) as emu:
-        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
         proc = subprocess.Popen(
             [sys.executable, "-c", CHILD, emu.port, str(LEAP_YAML)],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
             env=env,
-            cwd=REPO,
+            cwd=REPO_ROOT,
         )
         try:
             assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
@@ -511,6 +525,7 @@ def _parser():
     return p
 
 
+@needs_sdk
 def test_cli_scan_lists_the_emulated_servos(capsys):
     with DynamixelBusEmulator([1, 4, 9], model="XM430-W350", baudrate=1_000_000) as emu:
         args = _parser().parse_args(["servo", "scan", "--port", emu.port, "--baud", "1000000"])
@@ -543,7 +558,9 @@ def small_track(tmp_path_factory):
 
 
 @pytest.mark.parametrize("servo", ["sim", "dynamixel"])
-def test_cli_play_streams_a_track_and_writes_stats(small_track, tmp_path, capsys, servo):
+def test_cli_play_streams_a_track_and_writes_stats(small_track, tmp_path, capsys, servo, request):
+    if servo == "dynamixel":
+        request.getfixturevalue("dxl")  # skips without dynamixel-sdk
     out = tmp_path / "stats.json"
     with DynamixelBusEmulator(range(16), time_constant_s=0.01) as emu:
         spec = "sim" if servo == "sim" else f"dynamixel:{emu.port}"
@@ -562,6 +579,7 @@ def test_cli_play_streams_a_track_and_writes_stats(small_track, tmp_path, capsys
             assert stats["tracking_error_rad"]["max"] < 1.0
 
 
+@needs_sdk
 def test_cli_play_generic_hand_through_sources(small_track, tmp_path):
     from hardware.servo.playback import play_track
 

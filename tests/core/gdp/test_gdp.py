@@ -16,7 +16,6 @@ from gshoi.errors import GshoiError
 from gshoi.gaussians.core import Gaussians
 from gshoi.gdp import GDPConfig, depenetrate
 from gshoi.gdp.cameras import BONE_KEYPOINTS, FINGER_JOINT_IDS, CameraSettings, bone_pene_depth
-from gshoi.hand import OpenHand
 
 SPACING = 0.002
 
@@ -72,11 +71,6 @@ def can_surfels(cx, cy, r, z0, z1, seed=0) -> Gaussians:
     caps = [disk + [0, 0, z0], disk + [0, 0, z1]]
     cap_n = [np.tile([0, 0, -1.0], (m, 1)), np.tile([0, 0, 1.0], (m, 1))]
     return _gauss(np.concatenate([side, *caps]), np.concatenate([side_n, *cap_n]))
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return OpenHand()
 
 
 def flexed_pose(hand, flex: dict[int, tuple[float, float, float]], F: int = 1) -> torch.Tensor:
