@@ -3,7 +3,7 @@
 The asset holds the canonical right-hand skin (vertices, faces, skinning weights, parts,
 shape weights) and its fitted joint regressor, so that importing gshoi never meshes
 anything. Run this after changing :mod:`gshoi.hand.anatomy` or :mod:`gshoi.hand.skin`
-and commit the result; ``tests/test_hand_mesh.py`` checks that the two agree.
+and commit the result; ``tests/core/hand/test_hand_mesh.py`` checks that the two agree.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ outside. Their Euclidean distance to an anchor Gaussian is continuous across the
 their J2GS distance (from depth splatted into a joint camera at the query point looking at
 the anchor) is smooth outside, where the splatted depth lands on the surface, and jumps
 inside, where the camera sees the coarse interior Gaussians that outside-in training
-leaves behind. Used by ``tests/test_fig4.py`` and ``bench/fig4.py`` (the plot).
+leaves behind. Used by ``tests/core/reprs/test_fig4.py`` and ``bench/fig4.py`` (the plot).
 """
 
 from __future__ import annotations

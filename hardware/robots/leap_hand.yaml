@@ -35,7 +35,7 @@
 #     The thumb is mounted at the base of a palm about as long as a human's, so its tip
 #     workspace matches a human thumb at about 1.0: sampled over its joint range it holds the
 #     built-in hand's named-pose thumb tips within ~3 mm at 1.0 but misses them by 17-41 mm at
-#     1.2-1.36 (tests/test_retarget.py checks this).
+#     1.2-1.36 (tests/hardware/test_retarget.py checks this).
 name: leap_hand
 side: right
 units: mm
