@@ -1,6 +1,7 @@
 """User-facing errors. Each message names the input, what is wrong and how to fix it.
 
-The CLI prints a :class:`GshoiError` without a traceback and exits with status 2.
+The CLI prints a :class:`GshoiError` without a traceback and exits with status 2; a long
+command stopped at its time limit (:class:`Stopped`) exits with status 3.
 """
 
 from __future__ import annotations
@@ -20,6 +21,21 @@ class FileFormatError(GshoiError):
 
 class MissingFileError(GshoiError, FileNotFoundError):
     """A required file does not exist."""
+
+
+class Stopped(GshoiError):
+    """A long-running command stopped cleanly before finishing (``--max-seconds`` or SIGTERM).
+
+    Everything finished so far is on disk and the same command resumes; ``result`` holds what the
+    command has to report so far (the manifest, the training summary). The CLI exits with
+    :attr:`exit_code` (3).
+    """
+
+    exit_code = 3
+
+    def __init__(self, message: str, result: dict | None = None) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 class MissingDependencyError(GshoiError, ImportError):

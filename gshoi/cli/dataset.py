@@ -63,15 +63,18 @@ def sim_accept_factory(no_sim_filter: bool = False) -> Callable | None:
 def _cmd_make(args: argparse.Namespace) -> int:
     from gshoi.data.build import build_dataset
     from gshoi.data.dataset import manifest_summary
+    from gshoi.deadline import Deadline, stop_on_signals
 
     mesh_options = {"rescale": _rescale(args.rescale), "repair": args.repair}
-    manifest = build_dataset(
-        args.out, args.preset, meshes=args.meshes, families=_families(args.families), objects=args.objects,
-        sequences_per_object=args.sequences_per_object, seed=args.seed, workers=args.workers,
-        progress=not args.quiet, accept_factory=sim_accept_factory(args.no_sim_filter),
-        resume=not args.no_resume, mesh_options=mesh_options if args.meshes else None,
-        command=shlex.join(["gshoi", *sys.argv[1:]]) if sys.argv else None,
-    )  # fmt: skip
+    with stop_on_signals(Deadline(args.max_seconds)) as deadline:
+        manifest = build_dataset(
+            args.out, args.preset, meshes=args.meshes, families=_families(args.families),
+            objects=args.objects, sequences_per_object=args.sequences_per_object, seed=args.seed,
+            workers=args.workers, progress=not args.quiet,
+            accept_factory=sim_accept_factory(args.no_sim_filter), resume=not args.no_resume,
+            mesh_options=mesh_options if args.meshes else None,
+            command=shlex.join(["gshoi", *sys.argv[1:]]) if sys.argv else None, deadline=deadline,
+        )  # fmt: skip
     print(json.dumps(manifest_summary(manifest), indent=None if args.quiet else 2))
     return 0
 
@@ -104,6 +107,9 @@ def register(subparsers) -> None:
     p.add_argument("--rescale", default=None, help="user meshes: 'auto' or a factor (default: metres)")
     p.add_argument("--repair", default="fix", choices=("none", "fix", "remesh"), help="user mesh repair")
     p.add_argument("--quiet", action="store_true", help="no progress bars; one-line JSON summary")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="stop cleanly at the first object boundary after this many seconds (also on "
+                        "SIGTERM): exit 3, resumable by rerunning the same command")  # fmt: skip
     p.set_defaults(func=_cmd_make)
     s = sub.add_parser("show", help="contact sheet PNG: objects × sample grasps, GT and noisy")
     s.add_argument("dir", help="dataset directory")

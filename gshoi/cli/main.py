@@ -9,7 +9,9 @@ Command names are ``gshoi <verb>`` for the main jobs (demo, denoise, evaluate, t
 render) and ``gshoi <group> <verb>`` for the rest (hand, object, dataset, sim, servo,
 tracker, emulate). Older spellings stay as hidden aliases for one release
 (:data:`ALIASES`). User errors (:class:`gshoi.errors.GshoiError`) are printed without a
-traceback and exit 2.
+traceback and exit 2. A long command (``dataset make``, ``train``) stopped cleanly by
+``--max-seconds`` or SIGTERM (:class:`gshoi.errors.Stopped`) prints ``gshoi: stopped: ...`` and
+exits 3; rerunning the same command resumes it.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from collections.abc import Sequence
 
 from gshoi.cli import dataset, demo, denoise, emulate, evaluate, hand, render, servo, sim, tracker, train
 from gshoi.cli import object as object_cmd
-from gshoi.errors import GshoiError
+from gshoi.errors import GshoiError, Stopped
 
 log = logging.getLogger("gshoi")
 
@@ -70,6 +72,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(_expand_alias(raw))
     try:
         return int(args.func(args) or 0)
+    except Stopped as exc:  # a clean stop at --max-seconds / SIGTERM: resumable
+        print(f"gshoi: stopped: {exc}", file=sys.stderr)
+        return Stopped.exit_code
     except GshoiError as exc:
         print(f"gshoi: error: {exc}", file=sys.stderr)
         return 2

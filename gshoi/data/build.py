@@ -8,11 +8,17 @@ Two phases, so that the noise is drawn only once every ground-truth track exists
    filtered by an injected ``accept``), write ``gt.npz`` per sequence and last a ``done``
    marker holding the object's manifest entries. A rerun skips objects with a ``done``
    marker; the manifest is rewritten after every object, so a killed build loses at most
-   the objects in flight.
+   the objects in flight. Every file is written atomically (:func:`gshoi.io.atomic_path`),
+   the ``done`` marker last, so an object without one is rebuilt from scratch, to the same
+   bytes (all its seeds derive from the dataset seed and its id).
 2. **noise**: the 24-component :class:`~gshoi.data.noise.PosePCA` of the *train* split's GT
    finger poses (``pca.npz``), the paper protocol's pose std calibrated to the target input
    MPJPE (:func:`~gshoi.data.noise.calibrate_pose_std`), then ``noisy.npz`` (and
    ``tracker.npz``) per sequence, each seeded from the dataset seed and the sequence id.
+
+A ``deadline`` (``--max-seconds``, or SIGTERM in the CLI) stops the build at the next object
+boundary: objects in flight finish, no new one starts, the manifest says ``"status":
+"stopped"`` and :class:`~gshoi.errors.Stopped` is raised; the same command resumes.
 
 Presets are embedded here (:data:`PRESETS`) and mirrored in ``configs/benchmark.yaml``
 (a test keeps them equal); ``preset`` may also be a YAML file or a dict (``base:`` names
@@ -37,7 +43,9 @@ from typing import Any
 import numpy as np
 
 from gshoi.data.dataset import FORMAT, DatasetWriter, check_name
-from gshoi.errors import FileFormatError, GshoiError
+from gshoi.deadline import Deadline
+from gshoi.errors import FileFormatError, GshoiError, Stopped
+from gshoi.io import atomic_write, is_temp, remove_stale_temps
 
 log = logging.getLogger(__name__)
 
@@ -154,9 +162,14 @@ def assign_splits(
 
 # -- phase 1: one object ----------------------------------------------------------------------
 def _worker_init(log_level: int) -> None:
-    """One torch thread per worker; the parent's log level (warnings reach stderr)."""
+    """One torch thread per worker; the parent's log level (warnings reach stderr). Workers ignore
+    SIGTERM: a SIGTERM to the process group stops the parent cleanly (it lets the objects in flight
+    finish) instead of breaking the pool; they exit when the parent does."""
+    import signal
+
     import torch
 
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     torch.set_num_threads(1)
     logging.basicConfig(level=log_level, format="%(levelname)s %(name)s [worker]: %(message)s")
 
@@ -206,7 +219,7 @@ def _build_object(job: dict[str, Any]) -> dict[str, Any]:
         writer.add_sequence(f"{oid}_g{k:02d}", oid, track, kind=g.kind, stats=stats)
     timing = {"fit_s": t_fit, "grasps_s": t_grasp, "total_s": time.perf_counter() - t0}
     done = {"oid": oid, "object": writer.objects[oid], "sequences": writer.sequences, "timing": timing}
-    (root / "objects" / oid / _DONE).write_text(json.dumps(done, indent=1, default=_jsonable))
+    atomic_write(root / "objects" / oid / _DONE, json.dumps(done, indent=1, default=_jsonable))
     return done
 
 
@@ -266,7 +279,7 @@ def _plan_objects(cfg: dict, seed: int, meshes, mesh_options: dict) -> list[dict
 def _check_out(root: Path) -> None:
     if root.exists() and not root.is_dir():
         raise GshoiError(f"--out {root} exists and is not a directory")
-    if root.is_dir() and any(root.iterdir()):
+    if root.is_dir() and any(not is_temp(p) for p in root.iterdir()):  # a killed first write leaves a temp
         path = root / "manifest.json"
         try:
             ok = json.loads(path.read_text()).get("format") == FORMAT
@@ -301,6 +314,7 @@ def build_dataset(
     resume: bool = True,
     mesh_options: dict | None = None,
     command: str | None = None,
+    deadline: Deadline | float | None = None,
 ) -> dict[str, Any]:
     """Build (or resume) a benchmark dataset in ``out``; returns the final manifest.
 
@@ -309,9 +323,12 @@ def build_dataset(
     ``mesh_options`` for :func:`~gshoi.data.user_mesh.load_user_mesh`) and no ``families``,
     only the user meshes are built. ``accept_factory(mesh, hand) -> accept`` makes the
     per-object grasp filter (must be picklable when ``workers > 1``). ``resume=False``
-    rebuilds objects that are already finished.
+    rebuilds objects that are already finished. ``deadline`` (a :class:`~gshoi.deadline.Deadline`
+    or seconds) stops the build cleanly at the next object boundary: :class:`~gshoi.errors.Stopped`
+    is raised (its ``result`` is the manifest so far) and the same call resumes.
     """
     t_start = time.perf_counter()
+    deadline = Deadline.of(deadline)
     root = Path(out)
     cfg = load_preset(preset)
     if families is not None:
@@ -348,6 +365,9 @@ def build_dataset(
         "preset": cfg, "seed": int(seed), "objects": [j["oid"] for j in jobs],
         "builder_version": BUILDER_VERSION,
     }  # fmt: skip
+    stale = remove_stale_temps(root)  # temporary files of a killed build
+    if stale:
+        log.info("removed %d temporary file(s) left by an interrupted build in %s", stale, root)
     writer = DatasetWriter(root)
     old_key = writer.info.get("build_key")
     if resume and old_key is not None and old_key != json.loads(json.dumps(build_key)):
@@ -393,9 +413,13 @@ def build_dataset(
         log.info("resuming %s: %d of %d objects already built", root, skipped, len(jobs))
     writer.write_manifest()
     t1 = time.perf_counter()
-    failures = _run_phase1(todo, writer, timing, workers, progress)
-    timing.update(phase1_s=time.perf_counter() - t1, objects_built=len(todo) - len(failures),
-                  objects_skipped=skipped, workers=workers)  # fmt: skip
+    failures, built, stopped = _run_phase1(todo, writer, timing, workers, progress, deadline)
+    timing.update(phase1_s=time.perf_counter() - t1, objects_built=built, objects_skipped=skipped,
+                  workers=workers)  # fmt: skip
+    if stopped:
+        if failures:
+            writer.info["failed"] = failures
+        _stop(writer, timing, deadline, f"{skipped + built} of {len(jobs)} objects are built")
     if failures:
         writer.info.update(status="incomplete", failed=failures, timings=timing)
         writer.write_manifest()
@@ -404,6 +428,8 @@ def build_dataset(
             f"manifest 'failed'. Rerun the same command to retry them (finished objects are kept)"
         )
     writer.info.pop("failed", None)
+    if deadline.expired():
+        _stop(writer, timing, deadline, f"{skipped + built} of {len(jobs)} objects are built")
     t2 = time.perf_counter()
     writer.info["noise"] = _add_noise(writer, cfg["noise"], int(seed), progress=progress)
     timing.update(phase2_s=time.perf_counter() - t2, total_s=time.perf_counter() - t_start)
@@ -413,6 +439,17 @@ def build_dataset(
             log.warning("the %s split has no sequences (grasps rejected?): see objects/*/meta.json", split)
     writer.write_manifest()
     return json.loads((root / "manifest.json").read_text())
+
+
+def _stop(writer: DatasetWriter, timing: dict, deadline: Deadline, done: str) -> None:
+    """Record a clean stop in the manifest and raise :class:`Stopped`."""
+    writer.info.update(status="stopped", timings=timing)
+    writer.write_manifest()
+    raise Stopped(
+        f"dataset build stopped ({deadline.reason}) after {deadline.elapsed():.0f} s: {done} and saved in "
+        f"{writer.root}; rerun the same command to resume",
+        result=json.loads((writer.root / "manifest.json").read_text()),
+    )
 
 
 def _factory_name(f: Callable | None) -> str | None:
@@ -428,14 +465,22 @@ def _merge_done(writer: DatasetWriter, done: dict, timing: dict) -> None:
     timing["per_object_s"][oid] = done.get("timing", {})
 
 
-def _run_phase1(todo: list[dict], writer: DatasetWriter, timing: dict, workers: int, progress: bool) -> dict:
-    """Build the objects in ``todo`` (in-process or in a process pool); returns {oid: error}."""
+def _run_phase1(
+    todo: list[dict], writer: DatasetWriter, timing: dict, workers: int, progress: bool, deadline: Deadline
+) -> tuple[dict, int, bool]:
+    """Build the objects in ``todo`` (in-process or in a process pool) until done or ``deadline``.
+
+    Returns ({oid: error}, objects built, stopped early). A new object starts only before the
+    deadline; with workers, at most ``workers`` objects are in flight, and those finish.
+    """
     from tqdm import tqdm
 
     failures: dict[str, str] = {}
+    built = 0
     bar = tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress)
 
     def finish(job: dict, result: dict | None, exc: BaseException | None) -> None:
+        nonlocal built
         if exc is not None:
             log.error("object %s failed: %s: %s", job["oid"], type(exc).__name__, exc)
             failures[job["oid"]] = f"{type(exc).__name__}: {exc}"
@@ -444,11 +489,14 @@ def _run_phase1(todo: list[dict], writer: DatasetWriter, timing: dict, workers: 
             writer.sequences.update(result["sequences"])
             timing["per_object_s"][job["oid"]] = result["timing"]
             writer.write_manifest()
+            built += 1
         bar.update(1)
         bar.set_postfix_str(job["oid"])
 
+    queue = list(todo)
     if workers == 1 or len(todo) <= 1:
-        for job in todo:
+        while queue and not deadline.expired():
+            job = queue.pop(0)
             try:
                 res = _build_object(job)
             except Exception as exc:  # one object's failure must not lose the others
@@ -461,15 +509,21 @@ def _run_phase1(todo: list[dict], writer: DatasetWriter, timing: dict, workers: 
         method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
         with ProcessPoolExecutor(workers, mp_context=mp.get_context(method), initializer=_worker_init,
                                  initargs=(logging.getLogger().getEffectiveLevel(),)) as ex:  # fmt: skip
-            futures = {ex.submit(_build_object, job): job for job in todo}
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            futures: dict = {}
+            while queue or futures:
+                while queue and len(futures) < workers and not deadline.expired():
+                    job = queue.pop(0)
+                    futures[ex.submit(_build_object, job)] = job
+                if not futures:
+                    break  # stopped with objects left in the queue
+                finished, _ = wait(futures, timeout=1.0, return_when=FIRST_COMPLETED)
                 for fut in finished:
                     exc = fut.exception()
-                    finish(futures[fut], None if exc else fut.result(), exc)
+                    finish(futures.pop(fut), None if exc else fut.result(), exc)
     bar.close()
-    return failures
+    if queue:
+        log.warning("stopping (%s): %d object(s) not started", deadline.reason, len(queue))
+    return failures, built, bool(queue)
 
 
 # -- phase 2: noise ---------------------------------------------------------------------------

@@ -13,6 +13,9 @@ Layout::
 Splits are by object: every sequence of an object is in that object's split, so test
 objects are unseen in training. The builder lives in :mod:`gshoi.data.build`; this module
 is what every reader (training, evaluation, denoising) uses.
+
+Every file is written atomically (:func:`gshoi.io.atomic_path`): a killed writer leaves the old
+file or none, plus at most a hidden ``.*.gshoi-tmp-*`` file that readers never open.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from typing import Any
 
 from gshoi.data.track import PoseTrack
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
-from gshoi.io import read_json
+from gshoi.io import atomic_path, atomic_write, read_json
 
 FORMAT = "gshoi-dataset"
 VERSION = 1
@@ -171,11 +174,12 @@ class DatasetWriter:
             raise GshoiError(f"unknown split {split!r}; choose one of {SPLITS}")
         d = self.root / "objects" / check_name(oid, "object id")
         d.mkdir(parents=True, exist_ok=True)
-        mesh.export(d / "mesh.obj")
+        with atomic_path(d / "mesh.obj") as tmp:
+            mesh.export(tmp)
         if gaussians is not None:
             write_ply(gaussians, d / "gaussians.ply")
         entry = {"split": split, **(meta or {})}
-        (d / "meta.json").write_text(json.dumps(entry, indent=2, default=float))
+        atomic_write(d / "meta.json", json.dumps(entry, indent=2, default=float))
         self.objects[oid] = {k: entry[k] for k in ("split", "family", "source") if k in entry}
         return d
 
@@ -203,11 +207,7 @@ class DatasetWriter:
             "objects": dict(sorted(self.objects.items())),
             "sequences": dict(sorted(self.sequences.items())),
         }
-        path = self.root / "manifest.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(manifest, indent=2, default=float))
-        tmp.replace(path)
-        return path
+        return atomic_write(self.root / "manifest.json", json.dumps(manifest, indent=2, default=float))
 
 
 def manifest_summary(manifest: dict) -> dict:

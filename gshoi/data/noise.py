@@ -33,7 +33,7 @@ from gshoi import geometry as geo
 from gshoi.data.track import PoseTrack
 from gshoi.errors import FileFormatError, GshoiError, ShapeError
 from gshoi.hand.topology import FINGER_JOINTS, FINGERS
-from gshoi.io import load_npz
+from gshoi.io import atomic_path, load_npz
 
 log = logging.getLogger(__name__)
 
@@ -145,10 +145,11 @@ class PosePCA:
         return h.hexdigest()[:16]
 
     def save(self, path: str | Path) -> Path:
+        """Write ``pca.npz`` atomically (:func:`gshoi.io.atomic_path`)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(
-            path, format_version=np.array(PCA_FORMAT_VERSION), mean=self.mean, components=self.components,
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(
+            fh, format_version=np.array(PCA_FORMAT_VERSION), mean=self.mean, components=self.components,
             explained_variance=self.explained_variance, total_variance=np.array(self.total_variance),
             n_samples=np.array(self.n_samples),
         )  # fmt: skip

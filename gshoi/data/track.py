@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from gshoi.errors import FileFormatError
-from gshoi.io import load_npz
+from gshoi.io import atomic_path, load_npz
 
 FORMAT_VERSION = 1
 _ARRAYS = {
@@ -108,19 +108,23 @@ class PoseTrack:
         )
 
     def save(self, path: str | Path) -> Path:
+        """Write the track as ``.npz`` (atomically: a reader never sees a partial file); returns the
+        path written (``.npz`` is appended to a path without it, as :func:`numpy.savez` does)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
         arrays = {k: getattr(self, k) for k in (*_ARRAYS, "shape")}
         arrays.update({f"extra_{k}": np.asarray(v) for k, v in self.extras.items()})
-        np.savez(
-            path,
-            format_version=np.array(FORMAT_VERSION),
-            hand_model=np.array(self.hand_model),
-            object_id=np.array(self.object_id),
-            fps=np.array(self.fps, dtype=np.float64),
-            side=np.array(self.side),
-            **arrays,
-        )
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(
+                fh,
+                format_version=np.array(FORMAT_VERSION),
+                hand_model=np.array(self.hand_model),
+                object_id=np.array(self.object_id),
+                fps=np.array(self.fps, dtype=np.float64),
+                side=np.array(self.side),
+                **arrays,
+            )
         return path
 
     @classmethod

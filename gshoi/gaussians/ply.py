@@ -22,6 +22,7 @@ import torch
 
 from gshoi.errors import FileFormatError, MissingFileError
 from gshoi.gaussians.core import Gaussians
+from gshoi.io import atomic_path
 
 __all__ = ["read_ply", "read_ply_header", "write_ply"]
 
@@ -362,8 +363,7 @@ def write_ply(g: Gaussians, path: str | Path, *, precision: str = "float") -> Pa
         table[n] = v
     header = ["ply", "format binary_little_endian 1.0", "comment written by gshoi (2DGS layout)"]
     header += [f"element vertex {N}"] + [f"property {name} {n}" for n in cols] + ["end_header"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as fh:
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:  # a reader never sees a partial PLY
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(table.tobytes())
     log.info("wrote %d Gaussians to %s", N, path)
