@@ -154,11 +154,11 @@ def _write_cache(path: Path, hulls: list[tuple[np.ndarray, np.ndarray]], convex:
     arrays: dict[str, np.ndarray] = {"count": np.array(len(hulls)), "convex": np.array(convex)}
     for i, (v, f) in enumerate(hulls):
         arrays[f"v{i}"], arrays[f"f{i}"] = v, f
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, **arrays)
-        tmp.replace(path)  # atomic: parallel workers never read half a file
+    from gshoi.io import atomic_path
+
+    try:  # atomic, under a name of its own: parallel workers never read (or write) half a file
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
     except OSError as exc:
         log.warning("could not write hull cache %s (%s); decomposition will be repeated", path, exc)
 

@@ -179,7 +179,10 @@ def render_scene(
                 log.info("MuJoCo %s rendering failed: %s", backend, exc)
                 continue
             if proc.returncode == 0 and os.path.exists(out):
-                shutil.copyfile(out, path)
+                from gshoi.io import atomic_path
+
+                with atomic_path(path) as dst:
+                    shutil.copyfile(out, dst)
                 return path, backend
             tail = proc.stderr.decode(errors="replace").strip().splitlines()[-1:] or ["?"]
             log.info("MuJoCo %s rendering unavailable: %s", backend, tail[0])

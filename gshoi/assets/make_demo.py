@@ -14,6 +14,7 @@ import shutil
 from pathlib import Path
 
 from gshoi.data.dataset import Dataset
+from gshoi.io import atomic_path, atomic_write
 
 DEMO_DIR = Path(__file__).parent / "demo"
 
@@ -28,10 +29,14 @@ def make_demo(data: str | Path, sequence: str | None = None, out: Path = DEMO_DI
         sequence = pick[0]
     oid = ds.object_of(sequence)
     out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(ds.object_dir(oid) / "gaussians.ply", out / "gaussians.ply")
-    shutil.copyfile(ds.object_dir(oid) / "mesh.obj", out / "mesh.obj")
-    for name in ("gt", "noisy"):
-        shutil.copyfile(ds.track_path(sequence, name), out / f"{name}.npz")
+    copies = {
+        "gaussians.ply": ds.object_dir(oid) / "gaussians.ply",
+        "mesh.obj": ds.object_dir(oid) / "mesh.obj",
+    }
+    copies.update({f"{name}.npz": ds.track_path(sequence, name) for name in ("gt", "noisy")})
+    for dst, src in copies.items():
+        with atomic_path(out / dst) as tmp:
+            shutil.copyfile(src, tmp)
     info = {
         "object": oid,
         "sequence": sequence,
@@ -41,7 +46,7 @@ def make_demo(data: str | Path, sequence: str | None = None, out: Path = DEMO_DI
         "dataset_preset": ds.manifest.get("preset"),
         "noise": ds.manifest.get("noise"),
     }
-    (out / "info.json").write_text(json.dumps(info, indent=1, default=str))
+    atomic_write(out / "info.json", json.dumps(info, indent=1, default=str))
     return out
 
 

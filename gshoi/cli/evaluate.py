@@ -12,7 +12,6 @@ import json
 import logging
 import sys
 import time
-from pathlib import Path
 
 from gshoi.errors import GshoiError
 
@@ -82,12 +81,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
         "time_s": time.perf_counter() - t0,
         **report,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
+    from gshoi.io import atomic_write
+
+    out = atomic_write(args.out, json.dumps(report, indent=2))
     table = markdown_table(report)
     md = out.with_name(out.stem + ".md")
-    md.write_text(f"# gshoi evaluate: {args.data} ({args.split})\n\n`{report['command']}`\n\n{table}")
+    atomic_write(md, f"# gshoi evaluate: {args.data} ({args.split})\n\n`{report['command']}`\n\n{table}")
     sys.stdout.write(table)
     log.info("wrote %s and %s", out, md)
     return 0

@@ -78,7 +78,9 @@ def _cmd_hand_demo(args: argparse.Namespace) -> int:
         for n, p in record[name].items():
             print(f"  {n:<11} {p[0]:8.1f} {p[1]:8.1f} {p[2]:8.1f}")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "keypoints_mm.json").write_text(json.dumps(record, indent=1))
+    from gshoi.io import atomic_write
+
+    atomic_write(out / "keypoints_mm.json", json.dumps(record, indent=1))
     with torch.no_grad():
         paths = render_named_poses(hand, DEMO_POSES, out, size=args.size)
     print(f"\nwrote {len(paths)} PNGs and keypoints_mm.json to {out}/ (contact sheet: {paths[-1]})")

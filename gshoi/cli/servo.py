@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-from pathlib import Path
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +60,9 @@ def cmd_play(args: argparse.Namespace) -> int:
     )
     text = json.dumps(res, indent=2)
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text + "\n")
+        from gshoi.io import atomic_write
+
+        atomic_write(args.out, text + "\n")
     print(text)
     return 0
 

@@ -12,7 +12,6 @@ import json
 import logging
 import shlex
 import sys
-from pathlib import Path
 
 from gshoi.versions import installed_versions
 
@@ -54,9 +53,9 @@ def cmd_sim_eval(args: argparse.Namespace) -> int:
     report["command"] = " ".join(["gshoi", *map(shlex.quote, getattr(args, "argv", None) or sys.argv[1:])])
     report["track"] = str(args.track)
     report["versions"] = installed_versions()
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=1))
+    from gshoi.io import atomic_write
+
+    out = atomic_write(args.out, json.dumps(report, indent=1))
     print_table(report)
     if args.picture:
         from sim.render import render_track_frame
@@ -85,8 +84,10 @@ def cmd_sim_grasp(args: argparse.Namespace) -> int:
     track = PoseTrack.from_pose(hand, pose[None], trans[None], object_id=name)
     track.save(args.out)
     if args.mesh_out:
-        Path(args.mesh_out).parent.mkdir(parents=True, exist_ok=True)
-        mesh.export(args.mesh_out)
+        from gshoi.io import atomic_path
+
+        with atomic_path(args.mesh_out) as tmp:
+            mesh.export(tmp)
     deg = np.degrees(hand.pose_to_euler(pose[None])[0, :, 2].numpy())
     print(f"wrote {args.out}: {name} grasp, flexion (deg) {np.round(deg).astype(int).tolist()}")
     return 0

@@ -5,6 +5,11 @@ stored under ``<data>/cache/``) of the "train" and "val" splits, or from prebuil
 (``--train-cache``/``--val-cache``: safetensors with an "x" tensor [N, F, 21, A, C]).
 Run it under ``torchrun --nproc_per_node=N`` for DDP; ``python -m gshoi.cli train ...``
 is the same command.
+
+``--max-seconds S`` (or SIGTERM) stops training after the step during which S seconds have
+passed (counted from the start of the command, cache building included): that step is
+checkpointed, the summary (``"stopped": true``) is written, and the command exits 3; rerunning
+it resumes bit-identically.
 """
 
 from __future__ import annotations
@@ -60,6 +65,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--summary-json", help="write the training summary here ('{rank}' is replaced)")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="stop cleanly after the step at which this many seconds have passed (also on "
+                        "SIGTERM): checkpoint, exit 3, resumable by rerunning the same command")  # fmt: skip
 
 
 def register(subparsers) -> None:
@@ -70,8 +78,17 @@ def register(subparsers) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from gshoi.deadline import Deadline, stop_on_signals
+
+    with stop_on_signals(Deadline(args.max_seconds)) as deadline:
+        return _train(args, deadline)
+
+
+def _train(args: argparse.Namespace, deadline) -> int:
     from gshoi.diffusion.model import ModelConfig
     from gshoi.diffusion.train import TrainConfig, train_diffusion
+    from gshoi.errors import Stopped
+    from gshoi.io import atomic_write
     from gshoi.reprs.cache import load_training_data
 
     train_x, val_x, rc = load_training_data(
@@ -109,15 +126,22 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         if not torch.cuda.is_available():
             raise GshoiError("--device cuda was asked for but torch sees no CUDA device; use --device cpu")
-    summary = train_diffusion(
-        train_x, val_x, tc, args.out, model_cfg=mc, repr_config=rc, diffusion_cfg={"T": args.T},
-        resume=not args.no_resume, device=args.device, progress=not args.no_progress,
-        command="gshoi " + shlex.join(sys.argv[1:]) if sys.argv else None,
-    )  # fmt: skip
-    if args.summary_json:
-        path = Path(args.summary_json.replace("{rank}", str(summary["rank"])))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(summary, indent=1))
+
+    def write_summary(summary: dict) -> None:
+        if args.summary_json:
+            path = Path(args.summary_json.replace("{rank}", str(summary["rank"])))
+            atomic_write(path, json.dumps(summary, indent=1))
+
+    try:
+        summary = train_diffusion(
+            train_x, val_x, tc, args.out, model_cfg=mc, repr_config=rc, diffusion_cfg={"T": args.T},
+            resume=not args.no_resume, device=args.device, progress=not args.no_progress,
+            command="gshoi " + shlex.join(sys.argv[1:]) if sys.argv else None, deadline=deadline,
+        )  # fmt: skip
+    except Stopped as exc:
+        write_summary(exc.result or {"rank": 0, "stopped": True})
+        raise
+    write_summary(summary)
     if summary["rank"] == 0:
         val = summary["val_loss"]
         print(

@@ -5,18 +5,22 @@ Layout of a checkpoint directory::
     model.safetensors        weights used for inference (the EMA weights when training kept them)
     config.json              {"format": "gshoi-diffusion", "version", "model", "representation",
                               "diffusion", "train", "step", "wall_time_s", "command", ...}
-    train_state.safetensors  (training only) raw weights "model.*" and optimizer tensors "optim.*"
+    train_state.safetensors  (training only) raw weights "model.*", EMA weights "ema.*", optimizer
+                             tensors "optim.*"; its metadata "state" holds state.json's content
     state.json               (training only) optimizer param groups and scalar state, step
 
-Every file is written to a temporary name and moved into place, config.json and state.json last,
-so a crash mid-save leaves the previous checkpoint readable. Each file records the step.
+Every file is written atomically (:func:`gshoi.io.atomic_path`: a temporary file, fsync,
+``os.replace``), so a crash mid-save never leaves a partial file. train_state.safetensors alone is
+the resume point: it holds everything a resumed run needs (weights, EMA, optimizer, step, the
+JSON state), so a kill between the files of one save cannot pair the tensors of one step with the
+state of another. It is written first, then state.json, model.safetensors and config.json. Each
+file records the step.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -27,15 +31,17 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from gshoi.errors import FileFormatError, MissingFileError
-from gshoi.io import read_json
+from gshoi.io import atomic_path, atomic_write, read_json
 
 from .model import DenoiserNet, ModelConfig
 
 __all__ = [
     "FORMAT",
     "load_checkpoint",
+    "load_step",
     "load_train_state",
     "read_config",
+    "read_train_state",
     "save_checkpoint",
 ]
 
@@ -54,15 +60,12 @@ def _state(m: nn.Module) -> dict[str, torch.Tensor]:
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=False))
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(obj, indent=1, sort_keys=False))
 
 
 def _write_tensors(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str, str]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata=meta)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata=meta)
 
 
 def _optim_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -92,22 +95,27 @@ def save_checkpoint(
     """Write a checkpoint directory (see the module docstring); returns it.
 
     ``config`` is stored as config.json with ``format``, ``version`` and ``step`` added; it must
-    contain ``"model"`` (a :class:`ModelConfig` dict). ``state`` (JSON-able) joins state.json.
+    contain ``"model"`` (a :class:`ModelConfig` dict). ``state`` (JSON-able) joins state.json
+    (and train_state.safetensors' metadata), with the config's "model" and "representation".
     """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     meta = {"format": FORMAT, "step": str(int(step))}
-    _write_tensors(d / "model.safetensors", _state(ema if ema is not None else model), meta)
+    weights = _state(ema if ema is not None else model)
     if optimizer is not None or ema is not None:
         tensors = {f"model.{k}": v for k, v in _state(model).items()}
+        if ema is not None:
+            tensors.update({f"ema.{k}": v for k, v in weights.items()})
         js: dict[str, Any] = {"step": int(step), "has_ema": ema is not None}
+        js.update({k: config[k] for k in ("model", "representation") if k in config})
         if optimizer is not None:
             ot, rest = _optim_tensors(optimizer)
             tensors.update(ot)
             js["optimizer"] = rest
         js.update(state or {})
-        _write_tensors(d / "train_state.safetensors", tensors, meta)
+        _write_tensors(d / "train_state.safetensors", tensors, {**meta, "state": json.dumps(js)})
         _write_json(d / "state.json", js)
+    _write_tensors(d / "model.safetensors", weights, meta)
     cfg = {"format": FORMAT, "version": VERSION, **config, "step": int(step), "saved_at": time.time()}
     _write_json(d / "config.json", cfg)
     return d
@@ -178,6 +186,38 @@ def load_checkpoint(
     return model, cfg
 
 
+def read_train_state(directory: str | Path) -> dict:
+    """The JSON training state of a checkpoint directory (step, optimizer scalars, history, ...).
+
+    It comes from train_state.safetensors' metadata, which is written in one piece with the tensors
+    it describes; state.json (older checkpoints have only that) is the fallback.
+    """
+    d = Path(directory)
+    path, sp = d / "train_state.safetensors", d / "state.json"
+    if path.is_file():
+        from safetensors import safe_open
+
+        try:
+            with safe_open(str(path), framework="pt") as fh:
+                meta = fh.metadata() or {}
+        except (SafetensorError, OSError, ValueError) as exc:
+            raise FileFormatError(f"{path}: not a readable safetensors file ({exc})") from exc
+        if "state" in meta:
+            try:
+                state = json.loads(meta["state"])
+            except json.JSONDecodeError as exc:
+                raise FileFormatError(f"{path}: the 'state' metadata is not JSON ({exc})") from exc
+            if not isinstance(state, dict) or "step" not in state:
+                raise FileFormatError(f"{path}: the 'state' metadata lacks the step")
+            return state
+    if not sp.is_file():
+        raise MissingFileError(f"{sp} is missing: {d} holds no training state to resume (use --no-resume)")
+    state = read_json(sp)
+    if not isinstance(state, dict) or "step" not in state:
+        raise FileFormatError(f"{sp}: not a training state (no 'step')")
+    return state
+
+
 def load_train_state(
     directory: str | Path,
     model: nn.Module,
@@ -185,19 +225,27 @@ def load_train_state(
     ema: nn.Module | None = None,
     optimizer: torch.optim.Optimizer | None = None,
 ) -> dict:
-    """Restore raw weights, EMA weights and optimizer state in place; returns state.json."""
+    """Restore raw weights, EMA weights and optimizer state in place; returns the training state
+    (:func:`read_train_state`)."""
     d = Path(directory)
-    sp = d / "state.json"
-    if not sp.is_file():
-        raise MissingFileError(f"{sp} is missing: {d} holds no training state to resume (use --no-resume)")
-    state = read_json(sp)
+    state = read_train_state(d)
     path = d / "train_state.safetensors"
     tensors = _read_tensors(path)
+    step = load_step(path)
+    if step is not None and step != int(state["step"]):  # only possible with a state.json of old gshoi
+        raise FileFormatError(
+            f"{path} is from step {step} but {d / 'state.json'} from step {state['step']} (a save was "
+            "interrupted); use --no-resume"
+        )
     raw = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
     _load_into(_module(model), raw, path)
     if ema is not None:
-        src = d / "model.safetensors"
-        _load_into(ema, _read_tensors(src) if state.get("has_ema") else raw, src)
+        ema_sd = {k[len("ema.") :]: v for k, v in tensors.items() if k.startswith("ema.")}
+        if ema_sd:
+            _load_into(ema, ema_sd, path)
+        else:  # checkpoints before "ema.*": the EMA weights are model.safetensors
+            src = d / "model.safetensors"
+            _load_into(ema, _read_tensors(src) if state.get("has_ema") else raw, src)
     if optimizer is not None and "optimizer" in state:
         rest = state["optimizer"]
         st: dict[int, dict[str, Any]] = {}
@@ -210,5 +258,17 @@ def load_train_state(
         try:
             optimizer.load_state_dict({"state": st, "param_groups": rest["param_groups"]})
         except (KeyError, ValueError) as exc:
-            raise FileFormatError(f"{sp}: optimizer state does not fit this model ({exc})") from exc
+            raise FileFormatError(f"{d}: optimizer state does not fit this model ({exc})") from exc
     return state
+
+
+def load_step(path: str | Path) -> int | None:
+    """The step recorded in a checkpoint safetensors file's metadata, or None."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            step = (fh.metadata() or {}).get("step")
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise FileFormatError(f"{path}: not a readable safetensors file ({exc})") from exc
+    return int(step) if step is not None and str(step).lstrip("-").isdigit() else None

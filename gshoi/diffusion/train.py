@@ -3,7 +3,13 @@ resume and DistributedDataParallel (torchrun; gloo on CPU, nccl on CUDA).
 
 Randomness: the batch indices, diffusion steps and noise of step s on rank r come from a
 generator seeded with (seed, r, s), so a resumed run draws exactly what an uninterrupted one
-would, and ranks draw different batches. Validation uses a fixed t grid and a fixed noise seed.
+would, and ranks draw different batches; torch's global generator (dropout) is reseeded from the
+same (seed, rank, step) before each step. Validation uses a fixed t grid and a fixed noise seed.
+A run killed at any moment and resumed from its last checkpoint therefore ends with the same
+weights, bit for bit, as an uninterrupted one (tests/core/diffusion/test_crash_resume.py).
+
+A ``deadline`` (``gshoi train --max-seconds``, or SIGTERM) stops training after the current step:
+a checkpoint of that step is written and :class:`~gshoi.errors.Stopped` raised; rerunning resumes.
 """
 
 from __future__ import annotations
@@ -23,11 +29,13 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from gshoi.deadline import Deadline
 from gshoi.diffusion.config import TrainConfig
-from gshoi.errors import GshoiError, ShapeError
+from gshoi.errors import GshoiError, ShapeError, Stopped
+from gshoi.io import atomic_write, remove_stale_temps
 from gshoi.versions import installed_versions
 
-from .checkpoint import load_train_state, read_config, save_checkpoint
+from .checkpoint import load_train_state, read_config, read_train_state, save_checkpoint
 from .model import DenoiserNet, ModelConfig
 from .schedule import GaussianDiffusion
 
@@ -46,8 +54,12 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * warm * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * p)))
 
 
+def _step_seed(seed: int, rank: int, step: int) -> int:
+    return (seed * 1_000_003 + rank * 7_919 + step * 104_729) % (2**63)
+
+
 def _step_generator(seed: int, rank: int, step: int) -> torch.Generator:
-    return torch.Generator().manual_seed((seed * 1_000_003 + rank * 7_919 + step * 104_729) % (2**63))
+    return torch.Generator().manual_seed(_step_seed(seed, rank, step))
 
 
 def channel_stats(x: Tensor, chunk: int = 4096) -> tuple[Tensor, Tensor]:
@@ -172,12 +184,15 @@ def train_diffusion(
     device: str | torch.device | None = None,
     progress: bool = True,
     command: str | None = None,
+    deadline: Deadline | float | None = None,
 ) -> dict:
     """Train a :class:`DenoiserNet` on clean representations train_x [N, F, 21, A, C].
 
     Writes checkpoints to ``out_dir`` every ``cfg.ckpt_every`` steps and at the end (rank 0 only),
     resuming from the checkpoint there when ``resume``. Returns a summary dict (steps, losses,
     wall time, parameter hash, ...). Under torchrun it trains with DDP across the ranks.
+    ``deadline`` (a :class:`~gshoi.deadline.Deadline` or seconds) stops it cleanly after a step:
+    that step is checkpointed and :class:`~gshoi.errors.Stopped` is raised (``result``: the summary).
     """
     _check_data(train_x, "train_x", model_cfg)
     if val_x is not None:
@@ -187,14 +202,17 @@ def train_diffusion(
     threads_before = torch.get_num_threads()
     try:
         return _train(
-            train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resume, env, progress, command
-        )
+            train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resume, env, progress, command,
+            Deadline.of(deadline),
+        )  # fmt: skip
     finally:
         torch.set_num_threads(threads_before)
         env.close()
 
 
-def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resume, env, progress, command):
+def _train(
+    train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resume, env, progress, command, deadline
+):
     from tqdm.auto import tqdm
 
     dev, rank, world = env.device, env.rank, env.world
@@ -214,8 +232,10 @@ def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resu
     opt = torch.optim.AdamW(_decay_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.999))
 
     start, wall_before, history = 0, 0.0, []
-    if resume and (out / "state.json").is_file():
-        old = read_config(out)
+    if resume and ((out / "train_state.safetensors").is_file() or (out / "state.json").is_file()):
+        old = read_train_state(out)
+        if "model" not in old:  # checkpoints before the state carried the network config
+            old = {**read_config(out), **old}
         if old.get("model") != model_cfg.to_dict():
             raise GshoiError(
                 f"{out} holds a checkpoint of a different network ({old.get('model')}); "
@@ -276,6 +296,9 @@ def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resu
 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
+        if remove_stale_temps(out, recursive=False):
+            log.info("removed temporary files of an interrupted save in %s", out)
+        _trim_log(out, start)
     net.train()
     losses: list[float] = []
     recent: list[float] = []
@@ -283,44 +306,56 @@ def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resu
         total=cfg.steps, initial=start, desc="train", disable=not progress or rank != 0, dynamic_ncols=True
     )
     step_times: list[float] = []
-    for step in range(start, cfg.steps):
-        t0 = time.perf_counter()
-        g = _step_generator(cfg.seed, rank, step)
-        idx = torch.randint(0, train_x.shape[0], (local_batch,), generator=g)
-        xb = train_x[idx].to(dev, non_blocking=True)
-        lr = lr_at(step, cfg)
-        for group in opt.param_groups:
-            group["lr"] = lr
-        loss = diffusion.loss(net, xb, g)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
-        decay = min(cfg.ema_decay, (1 + step) / (10 + step))
-        with torch.no_grad():
-            for pe, pm in zip(ema.parameters(), model.parameters(), strict=True):
-                pe.lerp_(pm, 1.0 - decay)
-            for be, bm in zip(ema.buffers(), model.buffers(), strict=True):
-                be.copy_(bm)
-        lv = float(loss.detach())
-        if not math.isfinite(lv):
-            raise GshoiError(f"training diverged at step {step} (loss {lv}); lower --lr or check the data")
-        losses.append(lv)
-        recent.append(lv)
-        step_times.append(time.perf_counter() - t0)
-        done = step + 1
-        if done % cfg.log_every == 0 or done == cfg.steps:
-            mean = sum(recent) / len(recent)
-            bar.set_postfix(loss=f"{mean:.4f}", lr=f"{lr:.2e}")
-            if rank == 0:
-                _append_log(out, {"step": done, "loss": mean, "lr": lr, "wall_time_s": round(wall(), 2)})
-            recent = []
-        bar.update(1)
-        if done % cfg.val_every == 0 or done == cfg.steps:
-            validate(done)
-        if done % cfg.ckpt_every == 0 or done == cfg.steps:
-            checkpoint(done)
+    saved, stopped_at = start, None
+    with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):  # the caller's RNG is kept
+        for step in range(start, cfg.steps):
+            t0 = time.perf_counter()
+            g = _step_generator(cfg.seed, rank, step)
+            torch.manual_seed((_step_seed(cfg.seed, rank, step) + 1) % 2**63)  # dropout: resumable too
+            idx = torch.randint(0, train_x.shape[0], (local_batch,), generator=g)
+            xb = train_x[idx].to(dev, non_blocking=True)
+            lr = lr_at(step, cfg)
+            for group in opt.param_groups:
+                group["lr"] = lr
+            loss = diffusion.loss(net, xb, g)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            decay = min(cfg.ema_decay, (1 + step) / (10 + step))
+            with torch.no_grad():
+                for pe, pm in zip(ema.parameters(), model.parameters(), strict=True):
+                    pe.lerp_(pm, 1.0 - decay)
+                for be, bm in zip(ema.buffers(), model.buffers(), strict=True):
+                    be.copy_(bm)
+            lv = float(loss.detach())
+            if not math.isfinite(lv):
+                raise GshoiError(
+                    f"training diverged at step {step} (loss {lv}); lower --lr or check the data"
+                )
+            losses.append(lv)
+            recent.append(lv)
+            step_times.append(time.perf_counter() - t0)
+            done = step + 1
+            if done % cfg.log_every == 0 or done == cfg.steps:
+                mean = sum(recent) / len(recent)
+                bar.set_postfix(loss=f"{mean:.4f}", lr=f"{lr:.2e}")
+                if rank == 0:
+                    _append_log(out, {"step": done, "loss": mean, "lr": lr, "wall_time_s": round(wall(), 2)})
+                recent = []
+            bar.update(1)
+            if done % cfg.val_every == 0 or done == cfg.steps:
+                validate(done)
+            if done % cfg.ckpt_every == 0 or done == cfg.steps:
+                checkpoint(done)
+                saved = done
+            if done < cfg.steps and _should_stop(deadline, env):
+                if saved != done:
+                    checkpoint(done)
+                    saved = done
+                stopped_at = done
+                break
     bar.close()
     if start >= cfg.steps and rank == 0:
         log.info("%s is already trained to step %d (>= --steps %d)", out, start, cfg.steps)
@@ -328,7 +363,7 @@ def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resu
     summary = {
         "out": str(out),
         "start_step": start,
-        "step": max(start, cfg.steps),
+        "step": stopped_at if stopped_at is not None else max(start, cfg.steps),
         "steps_run": len(losses),
         "world_size": world,
         "rank": rank,
@@ -341,8 +376,27 @@ def _train(train_x, val_x, cfg, out, model_cfg, repr_config, diffusion_cfg, resu
         "threads": torch.get_num_threads(),
         "device": str(dev),
         "param_hash": param_hash(model),
+        "stopped": stopped_at is not None,
     }
+    if stopped_at is not None:
+        raise Stopped(
+            f"training stopped ({deadline.reason}) at step {stopped_at} of {cfg.steps}; the checkpoint of "
+            f"that step is in {out}: rerun the same command to resume",
+            result=summary,
+        )
     return summary
+
+
+def _should_stop(deadline: Deadline, env: _Dist) -> bool:
+    """Whether to stop now; under DDP every rank stops at the same step (any rank's stop counts)."""
+    stop = deadline.expired()
+    if env.active:
+        flag = torch.tensor([1.0 if stop else 0.0], device=env.device)
+        env.dist.all_reduce(flag, op=env.dist.ReduceOp.MAX)
+        stop = bool(flag.item() > 0)
+        if stop and deadline.reason is None:
+            deadline.cancel("another rank stopped")
+    return stop
 
 
 def _cpu_count() -> int:
@@ -350,6 +404,23 @@ def _cpu_count() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return os.cpu_count() or 1
+
+
+def _trim_log(out: Path, step: int) -> None:
+    """Keep log.jsonl's records up to ``step`` (the checkpoint a run starts from): a resumed run
+    rewrites the later ones, so a kill neither duplicates records nor leaves a torn last line."""
+    path = out / "log.jsonl"
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("step"), int) and rec["step"] <= step:
+            keep.append(line + "\n")
+    atomic_write(path, "".join(keep))
 
 
 def _append_log(out: Path, rec: dict) -> None:

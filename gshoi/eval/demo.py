@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from gshoi.errors import MissingFileError
+from gshoi.io import atomic_path, atomic_write
 from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
@@ -54,7 +55,8 @@ def contact_sheet(renders: dict[str, np.ndarray], path: Path) -> Path:
         cells = [(np.clip(v, 0, 1) * 255).astype(np.uint8) for v in views]
         cells[0] = _label(cells[0], name)
         rows.append(np.concatenate(cells, 1))
-    Image.fromarray(np.concatenate(rows, 0)).save(path)
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.concatenate(rows, 0)).save(tmp)
     return path
 
 
@@ -112,7 +114,7 @@ def run_demo(
     for name, t in tracks.items():
         t.save(out / f"{name.replace(' ', '_').replace('+', 'plus')}.npz")
     table = markdown(metrics)
-    (out / "metrics.md").write_text(table + "\n")
+    atomic_write(out / "metrics.md", table + "\n")
     report = {
         "demo": info,
         "denoiser": den.describe(),
@@ -122,5 +124,5 @@ def run_demo(
         "files": {"png": str(png), "metrics": str(out / "metrics.md")},
         "versions": installed_versions(),
     }
-    (out / "report.json").write_text(json.dumps(report, indent=1, default=str))
+    atomic_write(out / "report.json", json.dumps(report, indent=1, default=str))
     return report

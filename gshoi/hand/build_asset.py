@@ -38,8 +38,10 @@ def build_asset_arrays() -> dict[str, np.ndarray]:
 def main() -> None:
     logging.basicConfig(level=logging.INFO)
     arrays = build_asset_arrays()
-    ASSET_PATH.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(ASSET_PATH, **arrays)
+    from gshoi.io import atomic_path
+
+    with atomic_path(ASSET_PATH) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
     logging.info(
         "wrote %s (%d vertices, %.0f kB)",
         ASSET_PATH,

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw
 
+from gshoi.io import atomic_path
+
 __all__ = [
     "SKIN",
     "camera",
@@ -251,8 +253,8 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
     if img.dtype != np.uint8:
         img = np.round(np.clip(img, 0.0, 1.0) * 255).astype(np.uint8)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(img).save(path)
+    with atomic_path(path) as tmp:
+        Image.fromarray(img).save(tmp)
     log.info("wrote %s", path)
     return path
 

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
+from gshoi.io import atomic_path, atomic_write
 from gshoi.reprs.base import window_starts
 
 __all__ = ["CACHE_VERSION", "build_cache", "cache_path", "load_cache_file", "load_training_data"]
@@ -154,13 +155,11 @@ def build_cache(
             bar.update(1)
     bar.close()
     result = {k: torch.stack(v).contiguous() for k, v in out.items()}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    save_file(result, str(tmp), metadata={"key_hash": _hash(key)})
+    with atomic_path(path) as tmp:  # the tensors first, then the sidecar that validates them
+        save_file(result, str(tmp), metadata={"key_hash": _hash(key)})
     meta = {"key": key, "windows": len(jobs), "samples": len(result["x"]),
             "shape": list(result["x"].shape), "build_s": round(time.perf_counter() - t0, 2)}  # fmt: skip
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
-    tmp.replace(path)
+    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2))
     log.info("wrote %s (%s) in %.1f s", path, meta["shape"], meta["build_s"])
     return result
 

@@ -238,9 +238,9 @@ class GloveCalibration:
         return {"min": clean(self.lo), "max": clean(self.hi), "max_value": self.max_value, "auto": self.auto}
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=1))
-        return path
+        from gshoi.io import atomic_write
+
+        return atomic_write(path, json.dumps(self.to_dict(), indent=1))
 
     @classmethod
     def load(cls, path: str | Path) -> GloveCalibration:
