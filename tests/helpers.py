@@ -31,3 +31,49 @@ def random_euler(hand, n: int, generator, dtype=None):
     dtype = torch.get_default_dtype() if dtype is None else dtype
     lim = hand.limits.to(dtype)
     return lim[..., 0] + (lim[..., 1] - lim[..., 0]) * torch.rand(n, 15, 3, generator=generator, dtype=dtype)
+
+
+def fake_grasps(hand, mesh, n, *, seed, kinds=None, frames=40, fps=30.0, object_id="", accept=None, **_):
+    """A fast, seeded stand-in for ``gshoi.data.grasps.synthesize_grasps`` (no contact search): an
+    open hand beside the object with smooth finger motion. For tests of the builder's machinery
+    (resumption, crash safety), imported by name in subprocesses as ``helpers:fake_grasps``."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import torch
+
+    from gshoi.data.track import PoseTrack
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, frames)[:, None, None]
+    out = []
+    for k in range(n):
+        wiggle = (
+            0.3 * np.sin(2 * np.pi * (t + rng.uniform(0, 1, (1, 15, 3)))) * rng.uniform(0.2, 1, (1, 15, 3))
+        )
+        pose = torch.zeros(frames, 16, 3)
+        pose[:, 1:] = torch.as_tensor(wiggle, dtype=torch.float32)
+        trans = torch.as_tensor(
+            np.array([0.1, 0.0, 0.0]) + rng.normal(0, 0.01, (frames, 3)), dtype=torch.float32
+        )
+        track = PoseTrack.from_pose(hand, pose, trans, object_id=object_id, fps=fps)
+        result = accept(track) if accept is not None else {"success": True}
+        if result["success"]:
+            out.append(SimpleNamespace(track=track, kind=(kinds or ["power"])[0], stats={"fake": k}))
+    return out
+
+
+def load_bench(name: str):
+    """The module ``bench/<name>.py`` (bench/ is not a package), imported by file path."""
+    import importlib.util
+    import sys
+
+    path = REPO_ROOT / "bench" / f"{name}.py"
+    mod_name = f"bench_{name}"
+    if mod_name in sys.modules:
+        return sys.modules[mod_name]
+    spec = importlib.util.spec_from_file_location(mod_name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[mod_name] = mod
+    spec.loader.exec_module(mod)
+    return mod

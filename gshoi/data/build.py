@@ -471,7 +471,8 @@ def _run_phase1(
     """Build the objects in ``todo`` (in-process or in a process pool) until done or ``deadline``.
 
     Returns ({oid: error}, objects built, stopped early). A new object starts only before the
-    deadline; with workers, at most ``workers`` objects are in flight, and those finish.
+    deadline, except the first (so every run makes progress); with workers, at most ``workers``
+    objects are in flight, and those finish.
     """
     from tqdm import tqdm
 
@@ -495,7 +496,7 @@ def _run_phase1(
 
     queue = list(todo)
     if workers == 1 or len(todo) <= 1:
-        while queue and not deadline.expired():
+        while queue and (len(queue) == len(todo) or not deadline.expired()):  # ≥ 1 object per run
             job = queue.pop(0)
             try:
                 res = _build_object(job)
@@ -511,7 +512,9 @@ def _run_phase1(
                                  initargs=(logging.getLogger().getEffectiveLevel(),)) as ex:  # fmt: skip
             futures: dict = {}
             while queue or futures:
-                while queue and len(futures) < workers and not deadline.expired():
+                while (
+                    queue and len(futures) < workers and (len(queue) == len(todo) or not deadline.expired())
+                ):
                     job = queue.pop(0)
                     futures[ex.submit(_build_object, job)] = job
                 if not futures:

@@ -231,7 +231,7 @@ def _train(
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(_decay_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.999))
 
-    start, wall_before, history = 0, 0.0, []
+    start, wall_before, history, recent = 0, 0.0, [], []
     if resume and ((out / "train_state.safetensors").is_file() or (out / "state.json").is_file()):
         old = read_train_state(out)
         if "model" not in old:  # checkpoints before the state carried the network config
@@ -247,6 +247,7 @@ def _train(
         state = load_train_state(out, model, ema=ema, optimizer=opt)
         start, wall_before = int(state["step"]), float(state.get("wall_time_s", 0.0))
         history = list(state.get("val_history", []))
+        recent = [float(v) for v in state.get("recent_losses", [])]  # the log window in progress
         log.info("resuming from %s at step %d", out, start)
     elif (out / "config.json").exists() and rank == 0:
         log.warning("%s already holds a checkpoint; starting from scratch and overwriting it", out)
@@ -282,7 +283,7 @@ def _train(
         extra = {"wall_time_s": wall(), "val_loss": last_val.get("val_loss")}
         save_checkpoint(
             out, model, ema=ema, optimizer=opt, config={**base_cfg, **extra}, step=step,
-            state={"wall_time_s": wall(), "val_history": history},
+            state={"wall_time_s": wall(), "val_history": history, "recent_losses": recent},
         )  # fmt: skip
 
     def validate(step: int) -> None:
@@ -301,7 +302,6 @@ def _train(
         _trim_log(out, start)
     net.train()
     losses: list[float] = []
-    recent: list[float] = []
     bar = tqdm(
         total=cfg.steps, initial=start, desc="train", disable=not progress or rank != 0, dynamic_ncols=True
     )
