@@ -104,8 +104,8 @@ def save_checkpoint(
     weights = _state(ema if ema is not None else model)
     if optimizer is not None or ema is not None:
         tensors = {f"model.{k}": v for k, v in _state(model).items()}
-        if ema is not None:
-            tensors.update({f"ema.{k}": v for k, v in weights.items()})
+        if ema is not None:  # (cloned if it is the model itself: safetensors refuses shared storage)
+            tensors.update({f"ema.{k}": v.clone() if ema is model else v for k, v in weights.items()})
         js: dict[str, Any] = {"step": int(step), "has_ema": ema is not None}
         js.update({k: config[k] for k in ("model", "representation") if k in config})
         if optimizer is not None:
