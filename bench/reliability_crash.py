@@ -4,9 +4,11 @@ random, seeded moments, resumed, and compared with an uninterrupted run. Prints 
     python bench/reliability_crash.py [--quick] [--seed 0] [--only dataset|train] [--keep DIR]
 
 Each *run* starts the command in a subprocess (its own session), kills the whole process group
-1-3 times at moments drawn uniformly between the uninterrupted run's start of work (its first
-output: the dataset's manifest, the checkpoint directory) and its end, then reruns it to
-completion. The final result must equal the uninterrupted run's bit for bit:
+1-3 times, then reruns it to completion. Each kill falls at a seeded random moment: mostly at a
+random point of progress beyond what the killed runs had reached (a number of files in the
+dataset directory, a logged training step) plus a random fraction of one unit of work, so that
+every kill interrupts real work whatever the machine's speed; sometimes during start-up. The
+final result must equal the uninterrupted run's bit for bit:
 
 * dataset: every file of the dataset directory (PLYs, meshes, pose tracks, pca.npz) by content
   hash, the JSON files (manifest, meta.json, done markers) with their timing fields removed, and
@@ -18,16 +20,21 @@ Per command the report gives ``runs``, ``kills`` (kills that hit a running proce
 (runs whose final rerun exited 0), ``identical`` (runs equal to the reference),
 ``frames_or_steps_lost`` (summed over runs: frames of reference sequences missing or different in
 the final dataset; training steps short of the reference), ``max_resume_s`` (the longest final
-rerun, launch to exit) and ``reference_s``; and the clean stops: one run stopped by SIGTERM and
-one by ``--max-seconds``, both must exit 3 and resume to the same result.
+rerun, launch to exit), ``reference_s`` and ``reference_startup_s`` (launch to first output) of
+the uninterrupted run, ``reference_reproducible`` (a second uninterrupted run equals the first),
+``leftover_temp_files``, ``steps_redone_max`` (train: steps computed again after a kill). The
+first two runs begin with a SIGTERM as soon as the command has made progress (``sigterm_stops``;
+``sigterm_exit3``: those that stopped cleanly with exit 3 and ``gshoi: stopped:``), and
+``clean_stops`` holds one more SIGTERM run and one ``--max-seconds 0`` run, each resumed and compared.
 
-Settings: the dataset is the tiny test preset (200 Gaussians, 5 fit iterations) of three
-families with two sequences each and the real grasp synthesiser (``--quick``: two families and
-a seeded stand-in synthesiser from tests/helpers.py, as the CI test does); MuJoCo's grasp filter
-is off (``--no-sim-filter``) to keep runs short. Training uses a tiny network (width 32, one
-layer, dropout 0.1, so torch's global RNG matters) on seeded cache files, a checkpoint every 10
-steps. ``run(full=False)`` is the CI subset (tests/core/data/test_dataset_crash.py and
-tests/core/diffusion/test_train_crash.py use its parts).
+Settings: the dataset is the tiny test preset (200 Gaussians, 5 fit iterations) of two families
+(mallet, capsule) with two sequences each and the real grasp synthesiser, odd runs with
+``--workers 2`` (``--quick``: box and torus with a seeded stand-in synthesiser from
+tests/helpers.py, as the CI test); MuJoCo's grasp filter is off (``--no-sim-filter``) to keep
+runs short. Training uses a tiny network (width 32, one layer, dropout 0.1, so torch's global RNG
+matters) on seeded cache files, 600 steps (``--quick``: 300), a checkpoint every 10 steps. The CI
+subset is tests/core/data/test_dataset_crash.py and tests/core/diffusion/test_train_crash.py,
+which call :func:`crash_dataset` and :func:`crash_train` with one run each.
 """
 
 from __future__ import annotations
@@ -89,30 +96,32 @@ def launch(
     kill_after: float | None = None,
     sig: int = signal.SIGKILL,
     when=None,
+    jitter: float = 0.0,
     watch: Path | None = None,
     timeout: float = 900.0,
 ) -> Invocation:
     """Run ``argv`` in its own process group; send ``sig`` to the group ``kill_after`` seconds after
-    the launch, or as soon as ``when()`` is true, if it is still running then."""
+    the launch, or ``jitter`` seconds after ``when()`` first is true, if it is still running then."""
     t0 = time.perf_counter()
     with open(log, "ab") as fh:
         fh.write(f"\n$ {' '.join(argv[-12:])} (kill_after={kill_after}, sig={sig})\n".encode())
         fh.flush()
         p = subprocess.Popen(argv, env=env, stdout=fh, stderr=fh, start_new_session=True, cwd=str(REPO))
-        killed, seen = False, None
-        armed = kill_after is not None or when is not None
+        killed, seen, fire_at = False, None, kill_after
         while p.poll() is None:
             t = time.perf_counter() - t0
             if watch is not None and seen is None and watch.exists():
                 seen = t
-            if armed and ((kill_after is not None and t >= kill_after) or (when is not None and when())):
+            if when is not None and fire_at is None and when():
+                fire_at = t + jitter
+            if fire_at is not None and t >= fire_at:
                 os.killpg(p.pid, sig)
                 killed = True
                 break
             if t > timeout:
                 os.killpg(p.pid, signal.SIGKILL)
                 break
-            time.sleep(0.005)
+            time.sleep(0.01)
         rc = p.wait()
         if killed and sig == signal.SIGKILL:
             _reap_group(p.pid)
@@ -208,10 +217,12 @@ class DatasetSetup:
     workers: int = 1
     seed: int = 0
 
-    def argv(self, out: Path, preset: Path, extra: tuple[str, ...] = ()) -> list[str]:
+    def argv(
+        self, out: Path, preset: Path, extra: tuple[str, ...] = (), workers: int | None = None
+    ) -> list[str]:
         args = ["dataset", "make", "--out", str(out), "--preset", str(preset), "--families", *self.families,
                 "--sequences-per-object", str(self.sequences), "--no-sim-filter", "--quiet",
-                "--seed", str(self.seed), "--workers", str(self.workers), *extra]  # fmt: skip
+                "--seed", str(self.seed), "--workers", str(workers or self.workers), *extra]  # fmt: skip
         head = [sys.executable, "-c", FAKE_DRIVER] if self.fake else [sys.executable, "-m", "gshoi.cli"]
         return head + args
 
@@ -237,10 +248,13 @@ def crash_dataset(
     runs: int,
     kills: tuple[int, int] = (1, 3),
     seed: int = 0,
-    clean_stops: bool = True,
+    clean_stops: tuple[str, ...] = ("sigterm", "max_seconds"),
     reference_twice: bool = False,
+    sigterm_first: int = 0,
+    alternate_workers: bool = False,
 ) -> dict:
-    """Kill/resume runs of ``gshoi dataset make`` in ``work``; the report (module docstring)."""
+    """Kill/resume runs of ``gshoi dataset make`` in ``work``; the report (module docstring).
+    ``alternate_workers``: odd runs build with ``--workers 2`` (the process pool is killed too)."""
     import yaml
 
     work.mkdir(parents=True, exist_ok=True)
@@ -251,8 +265,9 @@ def crash_dataset(
     inv = launch(setup.argv(ref_dir, preset), env, log, watch=ref_dir / "manifest.json")
     if inv.rc != 0:
         raise RuntimeError(f"the uninterrupted dataset build failed (rc {inv.rc}); see {log}")
-    ref_s, work_s = inv.wall_s, inv.first_output_s or 0.0  # kills fall in [work_s, ref_s]: after start-up
+    ref_s, work_s = inv.wall_s, inv.first_output_s or 0.0  # start-up ends with the first output
     ref, _ = dataset_state(ref_dir)
+    unit_s = (ref_s - work_s) / max(len(ref), 1)  # the time per file written
     ref_manifest = json.loads((ref_dir / "manifest.json").read_text())
     report = _new_report(ref_s, work_s)
     report.update(reference_frames=sum(_frames(ref_manifest).values()))
@@ -265,12 +280,20 @@ def crash_dataset(
     for r in range(runs):
         out = work / f"run{r:02d}"
         n_kill = rng.randint(*kills)
+        workers = 2 if alternate_workers and r % 2 else setup.workers
+        report["runs_with_workers_2"] = report.get("runs_with_workers_2", 0) + (workers == 2)
+        if r < sigterm_first:
+            argv = setup.argv(out, preset, workers=workers)
+            _sigterm_stop(report, argv, env, log, lambda o=out: _count_files(o))
         for _ in range(n_kill):
-            inv = launch(setup.argv(out, preset), env, log, kill_after=rng.uniform(work_s, ref_s))
+            plan = kill_plan(
+                rng, lambda o=out: _count_files(o), _count_files(out), len(ref) + 1, work_s, unit_s
+            )
+            inv = launch(setup.argv(out, preset, workers=workers), env, log, **plan)
             report["kills"] += inv.killed
             if not inv.killed:
                 break
-        final = launch(setup.argv(out, preset), env, log)
+        final = launch(setup.argv(out, preset, workers=workers), env, log)
         _score(
             report,
             r,
@@ -288,15 +311,36 @@ def crash_dataset(
             return setup.argv(o, preset, x)
 
         sigterm = work / "sigterm"
-        report["clean_stops"] = {
-            "sigterm": _clean_stop(
+        stops = report["clean_stops"] = {}
+        if "sigterm" in clean_stops:
+            stops["sigterm"] = _clean_stop(
                 sigterm, argv, env, log, ref, when=(sigterm / "manifest.json").is_file, state=dataset_state
-            ),
-            "max_seconds": _clean_stop(
+            )
+        if "max_seconds" in clean_stops:
+            stops["max_seconds"] = _clean_stop(
                 work / "maxsec", argv, env, log, ref, max_seconds=0.0, state=dataset_state
-            ),
-        }
+            )
     return report
+
+
+def kill_plan(rng: random.Random, progress, now: float, total: float, work_s: float, unit_s: float) -> dict:
+    """Where to kill the next invocation: with probability 0.15 (or when no progress is left) at a
+    random moment of its start-up, else at a random progress point beyond ``now`` (``progress()``
+    reaching a target drawn in (now, total)) plus a random fraction of one unit of work."""
+    if rng.random() < 0.15 or now + 1 >= total:
+        return {"kill_after": rng.uniform(0.0, work_s)}
+    target = rng.uniform(now + 1, total)
+    return {"when": lambda: progress() >= target, "jitter": rng.uniform(0.0, unit_s)}
+
+
+def _count_files(root: Path) -> int:
+    from gshoi.io import is_temp
+
+    return sum(1 for p in root.rglob("*") if p.is_file() and not is_temp(p)) if root.is_dir() else 0
+
+
+def _logged_step(out: Path) -> int:
+    return max((json.loads(x).get("step", 0) for x in _lines(out / "log.jsonl")), default=0)
 
 
 def _new_report(ref_s: float, work_s: float) -> dict:
@@ -316,6 +360,15 @@ def _score(report: dict, r: int, final: Invocation, got: dict, temps: list, ref:
     if not same:
         report["failures"].append({"run": r, "rc": final.rc, "differs": differences(got, ref)[:10],
                                    "temps": temps[:5]})  # fmt: skip
+
+
+def _sigterm_stop(report: dict, argv: list[str], env, log: Path, progress) -> None:
+    """Interrupt a run by SIGTERM as soon as it has made progress: it must stop cleanly (exit 3)."""
+    now = progress()
+    inv = launch(argv, env, log, sig=signal.SIGTERM, when=lambda: progress() > now)
+    tail = log.read_text(errors="replace").rsplit("\n$ ", 1)[-1]
+    report["sigterm_stops"] = report.get("sigterm_stops", 0) + 1
+    report["sigterm_exit3"] = report.get("sigterm_exit3", 0) + (inv.rc == 3 and "gshoi: stopped:" in tail)
 
 
 def _clean_stop(out: Path, argv_fn, env, log, ref, *, state, when=None, max_seconds=None) -> dict:
@@ -383,8 +436,9 @@ def crash_train(
     runs: int,
     kills: tuple[int, int] = (1, 3),
     seed: int = 0,
-    clean_stops: bool = True,
+    clean_stops: tuple[str, ...] = ("sigterm", "max_seconds"),
     reference_twice: bool = False,
+    sigterm_first: int = 0,
 ) -> dict:
     """Kill/resume runs of ``gshoi train`` in ``work``; the report (module docstring)."""
     work.mkdir(parents=True, exist_ok=True)
@@ -395,7 +449,8 @@ def crash_train(
     inv = launch(setup.argv(ref_dir, data), env, log, watch=ref_dir)
     if inv.rc != 0:
         raise RuntimeError(f"the uninterrupted training failed (rc {inv.rc}); see {log}")
-    ref_s, work_s = inv.wall_s, inv.first_output_s or 0.0  # kills fall in [work_s, ref_s]: after start-up
+    ref_s, work_s = inv.wall_s, inv.first_output_s or 0.0  # start-up ends with the first output
+    unit_s = (ref_s - work_s) / setup.steps * 10  # the time between two log records
     ref, _ = checkpoint_state(ref_dir)
     report = _new_report(ref_s, work_s)
     report.update(reference_steps=setup.steps, steps_redone_max=0)
@@ -406,15 +461,17 @@ def crash_train(
     rng = random.Random(seed + 1)
     for r in range(runs):
         out = work / f"run{r:02d}"
+        if r < sigterm_first:
+            _sigterm_stop(report, setup.argv(out, data), env, log, lambda o=out: _logged_step(o))
         for _ in range(rng.randint(*kills)):
-            inv = launch(setup.argv(out, data), env, log, kill_after=rng.uniform(work_s, ref_s))
+            plan = kill_plan(
+                rng, lambda o=out: _logged_step(o), _logged_step(out), setup.steps, work_s, unit_s
+            )
+            inv = launch(setup.argv(out, data), env, log, **plan)
             report["kills"] += inv.killed
             if not inv.killed:
                 break
-            logged = [json.loads(x).get("step", 0) for x in _lines(out / "log.jsonl")]
-            report["steps_redone_max"] = max(
-                report["steps_redone_max"], max(logged, default=0) - _ckpt_step(out)
-            )
+            report["steps_redone_max"] = max(report["steps_redone_max"], _logged_step(out) - _ckpt_step(out))
         final = launch(setup.argv(out, data), env, log)
         lost = setup.steps - _ckpt_step(out)
         _score(report, r, final, *checkpoint_state(out), ref, lambda got, lost=lost: lost)
@@ -427,14 +484,15 @@ def crash_train(
             return setup.argv(o, data, x)
 
         sigterm = work / "sigterm"
-        report["clean_stops"] = {
-            "sigterm": _clean_stop(
+        stops = report["clean_stops"] = {}
+        if "sigterm" in clean_stops:
+            stops["sigterm"] = _clean_stop(
                 sigterm, argv, env, log, ref, when=(sigterm / "log.jsonl").is_file, state=checkpoint_state
-            ),
-            "max_seconds": _clean_stop(
+            )
+        if "max_seconds" in clean_stops:
+            stops["max_seconds"] = _clean_stop(
                 work / "maxsec", argv, env, log, ref, max_seconds=0.0, state=checkpoint_state
-            ),
-        }
+            )
     return report
 
 
@@ -460,14 +518,12 @@ def run(full: bool = True, seed: int = 0, only: str | None = None, keep: str | P
     try:
         if only in (None, "dataset"):
             if full:
-                setup = DatasetSetup(
-                    fake=False, families=["book", "mallet", "capsule"], sequences=2, seed=seed
-                )
+                setup = DatasetSetup(fake=False, families=["mallet", "capsule"], sequences=2, seed=seed)
             else:
                 setup = DatasetSetup(fake=True, families=["box", "torus"], sequences=2, seed=seed)
             kills = (1, 3) if full else (2, 2)
             rep = crash_dataset(tmp / "dataset", setup, runs=20 if full else 2, kills=kills, seed=seed,
-                                reference_twice=full)  # fmt: skip
+                                reference_twice=full, sigterm_first=2, alternate_workers=full)  # fmt: skip
             rep["setup"] = {"families": setup.families, "sequences_per_object": setup.sequences,
                             "grasps": "stand-in" if setup.fake else "real", "sim_filter": False}  # fmt: skip
             res["dataset_make"] = rep
@@ -475,7 +531,7 @@ def run(full: bool = True, seed: int = 0, only: str | None = None, keep: str | P
             tsetup = TrainSetup(steps=600 if full else 300, seed=seed)
             kills = (1, 3) if full else (2, 2)
             rep = crash_train(tmp / "train", tsetup, runs=20 if full else 2, kills=kills, seed=seed,
-                              reference_twice=full)  # fmt: skip
+                              reference_twice=full, sigterm_first=2)  # fmt: skip
             rep["setup"] = {"steps": tsetup.steps, "ckpt_every": tsetup.ckpt_every, "dropout": 0.1}
             res["train"] = rep
     finally:
