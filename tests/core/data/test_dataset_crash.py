@@ -112,3 +112,21 @@ def test_sigkill_at_random_moments_subprocess(tmp_path):
     assert rep["failures"] == [] and rep["resumed_ok"] == rep["identical"] == rep["runs"] == 1, rep
     assert rep["kills"] >= 1 and rep["frames_or_steps_lost"] == 0 and rep["leftover_temp_files"] == 0, rep
     assert rep["sigterm_stops"] == rep["sigterm_exit3"] == 1, rep
+
+
+@pytest.mark.slow
+def test_deadline_with_worker_processes(tmp_path, monkeypatch, preset, reference):
+    """With --workers 2 a passed deadline lets one object start, then stops; the rerun (again with
+    workers) completes the reference dataset."""
+    from gshoi.data.build import build_dataset
+    from gshoi.errors import Stopped
+
+    monkeypatch.setattr(build, "GRASP_FN", "helpers:fake_grasps")  # imported by name in the workers
+    kw = {"families": FAMILIES, "sequences_per_object": 2, "progress": False, "workers": 2,
+          "command": json.loads((reference[0] / "manifest.json").read_text())["command"]}  # fmt: skip
+    with pytest.raises(Stopped, match="1 of 2 objects") as exc:
+        build_dataset(tmp_path / "ds", str(preset), deadline=0.0, **kw)
+    assert exc.value.result["status"] == "stopped" and len(exc.value.result["objects"]) == 1
+    build_dataset(tmp_path / "ds", str(preset), **kw)
+    bench = load_bench("reliability_crash")
+    assert bench.differences(_state(tmp_path / "ds")[0], _state(reference[0])[0]) == []
