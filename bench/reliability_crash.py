@@ -44,6 +44,7 @@ import hashlib
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -107,25 +108,36 @@ def launch(
         fh.write(f"\n$ {' '.join(argv[-12:])} (kill_after={kill_after}, sig={sig})\n".encode())
         fh.flush()
         p = subprocess.Popen(argv, env=env, stdout=fh, stderr=fh, start_new_session=True, cwd=str(REPO))
-        killed, seen, fire_at = False, None, kill_after
-        while p.poll() is None:
-            t = time.perf_counter() - t0
-            if watch is not None and seen is None and watch.exists():
-                seen = t
-            if when is not None and fire_at is None and when():
-                fire_at = t + jitter
-            if fire_at is not None and t >= fire_at:
-                os.killpg(p.pid, sig)
-                killed = True
-                break
-            if t > timeout:
-                os.killpg(p.pid, signal.SIGKILL)
-                break
-            time.sleep(0.01)
-        rc = p.wait()
-        if killed and sig == signal.SIGKILL:
-            _reap_group(p.pid)
+        try:
+            rc, killed, seen = _supervise(p, t0, kill_after, sig, when, jitter, watch, timeout)
+        except BaseException:  # the benchmark itself is interrupted: take the child down with it
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+            raise
     return Invocation(rc, time.perf_counter() - t0, killed, seen)
+
+
+def _supervise(p, t0, kill_after, sig, when, jitter, watch, timeout) -> tuple[int, bool, float | None]:
+    """Poll ``p`` every 10 ms until it exits; send the signal as :func:`launch` says."""
+    killed, seen, fire_at = False, None, kill_after
+    while p.poll() is None:
+        t = time.perf_counter() - t0
+        if watch is not None and seen is None and watch.exists():
+            seen = t
+        if when is not None and fire_at is None and when():
+            fire_at = t + jitter
+        if fire_at is not None and t >= fire_at:
+            os.killpg(p.pid, sig)
+            killed = True
+            break
+        if t > timeout:
+            os.killpg(p.pid, signal.SIGKILL)
+            break
+        time.sleep(0.01)
+    rc = p.wait()
+    if killed and sig == signal.SIGKILL:
+        _reap_group(p.pid)
+    return rc, killed, seen
 
 
 def _reap_group(pgid: int, wait_s: float = 5.0) -> None:
@@ -141,14 +153,16 @@ def _reap_group(pgid: int, wait_s: float = 5.0) -> None:
 
 # -- comparisons ------------------------------------------------------------------------------
 def normalise(obj, subst: dict[str, str] | None = None):
-    """``obj`` without :data:`VOLATILE` keys, paths in ``subst`` replaced by their labels."""
+    """``obj`` without :data:`VOLATILE` keys, paths in ``subst`` replaced by their labels and the
+    ``--workers N`` of recorded command lines by ``--workers W`` (it does not change the result)."""
     if isinstance(obj, dict):
         return {k: normalise(v, subst) for k, v in obj.items() if k not in VOLATILE}
     if isinstance(obj, list):
         return [normalise(v, subst) for v in obj]
-    if isinstance(obj, str) and subst:
-        for old, new in subst.items():
+    if isinstance(obj, str):
+        for old, new in (subst or {}).items():
             obj = obj.replace(old, new)
+        obj = re.sub(r"--workers \d+", "--workers W", obj)
     return obj
 
 
@@ -550,6 +564,7 @@ def main() -> None:
     ap.add_argument("--only", choices=("dataset", "train"), default=None)
     ap.add_argument("--keep", default=None, help="work in this directory and keep it")
     args = ap.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a stopped benchmark kills its child first
     res = run(full=not args.quick, seed=args.seed, only=args.only, keep=args.keep)
     res["command"] = " ".join(["python", *sys.argv])
     print(json.dumps(with_versions(res), indent=1))
