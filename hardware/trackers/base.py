@@ -4,7 +4,15 @@ A :class:`Tracker` connects to its source, runs a background reader thread and k
 latest :class:`HandFrame` of each hand side. Every frame handed out has 21 finite keypoints
 in metres in gshoi's frame (MediaPipe order, see :mod:`gshoi.hand.topology`); anything the
 reader could not turn into such a frame (malformed message, out-of-range value, NaN/Inf, a
-frame without a hand) is skipped and counted in :meth:`Tracker.stats`.
+frame without a hand) is skipped and counted in :meth:`Tracker.stats`: every message lands in
+exactly one counter, and an unexpected exception while handling one message is counted in
+``errors`` without stopping the reader (:meth:`Tracker._handle`).
+
+While the device is gone (or the hand is not seen) :meth:`Tracker.status` says so and hands
+back the last good frame, so a consumer can hold the last pose: ``state`` is "tracking",
+"stale" (connected, but no fresh frame), "lost" (connection down, reconnecting) or "waiting"
+(no frame yet). Outages are timed: ``last_outage_s``/``max_outage_s`` in :meth:`Tracker.stats`
+run from the moment the connection was lost to the first frame after it came back.
 
 Spec strings select a tracker: :func:`hardware.trackers.factory.open_tracker`. A device that
 cannot be opened raises :class:`hardware.errors.DeviceError` from :meth:`Tracker.connect`.
@@ -43,6 +51,11 @@ COUNTERS = (
     "disconnects",  # connections lost or failed attempts
     "errors",  # unexpected exceptions caught in the reader
 )
+#: Counters a message can end in (each message counts in exactly one of these, or in a
+#: source-specific one such as Leap's ``handshakes``/``events``); ``frames`` for one-hand sources.
+OUTCOMES = ("frames", "malformed", "out_of_range", "nonfinite", "no_hand", "errors")
+#: :attr:`TrackingStatus.state` values.
+STATES = ("tracking", "stale", "lost", "waiting")
 
 
 @dataclass
@@ -61,6 +74,27 @@ class HandFrame:
     def confidence_array(self) -> np.ndarray:
         """[21] per-keypoint confidence (a per-hand value is broadcast)."""
         return np.broadcast_to(np.asarray(self.confidence, dtype=np.float64), (NUM_KEYPOINTS,)).copy()
+
+
+@dataclass(frozen=True)
+class TrackingStatus:
+    """What a consumer should do now: use ``frame`` (``state == "tracking"``) or hold the last pose.
+
+    ``frame`` is the newest frame of the side whether fresh or not (None before the first one);
+    ``state`` is "tracking" (fresh), "stale" (connected but the newest frame is older than
+    ``max_age``: hand not seen, device paused), "lost" (the connection is down; the reader is
+    reconnecting) or "waiting" (connected, no frame yet). ``age_s`` is the frame's age.
+    """
+
+    state: str
+    frame: HandFrame | None
+    age_s: float | None
+    connected: bool
+
+    @property
+    def hold(self) -> bool:
+        """True when the consumer should keep its last command instead of following ``frame``."""
+        return self.state != "tracking"
 
 
 class Tracker:
@@ -101,6 +135,10 @@ class Tracker:
         self._last_error: str | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._lost_at: float | None = None  # when the connection went down (None: up or never up)
+        self._was_connected = False
+        self._outages: dict[str, Any] = {"outages": 0, "last_outage_s": None, "max_outage_s": None}
+        self._error_logged = 0
 
     # -- lifecycle -----------------------------------------------------------------------
     def connect(self) -> Tracker:
@@ -166,6 +204,20 @@ class Tracker:
         finally:
             self._set_connected(False)
 
+    def _handle(self, handler, message) -> None:
+        """Run ``handler(message)`` for one message; an unexpected exception is counted in
+        ``errors`` (and logged, the first few times with a traceback) instead of ending the reader."""
+        try:
+            handler(message)
+        except Exception as exc:
+            self._count("errors")
+            self._error(exc)
+            self._error_logged += 1
+            if self._error_logged <= 3:
+                log.exception(
+                    "%s: error while handling %s (the reader keeps running)", self.source, repr(message)[:80]
+                )
+
     # -- publishing (reader side) ----------------------------------------------------------
     def _count(self, key: str, n: int = 1) -> None:
         with self._cond:
@@ -173,7 +225,12 @@ class Tracker:
 
     def _set_connected(self, flag: bool) -> None:
         with self._cond:
+            if self._connected and not flag and not self._stop.is_set():
+                self._lost_at = time.monotonic()  # the outage runs until the next frame
+            if flag:
+                self._was_connected = True
             self._connected = flag
+            self._cond.notify_all()
 
     def _error(self, exc: BaseException | str) -> None:
         with self._cond:
@@ -214,6 +271,13 @@ class Tracker:
             )
             if self._last_time is not None and now - self._last_time > self.stale_after:
                 self._counts["gaps"] += 1
+            if self._lost_at is not None:
+                outage = round(now - self._lost_at, 4)
+                self._lost_at = None
+                o = self._outages
+                o["outages"] += 1
+                o["last_outage_s"] = outage
+                o["max_outage_s"] = outage if o["max_outage_s"] is None else max(o["max_outage_s"], outage)
             if self._first_time is None:
                 self._first_time = now
             self._last_time = now
@@ -251,6 +315,25 @@ class Tracker:
                 return None
             return frame
 
+    def status(self, side: str | None = None, max_age: float | None = None) -> TrackingStatus:
+        """Track or hold: the newest frame of ``side`` with the tracker's state (see
+        :class:`TrackingStatus`). A frame older than ``max_age`` (default ``stale_after``) is
+        held, not fresh; like :meth:`latest`, such a call counts as ``stale``."""
+        max_age = self.stale_after if max_age is None else max_age
+        with self._cond:
+            frame = self._pick(side)
+            age = None if frame is None else time.monotonic() - frame.timestamp
+            if age is not None and age > max_age:
+                self._counts["stale"] += 1
+            return TrackingStatus(self._state(frame, age, max_age), frame, age, self._connected)
+
+    def _state(self, frame: HandFrame | None, age: float | None, max_age: float) -> str:
+        if not self._connected and self._was_connected:
+            return "lost"
+        if frame is None or age is None:
+            return "waiting"
+        return "stale" if age > max_age else "tracking"
+
     def wait_frame(
         self, timeout: float = 1.0, side: str | None = None, newer_than: int | None = None
     ) -> HandFrame | None:
@@ -278,6 +361,13 @@ class Tracker:
             frames = [f for f in frames if f.side == side]
         return frames
 
+    def status_state(self) -> str:
+        """:attr:`TrackingStatus.state` of the preferred side, without counting a stale call."""
+        with self._cond:
+            frame = self._pick(None)
+            age = None if frame is None else time.monotonic() - frame.timestamp
+            return self._state(frame, age, self.stale_after)
+
     def stats(self) -> dict[str, Any]:
         """Live statistics: counters, rates, connection state, last error."""
         now = time.monotonic()
@@ -296,5 +386,8 @@ class Tracker:
             out["uptime_s"] = round(now - self._started, 3) if self._started is not None else 0.0
             out["last_frame_age_s"] = round(now - self._last_time, 3) if self._last_time is not None else None
             out["last_error"] = self._last_error
+            out.update(self._outages)
+            out["lost_for_s"] = round(now - self._lost_at, 3) if self._lost_at is not None else None
+        out["state"] = self.status_state()
         out.update(self._extra_stats())
         return out

@@ -21,7 +21,12 @@ a report of the wrong length or id is ``malformed``; a NaN float is ``nonfinite`
 Joint drives add ``gain · value + offset`` radians to one Euler angle (axis ``twist``,
 ``abduction`` or ``flexion``) of a MANO joint after the coupling model has run.
 No virtual HID device exists on Linux CI: tests inject a transport object with
-``read(size, timeout_ms) -> bytes | list[int]`` and ``close()``.
+``read(size, timeout_ms) -> bytes | list[int]`` and ``close()`` (or a ``transport_factory``
+that opens one, so that an unplugged glove can be re-opened).
+
+A read that fails (the glove was unplugged) closes the transport and re-opens it with
+backoff (0.1 s doubling to 0.5 s), so a glove that is plugged back in streams again within
+about half a second; what ``read`` returns that is not 0…255 bytes counts as ``malformed``.
 """
 
 from __future__ import annotations
@@ -209,8 +214,25 @@ def decode_report(report: bytes, layout: HidLayout) -> dict[str, float]:
             raise ReportError(f"{v.name} is {raw}", "nonfinite")
         if (v.min is not None and raw < v.min) or (v.max is not None and raw > v.max):
             raise ReportError(f"{v.name}={raw} outside [{v.min}, {v.max}]", "out_of_range")
-        out[v.name] = raw * v.scale + v.bias
+        value = raw * v.scale + v.bias
+        if not np.isfinite(value):  # a huge float times the scale
+            raise ReportError(f"{v.name}={raw} scales to {value}", "nonfinite")
+        out[v.name] = value
     return out
+
+
+def report_bytes(data: Any) -> bytes:
+    """What a transport's ``read`` returned → bytes; :class:`ReportError` ("malformed") if it is
+    not bytes or a sequence of integers 0…255."""
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        return bytes(data)
+    try:
+        if isinstance(data, str) or not all(isinstance(b, int) for b in data):
+            raise TypeError(type(data).__name__)
+        return bytes(data)
+    except (TypeError, ValueError) as exc:
+        kind = type(data).__name__
+        raise ReportError(f"read returned {kind} that is not bytes 0…255: {exc}", "malformed") from exc
 
 
 class HidTransport:
@@ -241,7 +263,11 @@ class HidGloveTracker(Tracker):
         vid, pid: USB vendor/product id.
         layout: a :class:`HidLayout` or a YAML path.
         transport: an object with ``read(size, timeout_ms)`` and ``close()`` (default hidapi).
+        transport_factory: ``factory() -> transport``, called to open and to re-open the glove
+            after a failed read (default: hidapi on ``vid:pid``, or keep reading an injected
+            ``transport``).
         global_orient, trans: where the FK hand is placed.
+        backoff, max_backoff: re-open delays (s) after a failed read.
     """
 
     source = "hid"
@@ -253,46 +279,88 @@ class HidGloveTracker(Tracker):
         layout: HidLayout | str | Path,
         *,
         transport: Any = None,
+        transport_factory: Any = None,
         side: str | None = None,
         read_timeout_ms: int = 50,
         global_orient=None,
         trans=None,
         stale_after: float = 0.25,
+        backoff: float = 0.1,
+        max_backoff: float = 0.5,
     ) -> None:
         self.layout = layout if isinstance(layout, HidLayout) else load_hid_layout(layout)
         side = side or self.layout.side
         super().__init__(side=side, stale_after=stale_after)
         self.vid, self.pid = int(vid), int(pid)
         self.transport = transport
+        if transport_factory is None and transport is None:
+            transport_factory = self._hidapi
+        self.transport_factory = transport_factory
         self.read_timeout_ms = int(read_timeout_ms)
+        self.backoff, self.max_backoff = float(backoff), float(max_backoff)
         self.poser = GlovePoser(side, self.layout.coupling, global_orient, trans)
+
+    def _hidapi(self) -> HidTransport:
+        return HidTransport(self.vid, self.pid)
 
     def _open(self) -> None:
         if self.transport is None:
-            self.transport = HidTransport(self.vid, self.pid)
+            self.transport = self.transport_factory()
         self._set_connected(True)
 
     def _close_device(self) -> None:
-        if self.transport is not None:
+        transport = self.transport
+        if transport is not None and self.transport_factory is not None:
+            self.transport = None  # re-opened by the factory
+        if transport is not None:
             try:
-                self.transport.close()
+                transport.close()
             except OSError:
                 pass
 
+    def _reopen(self) -> bool:
+        """After a failed read: re-open (factory) or wait and retry the injected transport."""
+        delay = self.backoff
+        while not self._stop.is_set():
+            if self._stop.wait(delay):
+                return False
+            delay = min(2.0 * delay, self.max_backoff)
+            if self.transport_factory is None:
+                return True  # an injected transport: try reading it again
+            try:
+                self.transport = self.transport_factory()
+            except (OSError, DeviceError) as exc:
+                self._error(exc)
+                continue
+            self._count("reconnects")
+            self._set_connected(True)
+            return True
+        return False
+
     def _run(self) -> None:
+        failed = False
         while not self._stop.is_set():
             try:
                 data = self.transport.read(self.layout.report_length, self.read_timeout_ms)
-            except (OSError, ValueError) as exc:
+            except (OSError, ValueError, AttributeError) as exc:  # AttributeError: no transport
+                if self._stop.is_set():
+                    return
                 self._count("disconnects")
                 self._error(exc)
                 self._set_connected(False)
-                log.warning("HID glove %04x:%04x read failed: %s", self.vid, self.pid, exc)
-                if self._stop.wait(0.5):
+                log.warning("HID glove %04x:%04x read failed: %s; re-opening", self.vid, self.pid, exc)
+                failed = True
+                if self.transport_factory is not None:
+                    self._close_device()
+                if not self._reopen():
                     return
                 continue
+            if failed and self.transport_factory is None:  # the injected transport reads again
+                failed = False
+                self._count("reconnects")
+                self._set_connected(True)
             if data:
-                self.handle_report(bytes(data))
+                self._handle(self.handle_report, data)
 
     def values_to_pose(self, values: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
         """Decoded values → (keypoints [21, 3], pose [16, 3])."""
@@ -310,10 +378,10 @@ class HidGloveTracker(Tracker):
         lim = self.poser.hand.limits.double().numpy()
         return self.poser.from_euler(np.clip(euler, lim[..., 0], lim[..., 1]))
 
-    def handle_report(self, report: bytes) -> None:
+    def handle_report(self, report: bytes | list[int]) -> None:
         self._count("messages")
         try:
-            values = decode_report(report, self.layout)
+            values = decode_report(report_bytes(report), self.layout)
         except ReportError as exc:
             self._count(exc.kind)
             log.debug("skipping HID report: %s", exc)

@@ -16,7 +16,14 @@ Served by the Leap Motion service (v2–v4) and by Ultraleap's Gemini-era bridge
 
 Coordinates and the thumb are converted as described in :mod:`hardware.trackers.leap_frame`.
 The reader runs its own asyncio loop in a background thread and reconnects with
-exponential backoff; malformed messages and hands are skipped and counted.
+exponential backoff (0.1 s doubling to 0.5 s by default, so a service that comes back is
+streaming again within about half a second); malformed messages and hands are skipped and
+counted. Each message ends in one counter: ``handshakes``/``events`` (control messages), a
+published frame, ``malformed`` (not JSON, not an object, missing lists or fields, wrong types,
+a broken hand), ``nonfinite`` (NaN/Inf coordinates or confidence), ``out_of_range`` (a
+coordinate beyond ``max_distance_mm`` or too large for a float) or ``no_hand``. A frame whose
+hands are all broken counts under its first broken hand's reason; every broken hand also
+counts in ``malformed_hands``.
 """
 
 from __future__ import annotations
@@ -38,6 +45,10 @@ log = logging.getLogger(__name__)
 
 DEFAULT_URL = "ws://127.0.0.1:6437/v6.json"
 PROTOCOL_VERSION = 6
+#: Coordinates farther than this from the device (mm) are not a hand: every Leap tracks < 1.5 m.
+MAX_DISTANCE_MM = 3000.0
+#: A frame-id jump larger than this is a restart or a corrupt id, not dropped frames.
+MAX_ID_GAP = 100_000
 
 
 def backoff_delays(first: float, cap: float):
@@ -50,6 +61,14 @@ def backoff_delays(first: float, cap: float):
 
 class LeapParseError(ValueError):
     """A message that is not valid v6 JSON."""
+
+
+class LeapHandError(ValueError):
+    """One hand of a frame cannot be used; ``kind`` is the counter it goes to."""
+
+    def __init__(self, message: str, kind: str = "malformed") -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -75,6 +94,7 @@ class LeapMessage:
     hands: list[LeapHand] = field(default_factory=list)
     bad_hands: int = 0
     raw: dict[str, Any] | None = None
+    bad_kinds: list[str] = field(default_factory=list)  # counter of each broken hand, in order
 
 
 def _vec(value: Any) -> np.ndarray:
@@ -84,7 +104,14 @@ def _vec(value: Any) -> np.ndarray:
     return arr
 
 
-def _parse_hand(hand: dict, pointables: dict[Any, dict[int, dict]], transform: LeapTransform) -> LeapHand:
+def _parse_hand(
+    hand: dict,
+    pointables: dict[Any, dict[int, dict]],
+    transform: LeapTransform,
+    max_distance_mm: float = MAX_DISTANCE_MM,
+) -> LeapHand:
+    """One ``hands[]`` entry and its fingers → :class:`LeapHand`. Raises :class:`LeapHandError`
+    (``nonfinite``, ``out_of_range``) or KeyError/TypeError/ValueError (malformed)."""
     side = hand["type"]
     if side not in ("left", "right"):
         raise ValueError(f"hand type {side!r}")
@@ -92,30 +119,43 @@ def _parse_hand(hand: dict, pointables: dict[Any, dict[int, dict]], transform: L
     if sorted(fingers_of_hand) != [0, 1, 2, 3, 4]:
         raise ValueError(f"hand {hand['id']!r} has finger types {sorted(fingers_of_hand)}")
     fingers = np.empty((5, 5, 3), dtype=np.float64)
-    for t in range(5):
-        p = fingers_of_hand[t]
-        tip = p.get("btipPosition", p.get("tipPosition"))
-        rows = [p[k] for k in LEAP_JOINT_KEYS[:4]] + [tip]
-        fingers[t] = np.asarray(rows, dtype=np.float64).reshape(5, 3)
-    wrist = hand.get("wrist")
-    wrist_arr = None if wrist is None else _vec(wrist)
-    conf = float(hand.get("confidence", 1.0))
+    try:
+        for t in range(5):
+            p = fingers_of_hand[t]
+            tip = p.get("btipPosition", p.get("tipPosition"))
+            rows = [p[k] for k in LEAP_JOINT_KEYS[:4]] + [tip]
+            fingers[t] = np.asarray(rows, dtype=np.float64).reshape(5, 3)
+        wrist = hand.get("wrist")
+        wrist_arr = None if wrist is None else _vec(wrist)
+        conf = float(hand.get("confidence", 1.0))
+    except OverflowError as exc:  # an integer too large for a float
+        raise LeapHandError(f"number too large: {exc}", "out_of_range") from exc
     if not (np.isfinite(fingers).all() and math.isfinite(conf)):
-        raise ValueError("NaN or Inf in hand")
+        raise LeapHandError("NaN or Inf in hand", "nonfinite")
     if wrist_arr is not None and not np.isfinite(wrist_arr).all():
-        raise ValueError("NaN or Inf wrist")
+        raise LeapHandError("NaN or Inf wrist", "nonfinite")
+    far = max(np.abs(fingers).max(), 0.0 if wrist_arr is None else np.abs(wrist_arr).max())
+    if far > max_distance_mm:
+        raise LeapHandError(f"coordinate {far:.4g} mm is beyond {max_distance_mm:g} mm", "out_of_range")
     kp = transform.to_gshoi(keypoints_from_leap(fingers, wrist_arr))
+    if not np.isfinite(kp).all():  # a transform that overflows
+        raise LeapHandError("NaN or Inf after the transform", "nonfinite")
     return LeapHand(hand["id"], side, min(max(conf, 0.0), 1.0), kp, wrist_arr is None)
 
 
-def parse_leap_message(text: str | bytes, transform: LeapTransform | None = None) -> LeapMessage:
+def parse_leap_message(
+    text: str | bytes, transform: LeapTransform | None = None, max_distance_mm: float = MAX_DISTANCE_MM
+) -> LeapMessage:
     """Parse one v6 message. Raises :class:`LeapParseError` when it is not usable at all;
-    a frame whose individual hands are broken comes back with ``bad_hands`` > 0."""
+    a frame whose individual hands are broken comes back with ``bad_hands`` > 0 and the
+    counter of each in ``bad_kinds``."""
     transform = transform or LeapTransform()
     try:
         msg = json.loads(text)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise LeapParseError(f"not JSON: {exc}") from exc
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # RecursionError: [[[[…]]]]
+        raise LeapParseError(f"not JSON: {str(exc)[:200]}") from exc
+    except TypeError as exc:  # not str/bytes at all
+        raise LeapParseError(f"not a text or binary message: {type(text).__name__}") from exc
     if not isinstance(msg, dict):
         raise LeapParseError(f"expected a JSON object, got {type(msg).__name__}")
     if "event" in msg:
@@ -123,7 +163,7 @@ def parse_leap_message(text: str | bytes, transform: LeapTransform | None = None
     if "hands" not in msg and "version" in msg:
         try:
             version = int(msg["version"])
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise LeapParseError(f"bad version {msg['version']!r}") from exc
         return LeapMessage("header", version=version, raw=msg)
     hands, pts = msg.get("hands"), msg.get("pointables")
@@ -133,14 +173,14 @@ def parse_leap_message(text: str | bytes, transform: LeapTransform | None = None
         frame_id = int(msg["id"]) if "id" in msg else None
         stamp = float(msg["timestamp"]) if "timestamp" in msg else None
         rate = float(msg["currentFrameRate"]) if "currentFrameRate" in msg else None
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise LeapParseError(f"bad frame id/timestamp: {exc}") from exc
     by_hand: dict[Any, dict[int, dict]] = {}
     dup: set = set()
     for p in pts:
         if not isinstance(p, dict) or not isinstance(p.get("handId"), (int, str)):
             continue  # tools and junk pointables belong to no hand
-        if not isinstance(p.get("type"), int):
+        if not isinstance(p.get("type"), int) or isinstance(p.get("type"), bool):
             continue
         fingers = by_hand.setdefault(p["handId"], {})
         if p["type"] in fingers:
@@ -151,12 +191,15 @@ def parse_leap_message(text: str | bytes, transform: LeapTransform | None = None
         try:
             if not isinstance(h, dict):
                 raise ValueError("hand is not an object")
-            if h.get("id") in dup:
+            if not isinstance(h.get("id"), (int, str)):
+                raise ValueError(f"hand id {h.get('id')!r} is not an integer or a string")
+            if h["id"] in dup:
                 raise ValueError("duplicate finger")
-            out.hands.append(_parse_hand(h, by_hand, transform))
-        except (KeyError, TypeError, ValueError) as exc:
+            out.hands.append(_parse_hand(h, by_hand, transform, max_distance_mm))
+        except (KeyError, TypeError, ValueError, ArithmeticError) as exc:
             log.debug("skipping Leap hand: %s", exc)
             out.bad_hands += 1
+            out.bad_kinds.append(getattr(exc, "kind", "malformed"))
     return out
 
 
@@ -168,8 +211,10 @@ class LeapWsTracker(Tracker):
         background, focused: send ``{"background": true}`` / ``{"focused": true}`` on connect.
         transform: Leap → gshoi placement (default: the device at the origin, desktop).
         backoff, max_backoff: reconnect delays (s): ``backoff`` doubling up to ``max_backoff``,
-            reset after each successful connection.
+            reset after each successful connection. ``max_backoff`` bounds how long a service
+            that came back waits for the next attempt.
         open_timeout: WebSocket opening handshake timeout (s).
+        max_distance_mm: coordinates farther than this from the device are ``out_of_range``.
         side, stale_after: see :class:`~hardware.trackers.base.Tracker`.
     """
 
@@ -183,10 +228,11 @@ class LeapWsTracker(Tracker):
         background: bool = True,
         focused: bool = False,
         transform: LeapTransform | None = None,
-        backoff: float = 0.25,
-        max_backoff: float = 5.0,
+        backoff: float = 0.1,
+        max_backoff: float = 0.5,
         open_timeout: float = 3.0,
         stale_after: float = 0.25,
+        max_distance_mm: float = MAX_DISTANCE_MM,
     ) -> None:
         super().__init__(side=side, stale_after=stale_after)
         if not url.startswith(("ws://", "wss://")):
@@ -200,13 +246,20 @@ class LeapWsTracker(Tracker):
         self.backoff = float(backoff)
         self.max_backoff = float(max_backoff)
         self.open_timeout = float(open_timeout)
+        self.max_distance_mm = float(max_distance_mm)
         self.server_version: int | None = None
         self.service_version: str | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._task: asyncio.Task | None = None
         self._last_id: int | None = None
         self._ever_connected = False
-        self._extra = {"handshakes": 0, "events": 0, "malformed_hands": 0, "version_mismatch": 0}
+        self._extra = {
+            "handshakes": 0,
+            "events": 0,
+            "malformed_hands": 0,
+            "version_mismatch": 0,
+            "id_jumps": 0,
+        }
 
     def _open(self) -> None:
         require("websockets", "hardware")
@@ -266,6 +319,11 @@ class LeapWsTracker(Tracker):
                 self._count("disconnects")
                 self._error(exc)
                 log.info("Leap WebSocket %s: %s; reconnecting", self.url, exc)
+            except Exception as exc:  # anything else must not end the reader: count, reconnect
+                self._count("disconnects")
+                self._count("errors")
+                self._error(exc)
+                log.exception("Leap WebSocket %s: unexpected error; reconnecting", self.url)
             finally:
                 self._set_connected(False)
             if self._stop.is_set():
@@ -278,13 +336,13 @@ class LeapWsTracker(Tracker):
         if self.focused:
             await ws.send(json.dumps({"focused": True}))
         async for message in ws:
-            self.handle_message(message)
+            self._handle(self.handle_message, message)
 
     def handle_message(self, message: str | bytes) -> None:
         """Count, parse and publish one message (the reader's per-message step)."""
         self._count("messages")
         try:
-            msg = parse_leap_message(message, self.transform)
+            msg = parse_leap_message(message, self.transform, self.max_distance_mm)
         except LeapParseError as exc:
             self._count("malformed")
             log.debug("malformed Leap message: %s", exc)
@@ -303,12 +361,16 @@ class LeapWsTracker(Tracker):
             return
         if msg.frame_id is not None:
             if self._last_id is not None and msg.frame_id > self._last_id + 1:
-                self._count("dropped", msg.frame_id - self._last_id - 1)
+                gap = msg.frame_id - self._last_id - 1
+                if gap <= MAX_ID_GAP:
+                    self._count("dropped", gap)
+                else:  # a service restart or a corrupt id: not that many lost frames
+                    self._extra["id_jumps"] += 1
             self._last_id = msg.frame_id
         if msg.bad_hands:
             self._extra["malformed_hands"] += msg.bad_hands
         if not msg.hands:
-            self._count("no_hand")
+            self._count(msg.bad_kinds[0] if msg.bad_kinds else "no_hand")
             return
         device_time = None if msg.timestamp_us is None else msg.timestamp_us * 1e-6
         for hand in msg.hands:

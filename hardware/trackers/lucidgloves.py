@@ -13,7 +13,10 @@ the LucidGloves firmware and read by the OpenGloves driver:
 * *Legacy encoding*: ``&``-separated integers ``thumb&index&middle&ring&pinky&joyX&joyY&
   joyClick&trigger&A&B&grab&pinch``.
 * Values are 0…1023 on AVR boards and 0…4095 on ESP32 boards (``ANALOG_MAX``). Curl is
-  value / max; splay and joystick are 2·value/max − 1 (the driver's conventions).
+  value / max; splay and joystick are 2·value/max − 1 (the driver's conventions). Unless
+  ``esp32`` or ``max_value`` is given, the reader detects the range from the data: it starts
+  as AVR and switches to ESP32 (once, for good) when at least 8 of the last 16 well-formed
+  lines carry a value in 1024…4095 — one noisy line never switches it.
 * Host → glove force feedback: ``A<thumb>B<index>C<middle>D<ring>E<pinky>\\n`` with
   0 (free) … 1000 (fully restrained); legacy gloves take ``t&i&m&r&p\\n``.
 
@@ -35,6 +38,7 @@ import math
 import re
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,17 +68,25 @@ BUTTONS = {
     "O": "calibrate",
 }
 LEGACY_BUTTONS = ("joy_click", "trigger", "a", "b", "grab", "pinch")
-_TOKEN = re.compile(r"(\([A-Z]{2,3}\)|[A-Z])(\d*)")
-_LINE = re.compile(r"(?:(?:\([A-Z]{2,3}\)|[A-Z])\d*)+")
+_TOKEN = re.compile(r"(\([A-Z]{2,3}\)|[A-Z])(\d*)", re.ASCII)
+_LINE = re.compile(r"(?:(?:\([A-Z]{2,3}\)|[A-Z])\d*)+", re.ASCII)
+_LEGACY_FIELD = re.compile(r"-?\d+", re.ASCII)
 MAX_LINE = 512
+#: Range detection: switch to ESP32 when this many of the last DETECT_WINDOW lines are above AVR_MAX.
+DETECT_WINDOW = 16
+DETECT_HIGH = 8
+#: Warn (once) after this many out-of-range lines in a row.
+OUT_OF_RANGE_STREAK = 50
 
 
 class GloveParseError(ValueError):
-    """A line that cannot be used; ``kind`` is the counter it goes to."""
+    """A line that cannot be used; ``kind`` is the counter it goes to; ``value`` the offending
+    value of an out-of-range line."""
 
-    def __init__(self, message: str, kind: str = "malformed") -> None:
+    def __init__(self, message: str, kind: str = "malformed", value: float | None = None) -> None:
         super().__init__(message)
         self.kind = kind
+        self.value = value
 
 
 @dataclass
@@ -92,9 +104,11 @@ class GloveReading:
 def _value(key: str, digits: str, max_value: int) -> float:
     if not digits:
         raise GloveParseError(f"key {key} has no value")
+    if len(digits) > 12:
+        raise GloveParseError(f"{key} has a {len(digits)}-digit value", "out_of_range", math.inf)
     v = int(digits)
     if v > max_value:
-        raise GloveParseError(f"{key}={v} exceeds the range 0…{max_value}", "out_of_range")
+        raise GloveParseError(f"{key}={v} exceeds the range 0…{max_value}", "out_of_range", v)
     return float(v)
 
 
@@ -139,13 +153,14 @@ def parse_legacy(line: str, max_value: int = AVR_MAX) -> GloveReading:
     parts = line.strip().split("&")
     if not 5 <= len(parts) <= 13:
         raise GloveParseError(f"legacy line has {len(parts)} fields, expected 5…13")
-    try:
-        values = [int(p) for p in parts]
-    except ValueError as exc:
-        raise GloveParseError(f"legacy field is not an integer: {exc}") from exc
+    bad = [p for p in parts if not _LEGACY_FIELD.fullmatch(p)]
+    if bad:
+        raise GloveParseError(f"legacy field is not an integer: {bad[0][:20]!r}")
+    values = [int(p) for p in parts]
     analog = values[:7]
     if any(v < 0 or v > max_value for v in analog):
-        raise GloveParseError(f"legacy value outside 0…{max_value}: {analog}", "out_of_range")
+        worst = max(analog, key=lambda v: v - max_value if v > max_value else -v)
+        raise GloveParseError(f"legacy value outside 0…{max_value}: {analog}", "out_of_range", worst)
     if any(v not in (0, 1) for v in values[7:]):
         raise GloveParseError(f"legacy button field is not 0/1: {values[7:]}")
     joystick = np.array([float(v) for v in values[5:7]] + [math.nan] * (2 - len(values[5:7])))
@@ -215,6 +230,11 @@ class GloveCalibration:
         if self.lo.shape != (5,) or self.hi.shape != (5,):
             raise GshoiError("glove calibration needs 5 min and 5 max values (thumb … pinky)")
 
+    def rescale(self, max_value: int) -> None:
+        """Switch the ADC range (AVR → ESP32); the learnt raw min/max stay as they are."""
+        self.min_span *= int(max_value) / self.max_value
+        self.max_value = int(max_value)
+
     def update(self, raw: np.ndarray) -> None:
         if self.auto:
             self.lo = np.minimum(self.lo, raw)
@@ -263,7 +283,9 @@ class LucidGlovesTracker(Tracker):
 
     Args:
         port, baud: serial port and rate (115200 for LucidGloves).
-        esp32: ESP32 board (values 0…4095) instead of AVR (0…1023); ``max_value`` overrides.
+        esp32: True for an ESP32 board (values 0…4095), False for AVR (0…1023); None (default)
+            detects the range from the data (see the module docstring) unless ``max_value``
+            or a calibration file fixes it; ``max_value`` overrides.
         encoding: "alpha", "legacy" or "auto".
         calibration: None (values are already calibrated by the firmware), "auto" (learn
             min/max), a JSON path, or a :class:`GloveCalibration`.
@@ -271,7 +293,8 @@ class LucidGlovesTracker(Tracker):
         global_orient, trans: where the FK hand is placed (axis-angle [3], wrist [3] m).
         serial_factory: ``factory(port, baud, timeout=...)`` → a pyserial-like object
             (tests inject flaky ports; default ``serial.Serial``).
-        backoff, max_backoff: re-open delays (s) after the port fails.
+        backoff, max_backoff: re-open delays (s) after the port fails (doubling from
+            ``backoff``; ``max_backoff`` bounds how long a glove that is back waits).
     """
 
     source = "lucidgloves"
@@ -282,7 +305,7 @@ class LucidGlovesTracker(Tracker):
         baud: int = 115200,
         *,
         side: str = "right",
-        esp32: bool = False,
+        esp32: bool | None = None,
         max_value: int | None = None,
         encoding: str = "auto",
         calibration: GloveCalibration | str | None = None,
@@ -291,8 +314,8 @@ class LucidGlovesTracker(Tracker):
         trans=None,
         serial_factory: Callable[..., Any] | None = None,
         read_timeout: float = 0.05,
-        backoff: float = 0.2,
-        max_backoff: float = 2.0,
+        backoff: float = 0.1,
+        max_backoff: float = 0.5,
         stale_after: float = 0.25,
     ) -> None:
         super().__init__(side=side, stale_after=stale_after)
@@ -301,16 +324,26 @@ class LucidGlovesTracker(Tracker):
         if encoding not in ("alpha", "legacy", "auto"):
             raise GshoiError(f"LucidGloves encoding must be 'alpha', 'legacy' or 'auto', got {encoding!r}")
         self.port, self.baud = str(port), int(baud)
-        self.max_value = int(max_value) if max_value is not None else (ESP32_MAX if esp32 else AVR_MAX)
         self.encoding = encoding
+        if isinstance(calibration, (str, Path)) and calibration != "auto":
+            calibration = GloveCalibration.load(calibration)
+        if max_value is not None:
+            self.max_value, self.range_mode = int(max_value), "fixed"
+        elif esp32 is not None:
+            self.max_value, self.range_mode = (ESP32_MAX if esp32 else AVR_MAX), "fixed"
+        elif isinstance(calibration, GloveCalibration):  # a calibration knows its board's range
+            self.max_value, self.range_mode = calibration.max_value, "fixed"
+        else:
+            self.max_value, self.range_mode = AVR_MAX, "auto"
+        if not self.max_value > 0:
+            raise GshoiError(f"LucidGloves max_value must be positive, got {self.max_value}")
+        self._own_calibration = not isinstance(calibration, GloveCalibration)
         if calibration is None:
             calibration = GloveCalibration(
                 np.zeros(5), np.full(5, float(self.max_value)), max_value=self.max_value
             )
         elif calibration == "auto":
             calibration = GloveCalibration(max_value=self.max_value, auto=True)
-        elif isinstance(calibration, (str, Path)):
-            calibration = GloveCalibration.load(calibration)
         self.calibration: GloveCalibration = calibration
         self.poser = GlovePoser(side, coupling, global_orient, trans)
         self.read_timeout = float(read_timeout)
@@ -319,8 +352,20 @@ class LucidGlovesTracker(Tracker):
         self._ser = None
         self._write_lock = threading.Lock()
         self._buf = b""
+        self._discarding = False  # inside a runaway line: drop bytes until the next newline
         self._legacy_seen = False
-        self._extra = {"lines": 0, "ff_sent": 0, "port": self.port, "max_value": self.max_value}
+        self._detect: deque[bool] = deque(maxlen=DETECT_WINDOW)
+        self._oor_streak = 0
+        self._warned_range = False
+        self._extra: dict[str, Any] = {
+            "lines": 0,
+            "ff_sent": 0,
+            "port": self.port,
+            "max_value": self.max_value,
+            "range": self.range_mode,
+            "range_detected": None,
+            "max_raw_seen": None,
+        }
 
     # -- serial ---------------------------------------------------------------------------
     def _make_serial(self):
@@ -358,7 +403,45 @@ class LucidGlovesTracker(Tracker):
                 pass
 
     def _extra_stats(self) -> dict[str, Any]:
-        return {**self._extra, "calibration": self.calibration.to_dict()}
+        out = {**self._extra, "calibration": self.calibration.to_dict()}
+        hint = self.range_hint()
+        if hint:
+            out["hint"] = hint
+        return out
+
+    def range_hint(self) -> str | None:
+        """What to pass when lines are rejected for their range (None when nothing is wrong)."""
+        seen = self._extra["max_raw_seen"]
+        oor = self._counts["out_of_range"]
+        if not oor or seen is None or seen <= self.max_value or self._counts["frames"] > 10 * oor:
+            return None
+        where = f"{oor} line(s) had values above {self.max_value} (up to {seen:g})"
+        if self.max_value == AVR_MAX and seen <= ESP32_MAX:
+            return f"{where}: an ESP32 glove sends 0-4095: pass ?esp32=true"
+        return f"{where}: pass ?max_value=N with the largest value your glove sends"
+
+    def _set_range(self, max_value: int) -> None:
+        """Switch the ADC range (auto detection); rebuild or rescale the calibration we made."""
+        old, self.max_value = self.max_value, int(max_value)
+        if self._own_calibration:
+            if self.calibration.auto:
+                self.calibration.rescale(self.max_value)
+            else:
+                self.calibration = GloveCalibration(
+                    np.zeros(5), np.full(5, float(self.max_value)), max_value=self.max_value
+                )
+        self._extra["max_value"] = self.max_value
+        self._extra["range_detected"] = "esp32" if self.max_value == ESP32_MAX else "avr"
+        log.info(
+            "LucidGloves on %s: %d of the last %d lines carry values in %d…%d: an ESP32 glove (0…%d); "
+            "pass ?esp32=true to skip the detection",
+            self.port,
+            sum(self._detect),
+            len(self._detect),
+            old + 1,
+            ESP32_MAX,
+            ESP32_MAX,
+        )
 
     def _reopen(self) -> bool:
         delay = self.backoff
@@ -399,15 +482,43 @@ class LucidGlovesTracker(Tracker):
                 self.feed(chunk)
 
     def feed(self, chunk: bytes) -> None:
-        """Add raw bytes from the port; complete lines are parsed and published."""
+        """Add raw bytes from the port; complete lines are parsed and published.
+
+        A line longer than ``MAX_LINE`` without a newline is one ``malformed`` message: its
+        bytes are dropped up to the next newline (its tail is never parsed as a line)."""
         self._buf += chunk
         *lines, self._buf = self._buf.split(b"\n")
-        if len(self._buf) > MAX_LINE:  # a newline never came: drop the runaway line
+        if lines and self._discarding:  # the newline that ends the runaway line came
+            lines.pop(0)
+            self._discarding = False
+        if self._discarding:
+            self._buf = b""
+        elif len(self._buf) > MAX_LINE:  # a newline never came: drop the runaway line
             self._count("messages")
+            self._extra["lines"] += 1
             self._count("malformed")
             self._buf = b""
+            self._discarding = True
         for line in lines:
-            self.handle_line(line)
+            self._handle(self.handle_line, line)
+
+    def _analog_max(self, reading: GloveReading) -> float:
+        values = np.concatenate(
+            [reading.fingers, reading.splay, reading.joints.ravel(), reading.joystick, [reading.trigger]]
+        )
+        return float(np.nanmax(values))
+
+    def _rejected(self, kind: str, value: float | None) -> None:
+        self._count(kind)
+        if kind != "out_of_range":
+            return
+        if value is not None:
+            seen = self._extra["max_raw_seen"]
+            self._extra["max_raw_seen"] = float(value) if seen is None else max(seen, float(value))
+        self._oor_streak += 1
+        if self._oor_streak >= OUT_OF_RANGE_STREAK and not self._warned_range:
+            self._warned_range = True
+            log.warning("LucidGloves on %s: %s", self.port, self.range_hint() or "lines out of range")
 
     def handle_line(self, line: bytes) -> None:
         line = line.rstrip(b"\r")
@@ -415,12 +526,22 @@ class LucidGlovesTracker(Tracker):
             return
         self._count("messages")
         self._extra["lines"] += 1
+        detecting = self.range_mode == "auto" and self._extra["range_detected"] is None
         try:
-            reading = parse_glove_line(line, self.max_value, self.encoding)
+            reading = parse_glove_line(line, ESP32_MAX if detecting else self.max_value, self.encoding)
         except GloveParseError as exc:
-            self._count(exc.kind)
+            self._rejected(exc.kind, exc.value)
             log.debug("skipping glove line %r: %s", line[:60], exc)
             return
+        if detecting:
+            top = self._analog_max(reading)
+            self._detect.append(top > self.max_value)
+            if top > self.max_value:
+                if sum(self._detect) < DETECT_HIGH:
+                    self._rejected("out_of_range", top)
+                    return
+                self._set_range(ESP32_MAX)
+        self._oor_streak = 0
         self._legacy_seen = self._legacy_seen or b"&" in line
         self.calibration.update(reading.fingers)
         curls = self.calibration.apply(reading.fingers)

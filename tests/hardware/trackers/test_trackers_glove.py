@@ -20,6 +20,7 @@ from hardware.errors import DeviceError
 from hardware.trackers import open_tracker
 from hardware.trackers.coupling import GlovePoser, NumpyHandFK, curls_to_euler
 from hardware.trackers.lucidgloves import (
+    DETECT_HIGH,
     GloveCalibration,
     GloveParseError,
     LucidGlovesTracker,
@@ -178,11 +179,48 @@ def test_reader_decodes_avr_and_esp32_gloves(esp32):
 
 
 @pytest.mark.usefixtures("pyserial")
-def test_avr_reader_rejects_an_esp32_glove():
+def test_avr_reader_rejects_an_esp32_glove_and_says_what_to_pass():
     with GloveEmulator(constant_script(CURLS), esp32=True, rate=200) as emu:
-        with LucidGlovesTracker(emu.port) as tr:  # configured for AVR (0…1023)
+        with LucidGlovesTracker(emu.port, esp32=False) as tr:  # forced AVR (0…1023)
             assert wait_until(lambda: tr.stats()["out_of_range"] >= 10)
             assert tr.stats()["frames"] == 0 and tr.latest() is None
+            stats = tr.stats()
+    assert stats["max_raw_seen"] > 1023 and "?esp32=true" in stats["hint"]
+
+
+@pytest.mark.usefixtures("pyserial")
+def test_default_reader_detects_an_esp32_glove():
+    with GloveEmulator(constant_script(CURLS), esp32=True, rate=200, splay=False) as emu:
+        with LucidGlovesTracker(emu.port) as tr:  # esp32 not given: detected from the data
+            assert tr.wait_frame(5.0) is not None
+            f = tr.wait_frame(2.0)
+            stats = tr.stats()
+    np.testing.assert_allclose(f.data["curls"], np.rint(CURLS * 4095) / 4095, atol=1e-9)
+    assert stats["max_value"] == 4095 and stats["range_detected"] == "esp32"
+    assert stats["out_of_range"] < 8 and "hint" not in stats  # only lines before the switch
+
+
+def test_range_detection_ignores_sporadic_noisy_lines():
+    tr = LucidGlovesTracker("/dev/unused")  # auto range; lines are fed directly
+    good = b"A100B200C300D400E500\n"
+    noisy = b"A100B2000C300D400E500\n"  # one value above 1023: a corrupted AVR line
+    for k in range(400):
+        tr.feed(noisy if k % 5 == 0 else good)  # 20 % noisy lines never make it an ESP32
+    stats = tr.stats()
+    assert stats["max_value"] == 1023 and stats["range_detected"] is None
+    assert stats["out_of_range"] == 80 and stats["frames"] == 320
+    for _ in range(DETECT_HIGH):
+        tr.feed(noisy)
+    assert tr.stats()["range_detected"] == "esp32" and tr.max_value == 4095
+
+
+def test_a_runaway_line_is_one_malformed_message_and_its_tail_is_not_parsed():
+    tr = LucidGlovesTracker("/dev/unused", esp32=False)
+    tr.feed(b"x" * 600)  # no newline yet
+    tr.feed(b"y" * 100 + b"A1B2C3D4E5\n")  # the tail of the runaway line looks like a good line
+    tr.feed(b"A1B2C3D4E5\n")
+    stats = tr.stats()
+    assert stats["messages"] == 2 and stats["malformed"] == 1 and stats["frames"] == 1
 
 
 _CLEAN = re.compile(rb"A(\d+)B(\d+)C(\d+)D(\d+)E(\d+)F(\d+)G(\d+)P(\d+)[H-O]*(?:\([A-E]B\)(\d+)){5}")

@@ -174,17 +174,16 @@ def test_garbage_is_counted_and_skipped(emulator):
     with open_tracker(f"leap-ws:{emulator.url}") as tr:
         assert tr.wait_frame(5.0) is not None
         emulator.inject_garbage(len(GARBAGE_KINDS))
-        assert wait_until(
-            lambda: tr.stats()["malformed"] + tr.stats()["malformed_hands"] >= len(GARBAGE_KINDS)
-        )
+        assert wait_until(lambda: tr.stats()["malformed"] + tr.stats()["nonfinite"] >= len(GARBAGE_KINDS))
         n = tr.stats()["frames"]
         assert wait_until(lambda: tr.stats()["frames"] > n + 5)  # still tracking afterwards
         stats = tr.stats()
         frames = tr.drain()
     # not_json, truncated, array, no_pointables and binary break the message; nan,
-    # missing_finger and bad_type break only the hand.
-    assert stats["malformed"] == 5 and stats["malformed_hands"] == 3
-    assert stats["errors"] == 0 and stats["nonfinite"] == 0
+    # missing_finger and bad_type break the frame's only hand: the message counts under the
+    # hand's reason (nonfinite for nan, malformed for the others) and the hand in malformed_hands.
+    assert stats["malformed"] == 7 and stats["nonfinite"] == 1 and stats["malformed_hands"] == 3
+    assert stats["errors"] == 0 and stats["no_hand"] == 0
     assert all(np.isfinite(f.keypoints).all() for f in frames)
 
 
