@@ -11,7 +11,10 @@ Time(9) and Status Return Level(68) are honoured.
 
 Present position follows Goal Position with first-order dynamics (time constant ``time_constant_s``)
 while torque is on. Faults (seeded): dropped replies, corrupted CRCs, dead IDs, added latency,
-garbage bytes. The pty has no bit timing: throughput here is not that of a real 4 Mbaud bus.
+garbage bytes. Write observers (:meth:`DynamixelBusEmulator.observe_writes`) see every write a
+servo received from the wire — accepted or refused — with its torque state and shaft position
+before it: what safety checks need, rather than what the host meant to send. The pty has no bit
+timing: throughput here is not that of a real 4 Mbaud bus.
 From the shell: ``gshoi emulate dynamixel`` (:func:`hardware.emulators.runner.run_dynamixel`).
 """
 
@@ -27,6 +30,7 @@ import threading
 import time
 import tty
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from gshoi.errors import GshoiError
@@ -86,6 +90,26 @@ class FaultConfig:
             if not 0.0 <= getattr(out, name) <= 1.0:
                 raise GshoiError(f"--faults: {name} must be a probability in [0, 1]")
         return out
+
+
+@dataclass(frozen=True)
+class WireWrite:
+    """One write as a servo received it (see :meth:`DynamixelBusEmulator.observe_writes`)."""
+
+    time: float
+    id: int
+    address: int
+    data: bytes
+    error: int  # 0: accepted; else the status error number (the write was refused)
+    torque_before: int  # Torque Enable(64) before the write
+    position_before: float  # true shaft position (ticks) before the write
+
+    def field(self, address: int, size: int) -> int | None:
+        """The unsigned value written to ``address``…``address + size − 1``, if this write covers it."""
+        k = address - self.address
+        if k < 0 or k + size > len(self.data):
+            return None
+        return int.from_bytes(self.data[k : k + size], "little")
 
 
 def parse_ids(text: str) -> list[int]:
@@ -272,6 +296,7 @@ class DynamixelBusEmulator:
         self._parser = P.PacketParser()
         self.write_log: list[tuple[float, int, str, int]] = []  # (time, id, field, value)
         self._goals: dict[int, list[int]] = defaultdict(list)
+        self._observers: list[Callable[[WireWrite], None]] = []
         self.counts: dict[str, int] = defaultdict(int)
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
@@ -346,6 +371,12 @@ class DynamixelBusEmulator:
         with self._lock:
             return list(self._goals[dxl_id])
 
+    def observe_writes(self, fn: Callable[[WireWrite], None]) -> None:
+        """Call ``fn(WireWrite)`` for every write a servo receives (WRITE, SYNC/BULK WRITE, ACTION),
+        on the emulator's thread, under its lock; ``fn`` must be quick and must not raise."""
+        with self._lock:
+            self._observers.append(fn)
+
     def clear_logs(self) -> None:
         with self._lock:
             self.write_log.clear()
@@ -379,7 +410,12 @@ class DynamixelBusEmulator:
 
     def _do_write(self, s: EmulatedServo, addr: int, data: bytes, now: float) -> int:
         old_id = s.id
+        if self._observers:
+            s.update(now)
+            torque, pos = s.table[64], s.pos
         err, names = s.write(addr, data, now)
+        for fn in self._observers:
+            fn(WireWrite(now, old_id, addr, bytes(data), err, torque, pos))
         if not err:
             for name in names:
                 v = s.get(name)

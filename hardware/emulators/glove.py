@@ -11,7 +11,12 @@ The curls follow a *curl script*: a function of time (s) returning a :class:`Glo
 (default :func:`sine_script`). Each finger's raw value spans only ``sensor_range`` of
 the ADC range (a glove that is not calibrated end to end). Faults for tests: garbage
 lines, truncated lines (cut short without their newline, so they run into the next
-one), out-of-range values — each every N lines.
+one), out-of-range values — each every N lines; raw bytes of the caller's choosing
+(:meth:`GloveEmulator.inject`, written in order, also while paused, waiting for the host to
+read rather than losing them); and unplugging: with ``link`` the glove is reached through a
+stable symlink (like ``/dev/serial/by-id/…``), :meth:`GloveEmulator.unplug` closes the pty
+and removes the link (the host's reads fail), :meth:`GloveEmulator.replug` opens a new pty
+behind the same link.
 """
 
 from __future__ import annotations
@@ -24,8 +29,10 @@ import select
 import threading
 import time
 import tty
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -96,6 +103,7 @@ class GloveEmulator:
         garbage_every, truncate_every, out_of_range_every: fault injection every N lines.
         max_lines: stop after this many lines (None: until stopped).
         start_paused: write nothing until :meth:`resume` (lets a host open the port first).
+        link: a path made a symlink to the pty (the host opens it; see :meth:`unplug`).
     """
 
     def __init__(
@@ -113,6 +121,7 @@ class GloveEmulator:
         seed: int = 0,
         max_lines: int | None = None,
         start_paused: bool = False,
+        link: str | Path | None = None,
     ) -> None:
         if encoding not in ("alpha", "legacy"):
             raise GshoiError(f"glove emulator encoding must be 'alpha' or 'legacy', got {encoding!r}")
@@ -134,9 +143,22 @@ class GloveEmulator:
         self.force_feedback: list[list[int]] = []
         self.received = b""
         self.sent_lines: list[bytes] = []
-        self.stats = {"lines": 0, "garbage": 0, "truncated": 0, "out_of_range": 0, "overflow": 0, "ff_bad": 0}
+        self.stats = {
+            "lines": 0,
+            "garbage": 0,
+            "truncated": 0,
+            "out_of_range": 0,
+            "overflow": 0,
+            "ff_bad": 0,
+            "injected": 0,
+            "unplugs": 0,
+        }
         self._master = self._slave = -1
         self.port = ""
+        self.link = None if link is None else Path(link)
+        self._fd_lock = threading.RLock()  # the fds change on unplug/replug
+        self._plugged = threading.Event()
+        self._inject: deque[bytes] = deque()
         self._stop = threading.Event()
         self._running = threading.Event()
         if not start_paused:
@@ -189,11 +211,34 @@ class GloveEmulator:
         return line
 
     # -- lifecycle ------------------------------------------------------------------------
-    def start(self) -> GloveEmulator:
+    def _open_pty(self) -> None:
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no newline translation, like a USB CDC port
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
+        self._inbuf = b""
+        if self.link is not None:
+            tmp = self.link.with_name(self.link.name + ".tmp")
+            tmp.unlink(missing_ok=True)
+            os.symlink(self.port, tmp)
+            os.replace(tmp, self.link)  # atomic: the link never points nowhere
+        self._plugged.set()
+
+    def _close_pty(self) -> None:
+        with self._fd_lock:
+            self._plugged.clear()
+            for fd in (self._master, self._slave):
+                if fd >= 0:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+            self._master = self._slave = -1
+            if self.link is not None:
+                self.link.unlink(missing_ok=True)
+
+    def start(self) -> GloveEmulator:
+        self._open_pty()
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="glove-emulator", daemon=True)
         self._thread.start()
@@ -203,13 +248,34 @@ class GloveEmulator:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)
-        for fd in (self._master, self._slave):
-            if fd >= 0:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = -1
+        self._close_pty()
+
+    def unplug(self) -> None:
+        """Pull the cable: the pty closes (the host's reads fail) and the link disappears."""
+        self._close_pty()
+        self.stats["unplugs"] += 1
+
+    def replug(self) -> None:
+        """Plug it back: a new pty behind the same :attr:`link` (the device node changes)."""
+        with self._fd_lock:
+            if not self._plugged.is_set():
+                self._open_pty()
+
+    @property
+    def plugged(self) -> bool:
+        return self._plugged.is_set()
+
+    def inject(self, lines: Iterable[bytes]) -> int:
+        """Queue raw bytes (normally whole lines, newline included) to write in order before the
+        next scripted line, even while paused; returns how many were queued."""
+        n = len(self._inject)
+        self._inject.extend(bytes(b) for b in lines)
+        return len(self._inject) - n
+
+    @property
+    def pending(self) -> int:
+        """Injected chunks not written yet."""
+        return len(self._inject)
 
     def __enter__(self) -> GloveEmulator:
         return self.start()
@@ -219,9 +285,9 @@ class GloveEmulator:
 
     @property
     def spec(self) -> str:
-        """The tracker spec that reads this glove."""
+        """The tracker spec that reads this glove (through :attr:`link` when there is one)."""
         opts = "?esp32=true" if self.max_value == 4095 else ""
-        return f"lucidgloves:{self.port}@115200{opts}"
+        return f"lucidgloves:{self.link or self.port}@115200{opts}"
 
     def pause(self) -> None:
         self._running.clear()
@@ -234,38 +300,77 @@ class GloveEmulator:
         """True once ``max_lines`` lines were written."""
         return self.max_lines is not None and self.stats["lines"] + self.stats["overflow"] >= self.max_lines
 
+    def _write_injected(self) -> None:
+        """Write the injected chunks, waiting (up to 2 s each) for the host to read."""
+        while self._inject and not self._stop.is_set() and self._plugged.is_set():
+            chunk = self._inject[0]
+            view, deadline = memoryview(chunk), time.monotonic() + 2.0
+            while view and time.monotonic() < deadline:
+                with self._fd_lock:
+                    if not self._plugged.is_set():
+                        return
+                    try:
+                        view = view[os.write(self._master, view) :]
+                        continue
+                    except BlockingIOError:
+                        pass
+                    except OSError:
+                        return
+                self._read_back(0.002)  # the host may be blocked writing force feedback
+            if view:  # nobody reads: give up on this chunk, as on USB
+                self.stats["overflow"] += 1
+            else:
+                self.stats["injected"] += 1
+                self.sent_lines.append(chunk)
+            self._inject.popleft()
+
     def _loop(self) -> None:
         t0 = time.monotonic()
         n = 0
         while not self._stop.is_set():
+            if not self._plugged.is_set():
+                time.sleep(0.005)
+                t0 = time.monotonic() - n / self.rate
+                continue
+            self._write_injected()
             if (self.max_lines is not None and n >= self.max_lines) or not self._running.is_set():
-                self._read_back(0.02)
+                self._read_back(0.005 if self._inject else 0.02)
                 t0 = time.monotonic() - n / self.rate  # keep the pace when resumed
                 continue
             target = t0 + n / self.rate
             self._read_back(max(0.0, target - time.monotonic()))
             n += 1
             line = self._faulty(self.encode(self.script(time.monotonic() - t0)), n)
-            try:
-                os.write(self._master, line)
-                self.sent_lines.append(line)
-                if len(self.sent_lines) > HISTORY:
-                    del self.sent_lines[: HISTORY // 2]
-                self.stats["lines"] += 1
-            except BlockingIOError:  # nobody reads the port: the line is lost, as on USB
-                self.stats["overflow"] += 1
-            except OSError:
-                return
+            with self._fd_lock:
+                if not self._plugged.is_set():
+                    continue
+                try:
+                    os.write(self._master, line)
+                    self.sent_lines.append(line)
+                    if len(self.sent_lines) > HISTORY:
+                        del self.sent_lines[: HISTORY // 2]
+                    self.stats["lines"] += 1
+                except BlockingIOError:  # nobody reads the port: the line is lost, as on USB
+                    self.stats["overflow"] += 1
+                except OSError:
+                    if self._plugged.is_set():
+                        return
 
     def _read_back(self, timeout: float) -> None:
-        try:
-            ready, _, _ = select.select([self._master], [], [], timeout)
-            if not ready:
+        with self._fd_lock:
+            master = self._master
+            try:
+                if master < 0:
+                    raise OSError("unplugged")
+                ready, _, _ = select.select([master], [], [], timeout)
+                if not ready:
+                    return
+                data = os.read(master, 4096)
+            except (BlockingIOError, InterruptedError):
                 return
-            data = os.read(self._master, 4096)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:  # EIO while no process has the slave open
+            except (OSError, ValueError):  # EIO while no process has the slave open; unplugged
+                ready = None
+        if ready is None:
             time.sleep(timeout)
             return
         self.received = (self.received + data)[-64 * HISTORY :]

@@ -10,7 +10,10 @@ Frames come from keypoints in gshoi's frame (a PoseTrack, an array, or seeded sy
 motion), converted to Leap millimetres and bones by the inverse of the client's mapping
 (:mod:`hardware.trackers.leap_frame`); the optional second hand is the first one mirrored
 through the world x = 0 plane. Faults for tests: garbage messages (every N frames or on
-demand), dropped connections (every N frames or on demand), pause/resume, vanishing hands.
+demand), raw messages of the caller's choosing (:meth:`LeapWsEmulator.inject_messages`, sent
+in order ahead of the next frame, also while paused), dropped connections (every N frames or on
+demand), pause/resume, vanishing hands. A service restart is :meth:`LeapWsEmulator.stop` and a
+new emulator on the same port.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import json
 import logging
 import threading
 import time
+from collections import deque
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -223,11 +228,13 @@ class LeapWsEmulator:
             "frames_sent": 0,
             "garbage_sent": 0,
             "drops": 0,
+            "raw_sent": 0,
             "client_messages": [],
         }
         self._visible = True
         self._paused = threading.Event()
         self._pending_garbage = 0
+        self._raw: deque[str | bytes] = deque()
         self._pending_drop = False
         self._garbage_i = 0
         self._t0 = 0.0
@@ -285,6 +292,18 @@ class LeapWsEmulator:
 
     def inject_garbage(self, n: int = 1) -> None:
         self._pending_garbage += int(n)
+
+    def inject_messages(self, messages: Iterable[str | bytes]) -> int:
+        """Queue raw messages (text or binary frames) for the connected client; they go out in
+        order before the next tracking frame, even while paused. Returns how many were queued."""
+        n = len(self._raw)
+        self._raw.extend(messages)
+        return len(self._raw) - n
+
+    @property
+    def pending_messages(self) -> int:
+        """Injected messages not sent yet."""
+        return len(self._raw)
 
     def drop_connections(self) -> None:
         self._pending_drop = True
@@ -376,6 +395,9 @@ class LeapWsEmulator:
                     await asyncio.sleep(max(0.0, self._t0 + (index + 1) / self.fps - time.monotonic()))
                     continue
                 last_index = index
+                while self._raw:
+                    await conn.send(self._raw.popleft())
+                    self.stats["raw_sent"] += 1
                 if self._paused.is_set() or not (flags["background"] or flags["focused"]):
                     continue
                 if self._pending_drop or (self.drop_every and sent_here and sent_here % self.drop_every == 0):

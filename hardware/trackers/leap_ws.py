@@ -97,11 +97,26 @@ class LeapMessage:
     bad_kinds: list[str] = field(default_factory=list)  # counter of each broken hand, in order
 
 
+def _numbers(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
+    """JSON numbers → float array of ``shape``. Null, booleans, strings or the wrong shape are
+    malformed (ValueError); an integer too large for a float is ``out_of_range``."""
+    arr = np.array(value)  # ragged lists raise ValueError
+    if arr.shape != shape:
+        raise ValueError(f"{what}: expected shape {shape}, got {arr.shape}")
+    if arr.dtype.kind in "iuf":
+        return arr.astype(np.float64)
+    if arr.dtype.kind == "O" and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in arr.ravel().tolist()
+    ):
+        try:
+            return arr.astype(np.float64)
+        except OverflowError as exc:
+            raise LeapHandError(f"{what}: number too large for a float", "out_of_range") from exc
+    raise ValueError(f"{what}: not all numbers")
+
+
 def _vec(value: Any) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)  # raises on junk
-    if arr.shape != (3,):
-        raise ValueError(f"expected 3 numbers, got shape {arr.shape}")
-    return arr
+    return _numbers(value, (3,), "vector")
 
 
 def _parse_hand(
@@ -119,17 +134,13 @@ def _parse_hand(
     if sorted(fingers_of_hand) != [0, 1, 2, 3, 4]:
         raise ValueError(f"hand {hand['id']!r} has finger types {sorted(fingers_of_hand)}")
     fingers = np.empty((5, 5, 3), dtype=np.float64)
-    try:
-        for t in range(5):
-            p = fingers_of_hand[t]
-            tip = p.get("btipPosition", p.get("tipPosition"))
-            rows = [p[k] for k in LEAP_JOINT_KEYS[:4]] + [tip]
-            fingers[t] = np.asarray(rows, dtype=np.float64).reshape(5, 3)
-        wrist = hand.get("wrist")
-        wrist_arr = None if wrist is None else _vec(wrist)
-        conf = float(hand.get("confidence", 1.0))
-    except OverflowError as exc:  # an integer too large for a float
-        raise LeapHandError(f"number too large: {exc}", "out_of_range") from exc
+    for t in range(5):
+        p = fingers_of_hand[t]
+        tip = p.get("btipPosition", p.get("tipPosition"))
+        fingers[t] = _numbers([p[k] for k in LEAP_JOINT_KEYS[:4]] + [tip], (5, 3), f"finger {t}")
+    wrist = hand.get("wrist")
+    wrist_arr = None if wrist is None else _vec(wrist)
+    conf = _numbers(hand.get("confidence", 1.0), (), "confidence").item()
     if not (np.isfinite(fingers).all() and math.isfinite(conf)):
         raise LeapHandError("NaN or Inf in hand", "nonfinite")
     if wrist_arr is not None and not np.isfinite(wrist_arr).all():
@@ -349,11 +360,13 @@ class LeapWsTracker(Tracker):
             return
         if msg.kind == "header":
             self._extra["handshakes"] += 1
+            changed = msg.version != self.server_version
             self.server_version = msg.version
             self.service_version = str((msg.raw or {}).get("serviceVersion", "")) or None
             if msg.version != PROTOCOL_VERSION:
                 self._extra["version_mismatch"] += 1
-                log.warning("Leap server speaks protocol v%s, this client expects v6", msg.version)
+                if changed:  # once per change, not once per header
+                    log.warning("Leap server speaks protocol v%s, this client expects v6", msg.version)
             self._last_id = None
             return
         if msg.kind == "event":
