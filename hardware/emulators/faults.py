@@ -912,7 +912,14 @@ def fuzz_servo(
 # =============================================================================================
 # SIGINT / SIGTERM / exceptions → torque off
 # =============================================================================================
-CHILD_MODES = ("SIGINT", "SIGTERM", "exception_in_loop", "exception_in_bus")
+CHILD_MODES = (
+    "SIGINT",
+    "SIGTERM",
+    "exception_in_loop",
+    "exception_in_bus",
+    "exception_in_shutdown_broadcast",
+    "exception_in_shutdown_confirm",
+)
 
 
 def servo_child_main(argv: Sequence[str] | None = None) -> int:
@@ -931,11 +938,12 @@ def servo_child_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--raise-at", type=int, default=-1)
     ap.add_argument("--bus-raise-at", type=int, default=-1)
+    ap.add_argument("--shutdown-fault", choices=("broadcast", "confirm"), default=None)
     a = ap.parse_args(argv)
     config = load_servo_config(a.config)
     bus = SdkBus(a.port, config.baudrate)
-    if a.bus_raise_at >= 0:
-        bus = _RaisingBus(bus, a.bus_raise_at)
+    if a.bus_raise_at >= 0 or a.shutdown_fault:
+        bus = _RaisingBus(bus, a.bus_raise_at, a.shutdown_fault)
     rng = np.random.default_rng(a.seed)
     with DynamixelServoHand(config, port=a.port, bus=bus) as hand:
         print("ready", flush=True)
@@ -952,12 +960,15 @@ def servo_child_main(argv: Sequence[str] | None = None) -> int:
 
 
 class _RaisingBus:
-    """Wraps a bus; its ``at``-th call of a transaction method raises RuntimeError (once)."""
+    """Wraps a bus; raises RuntimeError once: at its ``at``-th transaction call, or during the
+    shutdown — in the torque-off broadcast (``shutdown="broadcast"``) or in the first per-servo
+    write after it (``"confirm"``)."""
 
     _CALLS = ("ping", "write", "read", "broadcast_write", "sync_write", "sync_read")
 
-    def __init__(self, bus, at: int) -> None:
+    def __init__(self, bus, at: int = -1, shutdown: str | None = None) -> None:
         self._bus, self._at, self._n = bus, at, 0
+        self._shutdown, self._broadcasts, self._raised = shutdown, 0, False
 
     def __getattr__(self, name: str):
         attr = getattr(self._bus, name)
@@ -966,7 +977,15 @@ class _RaisingBus:
 
         def call(*args, **kwargs):
             self._n += 1
-            if self._n == self._at:
+            if name == "broadcast_write":
+                self._broadcasts += 1
+            hit = self._n == self._at
+            if self._shutdown == "broadcast" and name == "broadcast_write":
+                hit = True
+            if self._shutdown == "confirm" and name == "write" and self._broadcasts:
+                hit = True
+            if hit and not self._raised:
+                self._raised = True
                 raise RuntimeError(f"injected failure in bus.{name} (call {self._n})")
             return attr(*args, **kwargs)
 
@@ -988,6 +1007,9 @@ def child_command(port: str, config: str | Path, seed: int, mode: str, rng: np.r
         argv += ["--raise-at", str(int(rng.integers(0, 150)))]
     elif mode == "exception_in_bus":
         argv += ["--bus-raise-at", str(int(rng.integers(1, 400)))]  # ~150 calls to connect 16 servos
+    elif mode.startswith("exception_in_shutdown"):  # an exception ends the loop, another the shutdown
+        argv += ["--raise-at", str(int(rng.integers(0, 100)))]
+        argv += ["--shutdown-fault", mode.rsplit("_", 1)[1]]
     return argv
 
 

@@ -54,15 +54,37 @@ class DynamixelBus(Protocol):
 
 
 class SdkBus:
-    """:class:`DynamixelBus` over dynamixel-sdk's PortHandler/PacketHandler/GroupSync*."""
+    """:class:`DynamixelBus` over dynamixel-sdk's PortHandler/PacketHandler/GroupSync*.
 
-    def __init__(self, port: str, baudrate: int) -> None:
+    A status packet that comes after the SDK gave up waiting (a reply later than its ~34 ms
+    timeout) would be taken as the answer to the *next* request to that servo: Protocol 2.0
+    replies carry the ID but not the request. So after a timeout the next transaction first
+    waits ``settle_s`` (late replies land and the SDK's clearPort drops them), and a reply
+    whose length is not the one asked for counts as corrupt (``COMM_RX_CORRUPT``), never as data.
+    """
+
+    def __init__(self, port: str, baudrate: int, *, settle_s: float = 0.01) -> None:
         self.sdk = require("dynamixel_sdk", "hardware")
         self.port_name, self.baudrate = port, baudrate
         self.port = self.sdk.PortHandler(port)
         self.ph = self.sdk.PacketHandler(2.0)
         self._sync_reads: dict[tuple, object] = {}
         self._sync_writes: dict[tuple, object] = {}
+        self.settle_s = float(settle_s)
+        self._late_until = 0.0
+        self.settles = 0  # transactions that waited for late replies
+
+    def _settle(self) -> None:
+        wait = self._late_until - time.monotonic()
+        if wait > 0:
+            self.settles += 1
+            time.sleep(wait)
+        self._late_until = 0.0
+
+    def _after(self, comm: int) -> int:
+        if comm == COMM_RX_TIMEOUT:
+            self._late_until = time.monotonic() + self.settle_s
+        return comm
 
     def open(self) -> None:
         try:
@@ -90,15 +112,22 @@ class SdkBus:
         self.port.is_using = False
 
     def ping(self, dxl_id: int) -> tuple[int, int, int]:
-        return self.ph.ping(self.port, dxl_id)
+        self._settle()
+        model, comm, err = self.ph.ping(self.port, dxl_id)
+        return model, self._after(comm), err
 
     def write(self, dxl_id: int, address: int, size: int, value: int) -> tuple[int, int]:
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[size]
-        return fn(self.port, dxl_id, address, X.to_unsigned(value, size))
+        self._settle()
+        comm, err = fn(self.port, dxl_id, address, X.to_unsigned(value, size))
+        return self._after(comm), err
 
     def read(self, dxl_id: int, address: int, size: int) -> tuple[bytes | None, int, int]:
+        self._settle()
         data, comm, err = self.ph.readTxRx(self.port, dxl_id, address, size)
-        return (bytes(data) if comm == COMM_SUCCESS and len(data) == size else None), comm, err
+        if comm == COMM_SUCCESS and len(data) != size:  # a stale reply to another request
+            comm = COMM_RX_CORRUPT
+        return (bytes(data) if comm == COMM_SUCCESS else None), self._after(comm), err
 
     def broadcast_write(self, address: int, size: int, value: int) -> int:
         return self.ph.writeTxOnly(
@@ -118,6 +147,7 @@ class SdkBus:
         group.clearParam()
         for dxl_id, v in values.items():
             group.addParam(dxl_id, list(X.to_unsigned(v, size).to_bytes(size, "little")))
+        self._settle()
         return group.txPacket()
 
     def sync_read(self, address: int, size: int, ids: list[int], fast: bool) -> tuple[dict[int, bytes], int]:
@@ -128,14 +158,16 @@ class SdkBus:
             group = self._sync_reads[key] = self.sdk.GroupSyncRead(self.port, self.ph, address, size)
             for dxl_id in ids:
                 group.addParam(dxl_id)
-        comm = group.fastSyncRead() if fast else group.txRxPacket()
+        self._settle()
+        comm = self._after(group.fastSyncRead() if fast else group.txRxPacket())
         if comm != COMM_SUCCESS:
             return {}, comm
         out = {}
         for dxl_id in ids:
-            if not group.isAvailable(dxl_id, address, size):
-                return {}, COMM_RX_CORRUPT
-            out[dxl_id] = bytes(group.data_dict[dxl_id][:size])
+            data = group.data_dict.get(dxl_id)
+            if not group.isAvailable(dxl_id, address, size) or data is None or len(data) < size:
+                return {}, COMM_RX_CORRUPT  # short: a stale reply to another request of that servo
+            out[dxl_id] = bytes(data[:size])
         return out, COMM_SUCCESS
 
 
@@ -330,8 +362,15 @@ class DynamixelServoHand(ServoHand):
                 return False
             if present != value and not self._write(dxl_id, name, value):
                 return False
-        if self._read_field(dxl_id, "operating_mode") != cfg.operating_mode:
-            raise DeviceError(f"servo {dxl_id} did not accept operating mode {cfg.operating_mode}")
+        mode = self._read_field(dxl_id, "operating_mode")
+        if mode is not None and mode != cfg.operating_mode:  # read again before calling it a refusal
+            mode = self._read_field(dxl_id, "operating_mode")
+        if mode is None:  # the read-back got no answer: a comm failure, not a refusal (retried later)
+            return False
+        if mode != cfg.operating_mode:
+            raise DeviceError(
+                f"servo {dxl_id} did not accept operating mode {cfg.operating_mode} (it reads {mode})"
+            )
         p, ig, d = cfg.gains(j)
         for name, value in (("position_p_gain", p), ("position_i_gain", ig), ("position_d_gain", d)):
             if not self._write(dxl_id, name, value):
@@ -462,23 +501,50 @@ class DynamixelServoHand(ServoHand):
             self._bus.broadcast_write(X.ADDR["torque_enable"], 1, 0)
 
     def _disconnect(self) -> None:
+        """Torque off: a broadcast (every servo on the bus, no reply), then a confirmed write per live
+        servo. Every step is tried even if an earlier one raised: a failing broadcast must not skip
+        the per-servo writes, nor one servo's failure the others. Raises :class:`DeviceError` only
+        when torque may still be on (the broadcast failed and a servo could not be confirmed)."""
         bus = self._bus
         if bus is None or not bus.is_open:
             return
+        errors: list[BaseException] = []
+
+        def attempt(what: str, fn) -> object:
+            try:
+                return fn()
+            except Exception as exc:
+                errors.append(exc)
+                log.error("torque off on %s: %s failed: %r", self.port, what, exc)
+                return None
+
+        def broadcast() -> bool:
+            sent = attempt(
+                "the broadcast torque-off",
+                lambda: bus.broadcast_write(X.ADDR["torque_enable"], 1, 0),  # every servo, no reply
+            )
+            return sent is not None
+
         try:
-            bus.release()
-            bus.broadcast_write(X.ADDR["torque_enable"], 1, 0)  # every servo on the bus, no reply
+            attempt("releasing the port", bus.release)
+            broadcast_ok = broadcast()
             failed = []
-            for i, j in enumerate(self.config.joints):
-                if self._alive[i] and not self._write(j.id, "torque_enable", 0):
+            for i, j in enumerate(self.config.joints):  # all of them when no broadcast went out
+                if (self._alive[i] or not broadcast_ok) and not attempt(
+                    f"torque off of servo {j.id}", lambda j=j: self._write(j.id, "torque_enable", 0)
+                ):
                     failed.append(j.id)
+            if failed and not broadcast_ok:
+                broadcast_ok = broadcast()  # once more: it is what reaches a servo that does not answer
+            if failed and not broadcast_ok:
+                raise DeviceError(
+                    f"torque may still be on: the broadcast torque-off failed on {self.port} and servos "
+                    f"{failed} did not confirm torque off ({errors[0]!r}); switch the hand's power off"
+                ) from errors[0]
             if failed:
                 log.warning(
                     "could not confirm torque off on servos %s (broadcast torque-off was sent)", failed
                 )
-        except Exception:
-            log.exception("error while disabling torque")
-            raise
         finally:
             try:
                 bus.close()
@@ -493,6 +559,8 @@ class DynamixelServoHand(ServoHand):
         out = dict(self._errs)
         out["dead_ids"] = self.dead_ids
         out["errors_by_id"] = {str(k): v for k, v in sorted(self._errors_by_id.items())}
+        if self._bus is not None:
+            out["late_reply_settles"] = int(getattr(self._bus, "settles", 0))
         out["port"] = self.port
         out["baudrate"] = self.baudrate
         return out
