@@ -202,6 +202,12 @@ def probe(
     report: dict[str, Any] = {"tracker": spec, "seconds": float(seconds), "side": side, "stats": stats}
     report["frames_saved"] = len(frames)
     if not frames:
+        # what to change, when the tracker knows (e.g. a glove's values above the range it expects)
+        report["hint"] = stats.get("hint") or (
+            f"{stats.get('messages', 0)} messages were received but none gave a {side} hand frame"
+            if stats.get("messages")
+            else "nothing was received: is the device connected and sending?"
+        )
         return report, None
     t0 = time.perf_counter()
     track = frames_to_track(
