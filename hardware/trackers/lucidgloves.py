@@ -569,11 +569,20 @@ class LucidGlovesTracker(Tracker):
         with self._write_lock:
             ser = self._ser
             if ser is None:
-                raise DeviceError(f"LucidGloves port {self.port} is not open: connect() first")
-            ser.write(msg)
-            flush = getattr(ser, "flush", None)
-            if flush is not None:
-                flush()
+                raise DeviceError(
+                    f"LucidGloves port {self.port} is not open: connect() first, or the glove is "
+                    "disconnected and the reader is re-opening it"
+                )
+            try:
+                ser.write(msg)
+                flush = getattr(ser, "flush", None)
+                if flush is not None:
+                    flush()
+            except (OSError, ValueError) as exc:  # unplugged between the check and the write
+                raise DeviceError(
+                    f"cannot send force feedback to the LucidGloves port {self.port}: {exc} "
+                    "(disconnected? the reader re-opens it; try again)"
+                ) from exc
         self._extra["ff_sent"] += 1
         return msg
 
