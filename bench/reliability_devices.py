@@ -39,6 +39,9 @@ sys.path.insert(0, str(REPO))
 
 from gshoi.versions import with_versions  # noqa: E402
 
+#: Must-be-zero totals appear once, at the top (bench/reliability.py sums them over the whole tree).
+_TOP_LEVEL = ("violations", "unsafe_commands", "step_cap_violations", "torque_left_on", "crashes", "failures")
+
 
 def _play_command(track: Path):
     """``gshoi servo play`` as a signal-run child (port → argv)."""
@@ -147,12 +150,12 @@ def run(full: bool = True, seed: int = 0) -> dict:
         "flagged": servo["flagged"],
         "unsafe_commands": servo["unsafe_commands"],
         "step_cap_violations": servo["step_cap_violations"],
-        "servo": {k: v for k, v in servo.items() if k not in ("violations",)},
+        "servo": {k: v for k, v in servo.items() if k not in _TOP_LEVEL},
         "violations": servo["violations"],
         # shutdown
         "signal_runs": signals["signal_runs"],
         "torque_left_on": signals["torque_left_on"],
-        "signals": signals,
+        "signals": {k: v for k, v in signals.items() if k not in _TOP_LEVEL},
         "timings_s": timings,
         "seconds": round(time.perf_counter() - t_all, 1),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()[0]},

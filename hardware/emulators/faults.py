@@ -944,7 +944,7 @@ def servo_child_main(argv: Sequence[str] | None = None) -> int:
     config = load_servo_config(a.config)
     bus = SdkBus(a.port, config.baudrate)
     if a.bus_raise_at >= 0 or a.shutdown_fault:
-        bus = _RaisingBus(bus, a.bus_raise_at, a.shutdown_fault)
+        bus = RaisingBus(bus, a.bus_raise_at, a.shutdown_fault)
     rng = np.random.default_rng(a.seed)
     with DynamixelServoHand(config, port=a.port, bus=bus) as hand:
         print("ready", flush=True)
@@ -960,7 +960,7 @@ def servo_child_main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-class _RaisingBus:
+class RaisingBus:
     """Wraps a bus; raises RuntimeError once: at its ``at``-th transaction call, or during the
     shutdown — in the torque-off broadcast (``shutdown="broadcast"``) or in the first per-servo
     write after it (``"confirm"``)."""
@@ -1072,7 +1072,7 @@ def signal_runs(
         "torque_left_on": len(left_on),
         "hung": sum(r["hung"] for r in runs),
         "exit_codes": dict(Counter(str(r["returncode"]) for r in runs)),
-        "failures": left_on[:10],
+        "failed_runs": left_on[:10],
         "mean_run_s": round(float(np.mean([r["seconds"] for r in runs])), 3) if runs else 0.0,
     }
 

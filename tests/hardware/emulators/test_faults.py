@@ -93,7 +93,7 @@ def test_random_targets_under_faults_never_leave_the_limits_on_the_wire():
 def test_signals_and_exceptions_at_random_points_leave_torque_off():
     r = F.signal_runs(len(F.CHILD_MODES), seed=7)
     assert r["by_mode"] == dict.fromkeys(F.CHILD_MODES, 1)  # one run of each
-    assert r["torque_left_on"] == 0, r["failures"]
+    assert r["torque_left_on"] == 0, r["failed_runs"]
     assert r["hung"] == 0
 
 
