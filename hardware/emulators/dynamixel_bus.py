@@ -11,9 +11,10 @@ Time(9) and Status Return Level(68) are honoured.
 
 Present position follows Goal Position with first-order dynamics (time constant ``time_constant_s``)
 while torque is on. Faults (seeded): dropped replies, corrupted CRCs, dead IDs, added latency,
-garbage bytes. Write observers (:meth:`DynamixelBusEmulator.observe_writes`) see every write a
-servo received from the wire — accepted or refused — with its torque state and shaft position
-before it: what safety checks need, rather than what the host meant to send. The pty has no bit
+garbage bytes, late replies (sent after the host's timeout, into its next transaction). Write
+observers (:meth:`DynamixelBusEmulator.observe_writes`) see every write a servo received from the
+wire — accepted or refused — with its torque state and shaft position before it: what safety
+checks need, rather than what the host meant to send. The pty has no bit
 timing: throughput here is not that of a real 4 Mbaud bus.
 From the shell: ``gshoi emulate dynamixel`` (:func:`hardware.emulators.runner.run_dynamixel`).
 """
@@ -56,11 +57,14 @@ class FaultConfig:
     latency_s: float = 0.0
     jitter_s: float = 0.0
     garbage_rate: float = 0.0  # probability of 1–8 noise bytes before a status packet
+    late_rate: float = 0.0  # probability that a reply comes late_s later, after the host gave up
+    late_s: float = 0.04  # (the SDK waits ~34 ms): it lands in the host's next transaction
     seed: int = 0
 
     @classmethod
     def parse(cls, text: str, seed: int = 0) -> FaultConfig:
-        """``drop=0.05,crc=0.01,dead=3:7,latency_ms=2,jitter_ms=1,garbage=0.01,seed=1``."""
+        """``drop=0.05,crc=0.01,dead=3:7,latency_ms=2,jitter_ms=1,garbage=0.01,late=0.01,late_ms=40,
+        seed=1``."""
         out = cls(seed=seed)
         for item in filter(None, (s.strip() for s in (text or "").split(","))):
             key, _, value = item.partition("=")
@@ -77,6 +81,10 @@ class FaultConfig:
                     out.jitter_s = float(value) / 1e3
                 elif key == "garbage":
                     out.garbage_rate = float(value)
+                elif key == "late":
+                    out.late_rate = float(value)
+                elif key == "late_ms":
+                    out.late_s = float(value) / 1e3
                 elif key == "seed":
                     out.seed = int(value)
                 else:
@@ -84,9 +92,9 @@ class FaultConfig:
             except (KeyError, ValueError) as exc:
                 raise GshoiError(
                     f"--faults: cannot read {item!r}; use drop=P,crc=P,dead=ID:ID,latency_ms=MS,jitter_ms=MS,"
-                    "garbage=P,seed=N"
+                    "garbage=P,late=P,late_ms=MS,seed=N"
                 ) from exc
-        for name in ("drop_rate", "crc_error_rate", "garbage_rate"):
+        for name in ("drop_rate", "crc_error_rate", "garbage_rate", "late_rate"):
             if not 0.0 <= getattr(out, name) <= 1.0:
                 raise GshoiError(f"--faults: {name} must be a probability in [0, 1]")
         return out
@@ -293,6 +301,7 @@ class DynamixelBusEmulator:
         self.check_baud = check_baud
         self.record = record
         self._lock = threading.RLock()
+        self._wlock = threading.Lock()
         self._parser = P.PacketParser()
         self.write_log: list[tuple[float, int, str, int]] = []  # (time, id, field, value)
         self._goals: dict[int, list[int]] = defaultdict(list)
@@ -540,6 +549,12 @@ class DynamixelBusEmulator:
         if drop < f.drop_rate:
             self.counts["replies_dropped"] += 1
             return None, 0.0
+        if f.late_rate and rng.random() < f.late_rate:  # sent later, from a timer: the bus goes on
+            self.counts["replies_late"] += 1
+            timer = threading.Timer(f.late_s, self._write_late, (raw,))
+            timer.daemon = True
+            timer.start()
+            return None, 0.0
         if corrupt < f.crc_error_rate:
             raw = raw[:-1] + bytes([raw[-1] ^ 0xA5])
             self.counts["replies_corrupted"] += 1
@@ -568,7 +583,15 @@ class DynamixelBusEmulator:
         if out:
             self._write_all(bytes(out))
 
+    def _write_late(self, raw: bytes) -> None:
+        if not self._stop.is_set():
+            self._write_all(raw)
+
     def _write_all(self, raw: bytes) -> None:
+        with self._wlock:  # late replies are written from timer threads: packets never interleave
+            self._write_all_locked(raw)
+
+    def _write_all_locked(self, raw: bytes) -> None:
         view, deadline = memoryview(raw), time.monotonic() + 0.05
         while view:
             try:

@@ -14,7 +14,7 @@ tracker's injected transport, DYNAMIXEL packets through the bus emulator and the
   next frame, and whether :meth:`~hardware.trackers.base.Tracker.status` held the last frame
   meanwhile.
 * :func:`fuzz_servo`: random targets (out of limits, jumps, NaN/Inf/huge) under reply drops, CRC
-  errors, garbage, latency/jitter and servos that die and come back; :class:`WireSafetyMonitor`
+  errors, garbage, latency/jitter, late replies and servos that die and come back; :class:`WireSafetyMonitor`
   checks every Goal Position the emulated servos *received* against the joint limits and the
   per-step cap.
 * :func:`signal_runs`: a child process drives the hand (:func:`servo_child_main`, or a command
@@ -799,7 +799,7 @@ def fuzz_servo(
     n_targets: int = 500,
     seed: int = 0,
     *,
-    faults: str = "drop=0.01,crc=0.01,garbage=0.01,latency_ms=0.05,jitter_ms=0.2",
+    faults: str = "drop=0.01,crc=0.01,garbage=0.01,late=0.003,latency_ms=0.05,jitter_ms=0.2",
     kill_rate: float = 0.004,
     dead_cycles: tuple[int, int] = (5, 60),
     config=None,
@@ -877,6 +877,7 @@ def fuzz_servo(
         "replies_dropped": emu_stats.get("replies_dropped", 0),
         "replies_corrupted": emu_stats.get("replies_corrupted", 0),
         "garbage_bursts": emu_stats.get("garbage_sent", 0),
+        "replies_late": emu_stats.get("replies_late", 0),
         "servo_deaths": kills,
     }
     wire = monitor.report()

@@ -78,7 +78,10 @@ def test_probe_of_an_esp32_glove_keeps_frames_or_says_what_to_pass():
 @pytest.mark.usefixtures("dxl")
 def test_random_targets_under_faults_never_leave_the_limits_on_the_wire():
     r = F.fuzz_servo(
-        500, seed=6, faults="drop=0.003,crc=0.01,garbage=0.01,latency_ms=0.05,jitter_ms=0.2", kill_rate=0.006
+        500,
+        seed=6,
+        faults="drop=0.003,crc=0.01,garbage=0.01,late=0.002,latency_ms=0.05,jitter_ms=0.2",
+        kill_rate=0.006,
     )
     assert r["unsafe_commands"] == 0 and r["step_cap_violations"] == 0, r["violations"]
     assert r["goal_writes_on_wire"] >= 500 * 14

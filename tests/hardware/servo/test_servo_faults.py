@@ -4,6 +4,8 @@ wrong length never becomes data."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from helpers import REPO_ROOT
@@ -43,9 +45,10 @@ def test_torque_off_survives_a_failing_step_of_the_shutdown(leap, shutdown):
 
 def test_torque_possibly_on_is_a_device_error(leap):
     """Broadcast and confirmations both fail: say so, loudly."""
+    four = dataclasses.replace(leap, joints=leap.joints[:4])
     with DynamixelBusEmulator(range(4)) as emu:
         bus = SdkBus(emu.port, leap.baudrate)
-        with DynamixelServoHand(leap, port=emu.port, bus=bus) as hand:
+        with DynamixelServoHand(four, port=emu.port, bus=bus) as hand:
             hand.send(hand.command)
 
             def broken(*a, **k):
