@@ -1,9 +1,10 @@
-"""Hand models: topology, the built-in OpenHand, the MANO adapter, fitting and calibration."""
+"""Hand models: topology, the built-in OpenHand, the MANO adapter, fitting, streaming IK, calibration."""
 
 from gshoi.hand.base import HandModel, HandOutput, lbs
 from gshoi.hand.fit import FitResult, calibrate_shape, fit_pose
 from gshoi.hand.openhand import OpenHand
 from gshoi.hand.poses import NAMED_POSES, named_pose
+from gshoi.hand.stream_ik import IKResult, StreamingIK
 
 
 def load_hand(spec: str = "openhand", side: str = "right") -> HandModel:
@@ -20,7 +21,9 @@ __all__ = [
     "FitResult",
     "HandModel",
     "HandOutput",
+    "IKResult",
     "OpenHand",
+    "StreamingIK",
     "calibrate_shape",
     "fit_pose",
     "lbs",
