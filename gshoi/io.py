@@ -2,27 +2,135 @@
 
 from __future__ import annotations
 
+import math
+import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 
-from gshoi.errors import FileFormatError, MissingFileError
+from gshoi.errors import FileFormatError, GshoiError, MissingFileError
 
 
-def load_npz(path: str | Path, what: str) -> dict[str, np.ndarray]:
-    """All arrays of an ``.npz`` file, read with ``allow_pickle=False``.
+def _safe_text(exc: BaseException) -> str:
+    """An exception's text for a user-facing message, minus numpy's advice to unpickle untrusted data."""
+    text = f"{type(exc).__name__}: {exc}"
+    if any(w in text.lower() for w in ("pickle", "unsafe", "trust")):
+        return "it holds pickled (object) data, which gshoi never loads"
+    return text[:300]
+
+
+_CHUNK = 1 << 20
+
+
+def read_npy(f: IO[bytes], nbytes: int, where: str, *, objects: Callable[[bytes, str], Any] | None = None):
+    """The array of one ``.npy`` payload of ``nbytes`` bytes read from ``f``, without pickle.
+
+    The header is checked against the payload's size before anything is allocated: a header
+    that declares more data than the payload holds is refused. ``where`` names the file and
+    field in errors. Object (pickled) arrays are refused unless ``objects`` decodes them:
+    ``objects(pickle bytes, where)`` (e.g. the restricted unpickler).
+    """
+    fmt = np.lib.format
+    try:
+        version = fmt.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = fmt.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = fmt.read_array_header_2_0(f)
+        else:
+            raise FileFormatError(f"{where}: unsupported .npy format version {version}")
+        have = nbytes - f.tell()
+    except GshoiError:
+        raise
+    except Exception as exc:  # bad magic, a malformed header dict: ValueError, EOFError, SyntaxError
+        raise FileFormatError(f"{where}: not a .npy array ({_safe_text(exc)})") from exc
+    if dtype.hasobject:
+        if objects is None:
+            raise FileFormatError(
+                f"{where}: holds Python objects (a pickled array), which gshoi never loads from .npz "
+                "files; re-save it as a numeric or text array"
+            )
+        return objects(f.read(max(have, 0)), where)
+    count = math.prod(shape)
+    need = count * dtype.itemsize
+    if (dtype.itemsize == 0 and count) or need != have:
+        raise FileFormatError(
+            f"{where}: the header declares shape {shape} of {dtype} ({need} bytes) but {max(have, 0)} bytes "
+            "follow (truncated or corrupt)"
+        )
+    arr = np.empty(count, dtype=dtype)
+    buf = memoryview(arr.view(np.uint8)) if need else memoryview(b"")
+    got = 0
+    while got < need:
+        n = f.readinto(buf[got : got + _CHUNK])
+        if not n:
+            raise FileFormatError(f"{where}: truncated array data ({got} of {need} bytes)")
+        got += n
+    return arr.reshape(shape, order="F" if fortran else "C")
+
+
+def _npz_budget(size: int) -> int:
+    from gshoi.limits import cap
+
+    return int(max(cap("npz_min_bytes"), cap("npz_max_ratio") * size))
+
+
+def load_npz(
+    path: str | Path, what: str, *, objects: Callable[[bytes, str], Any] | None = None
+) -> dict[str, np.ndarray]:
+    """All arrays of an ``.npz`` file, read without pickle.
 
     ``what`` names the format in errors ("pose track", "pose PCA", ...): a missing file is a
-    :class:`MissingFileError`, anything unreadable a :class:`FileFormatError`.
+    :class:`MissingFileError`, anything unreadable a :class:`FileFormatError` naming the file
+    and the member. Members are refused before they are read when their headers declare more
+    data than they hold, or when they would inflate beyond ``max(npz_min_bytes, npz_max_ratio
+    × the archive's size)`` (:mod:`gshoi.limits`; a zip bomb). Object arrays are refused
+    unless ``objects`` decodes them (see :func:`read_npy`).
     """
     path = Path(path)
     if not path.exists():
         raise MissingFileError(f"{what} {path} does not exist")
+    if not path.is_file():
+        raise FileFormatError(f"{what} {path} is not a file")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except Exception as exc:  # zipfile.BadZipFile, ValueError, OSError: all "not a valid npz"
-        raise FileFormatError(f"{path}: not a readable {what} .npz ({exc})") from exc
+        with zipfile.ZipFile(path) as z:
+            infos = [i for i in z.infolist() if not i.is_dir()]
+            budget, total = _npz_budget(path.stat().st_size), 0
+            for info in infos:
+                total += info.file_size
+                if total > budget:
+                    raise FileFormatError(
+                        f"{path}: {what} member {info.filename!r} inflates to {info.file_size} bytes, "
+                        f"beyond the limit of {budget} bytes for a {path.stat().st_size}-byte archive "
+                        "(a zip bomb?); "
+                        "raise GSHOI_NPZ_MAX_RATIO (docs/formats.md, Limits) if the file is genuine"
+                    )
+            out: dict[str, np.ndarray] = {}
+            for info in infos:
+                key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                with z.open(info) as f:
+                    out[key] = read_npy(f, info.file_size, f"{path}: {what} field {key!r}", objects=objects)
+            return out
+    except GshoiError:
+        raise
+    except Exception as exc:  # zipfile.BadZipFile, zlib.error, OSError, EOFError, ...: not a valid npz
+        raise FileFormatError(f"{path}: not a readable {what} .npz ({_safe_text(exc)})") from exc
+
+
+def load_npy(path: str | Path, what: str, *, objects: Callable[[bytes, str], Any] | None = None):
+    """The array of an ``.npy`` file, read as :func:`read_npy` reads an .npz member."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(f"{what} {path} does not exist")
+    try:
+        with path.open("rb") as f:
+            return read_npy(f, path.stat().st_size, f"{path}: {what}", objects=objects)
+    except GshoiError:
+        raise
+    except Exception as exc:
+        raise FileFormatError(f"{path}: not a readable {what} .npy ({_safe_text(exc)})") from exc
 
 
 def read_json(path: str | Path):
@@ -32,8 +140,9 @@ def read_json(path: str | Path):
     path = Path(path)
     try:
         return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FileFormatError(f"{path}: not valid JSON ({exc})") from exc
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:  # ValueError: JSONDecodeError,
+        # an integer of more than 4300 digits; RecursionError: nesting deeper than the parser's stack
+        raise FileFormatError(f"{path}: not valid JSON ({_safe_text(exc)})") from exc
 
 
 def json_safe(x):

@@ -19,6 +19,10 @@ from gshoi.errors import FileFormatError
 from gshoi.io import load_npz
 
 FORMAT_VERSION = 1
+#: Largest magnitude of a stored value (metres, radians): anything beyond is a broken file.
+MAX_ABS = 1e6
+#: Highest frame rate a track may declare (Hz).
+MAX_FPS = 10_000.0
 _ARRAYS = {
     "global_orient": (3,),
     "finger_pose": (15, 3),
@@ -72,7 +76,8 @@ class PoseTrack:
         sel = slice(len(self) - 1, None) if which == "last" else which
         if isinstance(sel, int):
             sel = slice(sel, sel + 1 if sel != -1 else None)
-        extras = {k: v[sel] for k, v in self.extras.items()}
+        # Per-frame extras follow the frames; the rest (a text pose_source, per-track values) stay.
+        extras = {k: v[sel] if np.ndim(v) and len(v) == len(self) else v for k, v in self.extras.items()}
         return replace(
             self,
             global_orient=self.global_orient[sel],
@@ -124,28 +129,140 @@ class PoseTrack:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> PoseTrack:
+    def load(cls, path: str | Path, *, max_frames: int | None = None) -> PoseTrack:
+        """Read a track written by :meth:`save` (format version 1).
+
+        Every field is checked before use: numeric arrays of the documented shapes, finite and
+        within ±:data:`MAX_ABS`; text fields are 0-d strings, ``fps`` a number in (0,
+        :data:`MAX_FPS`]; a track longer than ``max_frames`` (default: the ``max_track_frames``
+        cap of :mod:`gshoi.limits`) is refused. Known ``extra_*`` arrays (tracker recordings) are
+        checked too (:data:`EXTRAS`). Errors are :class:`FileFormatError` naming the file and field.
+        """
+        from gshoi.limits import cap
+
         path = Path(path)
         data = load_npz(path, "pose track")
         missing = [k for k in (*_ARRAYS, "shape") if k not in data]
         if missing:
             raise FileFormatError(f"{path}: pose track lacks {missing}; expected keys {[*_ARRAYS, 'shape']}")
-        version = int(data.get("format_version", FORMAT_VERSION))
-        if version > FORMAT_VERSION:
+        version = _scalar(data, "format_version", path, "integer", FORMAT_VERSION)
+        if not 1 <= version <= FORMAT_VERSION:
+            newer = " is newer than this gshoi" if version > FORMAT_VERSION else " is not a valid version"
             raise FileFormatError(
-                f"{path}: pose track format {version} is newer than this gshoi ({FORMAT_VERSION})"
+                f"{path}: pose track field 'format_version' = {version}{newer} "
+                f"(this gshoi reads {FORMAT_VERSION})"
             )
         for k in (*_ARRAYS, "shape"):
-            if not np.isfinite(data[k]).all():
-                raise FileFormatError(f"{path}: field {k!r} contains NaN or Inf")
+            _check_numbers(data[k], k, path)
+        go = data["global_orient"]
+        frames = len(go) if go.ndim else 0
+        limit = int(cap("max_track_frames", max_frames))
+        if frames > limit:
+            raise FileFormatError(
+                f"{path}: pose track field 'global_orient' has {frames} frames, more than the limit "
+                f"of {limit} "
+                "(max_track_frames: set GSHOI_MAX_TRACK_FRAMES or pass max_frames to allow longer tracks)"
+            )
+        if go.ndim != 2 or go.shape[1] != 3 or frames == 0:
+            raise FileFormatError(
+                f"{path}: pose track field 'global_orient' must be [F, 3] with F ≥ 1, got {go.shape}"
+            )
+        if data["shape"].ndim > 1:
+            raise FileFormatError(
+                f"{path}: pose track field 'shape' must be 1-D [S], got {data['shape'].shape}"
+            )
         try:
-            return cls(
+            track = cls(
                 **{k: data[k] for k in (*_ARRAYS, "shape")},
-                hand_model=str(data.get("hand_model", "openhand")),
-                object_id=str(data.get("object_id", "")),
-                fps=float(data.get("fps", 30.0)),
-                side=str(data.get("side", "right")),
-                extras={k[6:]: v for k, v in data.items() if k.startswith("extra_")},
+                hand_model=_scalar(data, "hand_model", path, "text", "openhand"),
+                object_id=_scalar(data, "object_id", path, "text", ""),
+                fps=_scalar(data, "fps", path, "number", 30.0),
+                side=_scalar(data, "side", path, "text", "right"),
             )
         except FileFormatError as exc:
             raise FileFormatError(f"{path}: {exc}") from exc
+        for k, v in data.items():
+            if k.startswith("extra_"):
+                track.extras[k[6:]] = _check_extra(v, k, frames, path)
+        return track
+
+
+#: Known ``extra_*`` arrays (tracker recordings, tracker noise): per-frame trailing shape and
+#: what their values may be: "nan" (finite, or NaN/Inf for frames without data), "finite",
+#: "unit" (finite in [0, 1]) or "bool". Other extras are kept as they are (numbers or text).
+EXTRAS: dict[str, tuple[tuple[int, ...], str]] = {
+    "tracker_keypoints": ((21, 3), "nan"),
+    "observed_keypoints": ((21, 3), "nan"),
+    "fitted_keypoints": ((21, 3), "nan"),
+    "confidence": ((21,), "unit"),
+    "timestamps": ((), "finite"),
+    "fit_error_m": ((), "nan"),
+    "dropped": ((), "bool"),
+}
+_TEXT_EXTRAS = ("pose_source",)
+
+
+def _check_numbers(a: np.ndarray, key: str, path: Path, *, nonfinite_ok: bool = False) -> None:
+    if a.dtype.kind not in "iuf":
+        raise FileFormatError(f"{path}: pose track field {key!r} must hold numbers, got dtype {a.dtype}")
+    if a.dtype.kind != "f" or not a.size:
+        bad = np.abs(a.astype(np.float64)) > MAX_ABS if a.size else np.zeros(0, bool)
+    else:
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(a)
+            if not nonfinite_ok and not finite.all():
+                raise FileFormatError(f"{path}: field {key!r} contains NaN or Inf")
+            # (float16 holds nothing beyond the bound, and comparing would overflow the bound)
+            big = float(np.finfo(a.dtype).max) > MAX_ABS
+            bad = finite & (np.abs(a) > MAX_ABS) if big else np.zeros_like(finite)
+    if bad.any():
+        raise FileFormatError(
+            f"{path}: pose track field {key!r} holds values beyond ±{MAX_ABS:g} (metres/radians), e.g. "
+            f"{float(a.reshape(-1)[np.flatnonzero(bad.reshape(-1))[0]]):g}"
+        )
+
+
+def _check_extra(v: np.ndarray, key: str, frames: int, path: Path) -> np.ndarray:
+    name = key[6:]
+    if name in _TEXT_EXTRAS and v.dtype.kind not in "US":
+        raise FileFormatError(f"{path}: pose track field {key!r} must be text, got dtype {v.dtype}")
+    if name not in EXTRAS:
+        if v.dtype.kind not in "biufUS":
+            raise FileFormatError(f"{path}: pose track field {key!r} has unsupported dtype {v.dtype}")
+        return v
+    tail, kind = EXTRAS[name]
+    if v.shape != (frames, *tail):
+        dims = ", ".join(map(str, (frames, *tail)))
+        raise FileFormatError(f"{path}: pose track field {key!r} must be [{dims}], got {v.shape}")
+    if kind == "bool":
+        if v.dtype.kind != "b":
+            raise FileFormatError(f"{path}: pose track field {key!r} must be boolean, got dtype {v.dtype}")
+        return v
+    _check_numbers(v, key, path, nonfinite_ok=kind == "nan")
+    if kind == "unit" and v.size and not ((v >= 0) & (v <= 1)).all():
+        raise FileFormatError(f"{path}: pose track field {key!r} must lie in [0, 1]")
+    return v
+
+
+def _scalar(data: dict[str, np.ndarray], key: str, path: Path, kind: str, default):
+    """A 0-d field: "integer", "number" (finite float; fps) or "text"; ``default`` when absent."""
+    if key not in data:
+        return default
+    a = data[key]
+    ok = {"integer": "iu", "number": "iuf", "text": "US"}[kind]
+    if a.ndim != 0 or a.dtype.kind not in ok:
+        raise FileFormatError(
+            f"{path}: pose track field {key!r} must be a single {kind} value, got an array of dtype "
+            f"{a.dtype} and shape {a.shape}"
+        )
+    if kind == "text":
+        v = a.item()
+        return v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v)
+    if kind == "integer":
+        return int(a)
+    v = float(a)
+    if not (np.isfinite(v) and 0 < v <= MAX_FPS):
+        raise FileFormatError(
+            f"{path}: pose track field {key!r} = {v} must be a frame rate in (0, {MAX_FPS:g}] Hz"
+        )
+    return v

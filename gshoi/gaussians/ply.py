@@ -60,7 +60,7 @@ def read_ply_header(path: str | Path, raw: bytes | None = None) -> PlyHeader:
     """Parse a PLY header (any element layout)."""
     path = Path(path)
     if raw is None:
-        raw = _read_bytes(path)
+        raw = _read_head(path)
     if not raw.startswith(b"ply"):
         raise FileFormatError(f"{path}: not a PLY file (it does not start with 'ply')")
     m = re.search(rb"end_header[ \t]*\r?\n", raw[:_MAX_HEADER])
@@ -116,15 +116,43 @@ def read_ply_header(path: str | Path, raw: bytes | None = None) -> PlyHeader:
     return PlyHeader(fmt, elements, m.end(), comments)
 
 
-def _read_bytes(path: Path) -> bytes:
+def _read_head(path: Path) -> bytes:
+    """The first bytes of the file (enough for any header), after the existence checks."""
     if not path.exists():
         raise MissingFileError(f"Gaussian PLY file {path} does not exist")
-    if path.is_dir():
-        raise FileFormatError(f"{path} is a directory, not a PLY file")
-    raw = path.read_bytes()
-    if not raw:
+    if not path.is_file():
+        raise FileFormatError(f"{path} is a directory or special file, not a PLY file")
+    with path.open("rb") as f:
+        head = f.read(min(path.stat().st_size, _MAX_HEADER + 64))
+    if not head:
         raise FileFormatError(f"{path}: the file is empty (0 bytes)")
-    return raw
+    return head
+
+
+def _check_size(path: Path, hdr: PlyHeader, size: int, max_gaussians: int) -> None:
+    """Refuse, before reading the data, a vertex count beyond the cap or beyond what the file can hold."""
+    vert = next((e for e in hdr.elements if e.name == "vertex"), None)
+    if vert is None:
+        return  # _vertex_table names the problem
+    if vert.count > max_gaussians:
+        raise FileFormatError(
+            f"{path}: element 'vertex' declares {vert.count} Gaussians, more than the limit of "
+            f"{max_gaussians} (max_gaussians: pass max_gaussians= or set GSHOI_MAX_GAUSSIANS to read it)"
+        )
+    if not vert.properties:
+        raise FileFormatError(f"{path}: element 'vertex' has no properties; not a Gaussian splat file")
+    body = size - hdr.data_offset
+    if hdr.fmt == "ascii":
+        need = vert.count * 2 * len(vert.properties)  # at least one digit and one separator per value
+    else:
+        need = vert.count * np.dtype([(n, hdr.fmt + t) for n, t in vert.properties]).itemsize
+    if need > body:
+        unit = "vertex lines" if hdr.fmt == "ascii" else "bytes of vertex data"
+        raise FileFormatError(
+            f"{path}: truncated: element 'vertex' declares {vert.count} vertices, which need at least "
+            f"{need} bytes, but the file holds only {max(body, 0)} bytes after the header "
+            f"(too few {unit})"
+        )
 
 
 def _vertex_table(path: Path, raw: bytes, hdr: PlyHeader) -> np.ndarray:
@@ -153,7 +181,7 @@ def _vertex_table(path: Path, raw: bytes, hdr: PlyHeader) -> np.ndarray:
     have = len(raw) - offset
     if have < need:
         raise FileFormatError(
-            f"{path}: truncated: the header declares {vert.count} vertices ({need} bytes) "
+            f"{path}: truncated: element 'vertex' declares {vert.count} vertices ({need} bytes) "
             f"but only {max(have, 0)} bytes of vertex data follow"
         )
     table = np.frombuffer(raw, dtype=dtype, count=vert.count, offset=offset)
@@ -172,24 +200,35 @@ def _ascii_vertices(path: Path, body: bytes, hdr: PlyHeader, vi: int) -> np.ndar
             f"{max(len(rows), 0)} vertex lines follow"
         )
     n_props = len(vert.properties)
-    try:
-        values = np.array([r.split() for r in rows], dtype=np.float64)
-    except ValueError as exc:
-        bad = next((i for i, r in enumerate(rows) if len(r.split()) != n_props), None)
-        if bad is not None:
-            raise FileFormatError(
-                f"{path}: vertex line {bad} has {len(rows[bad].split())} values, expected {n_props}"
-            ) from exc
-        raise FileFormatError(f"{path}: vertex data contains non-numeric values ({exc})") from exc
-    if values.ndim != 2 or values.shape[1] != n_props:
-        raise FileFormatError(f"{path}: vertex lines must hold {n_props} values each")
     table = np.empty(vert.count, dtype=[(n, "=" + t) for n, t in vert.properties])
-    for j, (n, _) in enumerate(vert.properties):
-        table[n] = values[:, j]
+    step = max(1, (1 << 16) // n_props)  # rows per chunk: a bounded number of Python strings at once
+    for start in range(0, vert.count, step):
+        chunk = rows[start : start + step]
+        try:
+            with np.errstate(all="ignore"):  # "1e999" parses to inf: refused below, by name
+                values = np.array([r.split() for r in chunk], dtype=np.float64)
+        except ValueError as exc:
+            bad = next((i for i, r in enumerate(chunk) if len(r.split()) != n_props), None)
+            if bad is not None:
+                raise FileFormatError(
+                    f"{path}: vertex line {start + bad} has {len(chunk[bad].split())} values, "
+                    f"expected {n_props}"
+                ) from exc
+            raise FileFormatError(f"{path}: vertex data contains non-numeric values ({exc})") from exc
+        if values.ndim != 2 or values.shape[1] != n_props:
+            raise FileFormatError(f"{path}: vertex lines must hold {n_props} values each")
+        for j, (n, t) in enumerate(vert.properties):
+            col = values[:, j]
+            if np.dtype(t).kind != "f":
+                info = np.iinfo(t)
+                if not (np.isfinite(col).all() and (col >= info.min).all() and (col <= info.max).all()):
+                    raise FileFormatError(f"{path}: vertex property {n!r} holds values outside its type {t}")
+            with np.errstate(all="ignore"):
+                table[n][start : start + len(chunk)] = col
     return table
 
 
-def _column(path: Path, table: np.ndarray, name: str) -> np.ndarray:
+def _column(path: Path, table: np.ndarray, name: str, limit: float = np.inf) -> np.ndarray:
     if name not in table.dtype.names:
         raise FileFormatError(
             f"{path}: missing vertex property {name!r} (found: {', '.join(table.dtype.names)}); "
@@ -201,12 +240,20 @@ def _column(path: Path, table: np.ndarray, name: str) -> np.ndarray:
             f"{path}: vertex property {name!r} has type {col.dtype.name}; Gaussian properties must be "
             "float or double"
         )
-    col = col.astype(np.float64)
+    with np.errstate(invalid="ignore"):  # random bytes may hold signalling NaNs
+        col = col.astype(np.float64)
     bad = ~np.isfinite(col)
     if bad.any():
         raise FileFormatError(
             f"{path}: vertex property {name!r} has {int(bad.sum())} NaN/Inf values "
             f"(first at vertex {int(np.flatnonzero(bad)[0])})"
+        )
+    big = np.abs(col) > limit
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise FileFormatError(
+            f"{path}: vertex property {name!r} = {col[i]:g} at vertex {i} is beyond the range of the "
+            f"requested dtype (±{limit:.3g})"
         )
     return col
 
@@ -217,6 +264,7 @@ def read_ply(
     quat_order: str = "wxyz",
     dtype: torch.dtype = torch.float32,
     device: str | torch.device | None = None,
+    max_gaussians: int | None = None,
 ) -> Gaussians:
     """Read a 3DGS, 2DGS or gsplat PLY file → activated :class:`Gaussians`.
 
@@ -225,19 +273,30 @@ def read_ply(
         quat_order: how ``rot_0..3`` are stored: ``"wxyz"`` (3DGS, 2DGS, gsplat) or
             ``"xyzw"`` (some third-party writers).
         dtype, device: of the returned tensors.
+        max_gaussians: refuse files with more vertices (default: the ``max_gaussians`` cap of
+            :mod:`gshoi.limits`, 10 million, or ``GSHOI_MAX_GAUSSIANS``). The vertex count is
+            checked against the cap and the file's size before the data are read.
 
     Raises:
-        FileFormatError: naming the file and property for every malformed input.
+        FileFormatError: naming the file and property for every malformed input, including
+            values that would overflow when activated in ``dtype`` (e.g. a log scale of 1000).
     """
+    from gshoi.limits import cap
+
     path = Path(path)
     if quat_order not in ("wxyz", "xyzw"):
         raise FileFormatError(f"quat_order must be 'wxyz' or 'xyzw', got {quat_order!r}")
-    raw = _read_bytes(path)
-    hdr = read_ply_header(path, raw)
+    hdr = read_ply_header(path, _read_head(path))
+    _check_size(path, hdr, path.stat().st_size, int(cap("max_gaussians", max_gaussians)))
+    raw = path.read_bytes()
+    hdr = read_ply_header(path, raw)  # the same header, from the same bytes as the data
     table = _vertex_table(path, raw, hdr)
-    col = lambda n: _column(path, table, n)  # noqa: E731
+    del raw
+    fmax = float(torch.finfo(dtype).max) if dtype.is_floating_point else np.inf
+    col = lambda n: _column(path, table, n, fmax)  # noqa: E731
     for n in (*_REQUIRED, *_ROT):
         col(n)  # missing / type / finiteness checks in a fixed order
+    _check_log_scales(path, table, dtype)
     names = table.dtype.names
     N = len(table)
 
@@ -260,7 +319,8 @@ def read_ply(
         sh[:, 1:] = rest.reshape(N, 3, K - 1).transpose(0, 2, 1)
 
     logit = col("opacity")
-    opac = 1.0 / (1.0 + np.exp(-logit))
+    with np.errstate(over="ignore"):  # logit ≪ 0: exp overflows to inf and the opacity to 0, clipped below
+        opac = 1.0 / (1.0 + np.exp(-logit))
     # Keep (0, 1) open in float32: a large logit would round to exactly 1.
     hi = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
     opac = np.clip(opac, float(np.finfo(np.float32).tiny), hi)
@@ -280,7 +340,7 @@ def read_ply(
     log_s = np.stack([col("scale_0"), col("scale_1")] + ([col("scale_2")] if three else []), 1)
     if three:
         q, log_s = _surfel_from_3d(q, log_s)
-    scales = np.exp(log_s)
+    scales = np.exp(log_s)  # in range: _check_log_scales
     bad = ~np.isfinite(scales) | (scales <= 0)
     if bad.any():
         i = int(np.flatnonzero(bad.any(1))[0])
@@ -296,6 +356,25 @@ def read_ply(
     # float32 casts straight from float64 (one rounding) for the exactness of round trips.
     means32 = means.astype(np.float32) if dtype == torch.float32 else means
     return Gaussians(t(means32), t(q), t(scales), t(opac), t(sh))
+
+
+def _check_log_scales(path: Path, table: np.ndarray, dtype: torch.dtype) -> None:
+    """Each stored ``scale_*`` (a log) must activate to a positive, finite number of ``dtype``."""
+    info = torch.finfo(dtype) if dtype.is_floating_point else torch.finfo(torch.float64)
+    lo, hi = float(np.log(info.tiny)), float(np.log(info.max))
+    for name in ("scale_0", "scale_1", "scale_2"):
+        if name not in table.dtype.names:
+            continue
+        with np.errstate(invalid="ignore"):
+            v = table[name].astype(np.float64)
+        bad = ~((v >= lo) & (v <= hi))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise FileFormatError(
+                f"{path}: vertex property {name!r} = {v[i]:g} at vertex {i} is a log scale whose scale "
+                f"e^{v[i]:g} is not a positive finite {str(dtype).replace('torch.', '')} number; log scales "
+                f"must lie in [{lo:.1f}, {hi:.1f}]"
+            )
 
 
 def _surfel_from_3d(q: np.ndarray, log_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
