@@ -120,7 +120,7 @@ def run(full: bool = True, seed: int = 0) -> dict:
             track = _write_track(Path(tmp) / "track.npz", seed)
             extra = [("gshoi servo play", _play_command(track))]
         signals = timed(
-            "signal_runs_s", F.signal_runs, sizes["signal_runs"], seed, extra_commands=extra, extra_share=0.3
+            "signal_runs_s", F.signal_runs, sizes["signal_runs"], seed, extra_commands=extra, extra_share=0.4
         )
 
     times = [r["max_reconnect_s"] for r in reconnect.values() if r["max_reconnect_s"] is not None]

@@ -359,7 +359,7 @@ def fuzz_leap(n: int = 1000, seed: int = 0, *, chunk: int = 250, valid_share: fl
                 msgs = [LEAP_KINDS[k][1](rng, emu.frame_json(int(rng.integers(0, 400)))) for k in part]
                 emu.inject_messages(msgs)
                 want = before["messages"] + len(part)
-                if not _wait(lambda want=want: tr.stats()["messages"] >= want, 30.0):
+                if not _wait(lambda want=want: _handled(tr, want, LEAP_CONTROL_KEYS), 30.0):
                     raise RuntimeError(f"Leap fuzz: {want - tr.stats()['messages']} messages never arrived")
                 after = tr.stats()
                 for k, v in _delta(after, before, keys).items():
@@ -373,6 +373,14 @@ def fuzz_leap(n: int = 1000, seed: int = 0, *, chunk: int = 250, valid_share: fl
     )
     out["messages_counted"] = counted["messages"]
     return out
+
+
+def _handled(tr, want: int, control: Sequence[str] = ()) -> bool:
+    """``want`` messages received *and* each one's outcome counted: the reader counts a message when
+    it arrives and its outcome when it is done with it, and every message has exactly one outcome,
+    so at rest their sum equals ``messages`` (a snapshot in between would miss the last outcome)."""
+    s = tr.stats()
+    return s["messages"] >= want and sum(s[k] for k in (*OUTCOME_KEYS, *control)) >= s["messages"]
 
 
 def _settle(tr, quiet: float = 0.03, timeout: float = 2.0) -> None:
@@ -412,7 +420,7 @@ def fuzz_glove(n: int = 1000, seed: int = 0, *, chunk: int = 250, valid_share: f
                 before = tr.stats()
                 emu.inject(GLOVE_KINDS[k][1](rng) + b"\n" for k in part)
                 want = before["messages"] + len(part)
-                if not _wait(lambda want=want: tr.stats()["messages"] >= want, 30.0):
+                if not _wait(lambda want=want: _handled(tr, want), 30.0):
                     raise RuntimeError(f"glove fuzz: {want - tr.stats()['messages']} lines never arrived")
                 after = tr.stats()
                 for k, v in _delta(after, before, keys).items():
@@ -514,7 +522,7 @@ def fuzz_hid(n: int = 1000, seed: int = 0, *, chunk: int = 500, valid_share: flo
             reports = [HID_KINDS[k][1](rng) for k in part]
             want = tr.stats()["messages"] + len(part)  # before queueing: the reader is fast
             transport.queue.extend(reports)
-            if not _wait(lambda want=want: tr.stats()["messages"] >= want, 30.0):
+            if not _wait(lambda want=want: _handled(tr, want), 30.0):
                 raise RuntimeError("HID fuzz: reports were not read")
         after = tr.stats()
         alive = tr.running
@@ -924,6 +932,9 @@ CHILD_MODES = (
 )
 
 
+_MODE_P = (0.25, 0.25, 0.125, 0.125, 0.125, 0.125)
+
+
 def servo_child_main(argv: Sequence[str] | None = None) -> int:
     """The child of :func:`signal_runs`: connect to PORT with CONFIG, print ``ready``, stream random
     targets at ~200 Hz until interrupted (or ``--seconds``). ``--raise-at N`` raises at loop
@@ -1056,7 +1067,8 @@ def signal_runs(
     )
     with emu:
         for r in range(n):
-            mode = CHILD_MODES[r % len(CHILD_MODES)] if r < len(CHILD_MODES) else str(rng.choice(CHILD_MODES))
+            # each mode once, then half signals (SIGINT, SIGTERM), half the four kinds of exception
+            mode = CHILD_MODES[r] if r < len(CHILD_MODES) else str(rng.choice(CHILD_MODES, p=_MODE_P))
             command = "servo_child"
             argv = child_command(emu.port, config_path, seed * 1000 + r, mode, rng)
             if mode.startswith("SIG") and extra_commands and rng.random() < extra_share:
