@@ -1,6 +1,6 @@
 """Streaming IK benchmark: prints one JSON object.
 
-    python bench/stream_ik.py [--frames N] [--fit-frames N] [--repeat R] [--no-compile]
+    python bench/stream_ik.py [--frames N] [--fit-frames N] [--repeat R] [--no-compile] [--speed-only]
 
 * frames/s of :class:`gshoi.hand.stream_ik.StreamingIK` on one thread (the kernel is serial;
   torch is set to 1 thread too), median of ``--repeat`` passes over a tracker-noise track,
@@ -363,6 +363,7 @@ def main() -> None:
     ap.add_argument("--fit-frames", type=int, default=120, help="frames fit_pose solves one by one")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--no-compile", action="store_true", help="skip the compile-time subprocesses")
+    ap.add_argument("--speed-only", action="store_true", help="skip the accuracy comparisons")
     args = ap.parse_args()
     torch.set_num_threads(1)
     load0 = os.getloadavg()
@@ -378,6 +379,10 @@ def main() -> None:
     out["speed_ratio_vs_fit_pose_warm_iter5"] = round(
         out["speed"]["frames_per_s_median"] / out["fit_pose_speed"]["fit_pose_warm_iter5_hz_median"], 1
     )
+    out["load_average_after_speed"] = [round(v, 2) for v in os.getloadavg()]
+    if args.speed_only:
+        print(json.dumps(with_versions(out), indent=1))
+        return
     acc = {f"tracker_120hz_{s}": tracker_case(s, args.frames, args.fit_frames, 3) for s in ("right", "left")}
     acc.update(demo_cases(args.fit_frames))
     out["accuracy"] = acc

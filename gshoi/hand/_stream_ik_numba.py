@@ -31,7 +31,7 @@ import math
 import numba as nb
 import numpy as np
 
-_jit = nb.njit(cache=True, error_model="numpy")
+_jit = nb.njit(cache=True, nogil=True, error_model="numpy")  # nogil: a tracker thread keeps running
 
 NP = 51  # parameters per frame: global rotation (3), translation (3), Euler angles (45)
 
