@@ -368,6 +368,7 @@ def main() -> None:
     torch.set_num_threads(1)
     load0 = os.getloadavg()
     out: dict = {"bench": "stream_ik", "machine": platform.machine(), "cpus": os.cpu_count(), "threads": 1}
+    out["load_average_start"] = [round(v, 2) for v in load0]
     if not args.no_compile:
         out["compile"] = compile_times()
     out["speed"] = speed(args.frames, args.repeat)
@@ -387,7 +388,6 @@ def main() -> None:
     acc.update(demo_cases(args.fit_frames))
     out["accuracy"] = acc
     out["roundtrip_100_random_in_limit"] = roundtrip()
-    out["load_average_start"] = [round(v, 2) for v in load0]
     out["load_average_end"] = [round(v, 2) for v in os.getloadavg()]
     print(json.dumps(with_versions(out), indent=1))
 
