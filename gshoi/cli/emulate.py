@@ -15,7 +15,9 @@ def _dynamixel_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="XC330-M288", help="X-series model (hardware.servo.xseries.MODELS)")
     p.add_argument("--baud", type=int, default=4_000_000, help="the servos' baud rate")
     p.add_argument(
-        "--faults", default="", help="e.g. drop=0.05,crc=0.01,dead=3:7,latency_ms=2,jitter_ms=1,garbage=0.01"
+        "--faults",
+        default="",
+        help="e.g. drop=0.05,crc=0.01,dead=3:7,latency_ms=2,jitter_ms=1,garbage=0.01,late=0.05,late_ms=40",
     )
     p.add_argument("--seed", type=int, default=0, help="fault RNG seed")
     p.add_argument("--tau", type=float, default=0.05, help="position time constant, s")

@@ -44,10 +44,10 @@ def _cmd_probe(args: argparse.Namespace) -> int:
         report["out"] = str(track.save(args.out))
     print(json.dumps(report, indent=2, default=_json_default))
     if track is None:
-        hint = "start one with `gshoi emulate leap` or `gshoi emulate glove` for a dry run"
+        why = report.get("hint") or "is the device connected?"  # the tracker says why when it knows
         raise NoResponseError(
-            f"no {args.side} hand frames from {args.tracker!r} in {args.seconds} s "
-            f"(see the stats above); is the device connected? {hint}"
+            f"no {args.side} hand frames from {args.tracker!r} in {args.seconds} s (see the stats above): "
+            f"{why}; for a dry run, start `gshoi emulate leap` or `gshoi emulate glove`"
         )
     return 0
 
