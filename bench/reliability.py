@@ -48,9 +48,14 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"bench": "reliability", "full": not args.quick, "seed": args.seed}
     for name in PARTS:
         t = time.perf_counter()
-        out[name.removeprefix("reliability_")] = importlib.import_module(name).run(
-            full=not args.quick, seed=args.seed
-        )
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            out[name.removeprefix("reliability_")] = {"missing": f"bench/{name}.py is not in this checkout"}
+            continue
+        out[name.removeprefix("reliability_")] = module.run(full=not args.quick, seed=args.seed)
         out[f"{name.removeprefix('reliability_')}_bench_s"] = round(time.perf_counter() - t, 1)
     out["totals"] = {
         key: _sum_key({k: v for k, v in out.items() if k != "totals"}, key) for key in MUST_BE_ZERO
