@@ -164,3 +164,40 @@ def test_sigkill_at_random_moments_subprocess(tmp_path):
     assert rep["failures"] == [] and rep["resumed_ok"] == rep["identical"] == rep["runs"] == 1, rep
     assert rep["kills"] >= 1 and rep["frames_or_steps_lost"] == 0 and rep["leftover_temp_files"] == 0, rep
     assert rep["sigterm_stops"] == rep["sigterm_exit3"] == 1, rep
+
+
+@pytest.mark.slow
+def test_ddp_ranks_stop_together_and_resume(tmp_path):
+    """Under torchrun (two gloo ranks) --max-seconds 0 stops both ranks after the same step (each
+    exits 3; torchrun itself reports a failed worker), and the rerun ends as an uninterrupted run."""
+    import os
+    import subprocess
+    import sys
+
+    from helpers import REPO_ROOT
+    from safetensors.torch import save_file
+
+    save_file({"x": X.contiguous()}, str(tmp_path / "train.safetensors"))
+    net = ["--width", "32", "--layers", "1", "--heads", "2", "--ff", "64", "--anchor-width", "16"]
+
+    def run(out, *extra):
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
+               "gshoi.cli", "train", "--train-cache", str(tmp_path / "train.safetensors"), "--out", str(out),
+               "--steps", "12", "--batch", "4", "--ckpt-every", "6", "--log-every", "3", "--no-progress",
+               "--dropout", "0.1", "--summary-json", str(out) + "-s{rank}.json", *net, *extra]  # fmt: skip
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO_ROOT)}
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+
+    ref = run(tmp_path / "ref")
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    stop = run(tmp_path / "ck", "--max-seconds", "0")
+    assert stop.returncode != 0 and stop.stderr.count("gshoi: stopped:") == 2, stop.stderr[-3000:]
+    s0, s1 = (json.loads((tmp_path / f"ck-s{r}.json").read_text()) for r in (0, 1))
+    assert s0["stopped"] and s1["stopped"] and s0["step"] == s1["step"] == 1
+    again = run(tmp_path / "ck")
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert (
+        json.loads((tmp_path / "ck-s0.json").read_text())["param_hash"]
+        == json.loads((tmp_path / "ref-s0.json").read_text())["param_hash"]
+    )
+    _same_checkpoint(tmp_path / "ck", tmp_path / "ref")
