@@ -10,6 +10,8 @@ check every key and type and name the offending field (``stability.duration_s``)
 from __future__ import annotations
 
 import dataclasses
+import math
+import reprlib
 import types
 import typing
 from pathlib import Path
@@ -33,14 +35,21 @@ def read_yaml(path: str | Path, what: str, *, mapping: bool = True, hint: str = 
     if not path.is_file():
         raise MissingFileError(f"{what} {path} does not exist" + (f" ({hint})" if hint else ""))
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise FileFormatError(f"{path}: not a readable {what} YAML file ({exc})") from exc
+        data = yaml.load(path.read_text(), Loader=_safe_loader(yaml))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError, yaml.YAMLError) as exc:
+        # ValueError: an integer of more than 4300 digits; RecursionError: very deep nesting
+        raise FileFormatError(f"{path}: not a readable {what} YAML file ({str(exc)[:300]})") from exc
     if data is None and mapping:
         return {}
     if mapping and not isinstance(data, dict):
         raise FileFormatError(f"{path}: a {what} file must hold a mapping, got {type(data).__name__}")
     return data
+
+
+def _safe_loader(yaml):
+    """libyaml's safe loader where available: fast, and it refuses nesting beyond 1,000 levels (the
+    pure-Python scanner takes seconds on a 10 kB file of nested brackets); else the Python one."""
+    return getattr(yaml, "CSafeLoader", None) or yaml.SafeLoader
 
 
 def _field_types(obj: Any) -> dict[str, Any]:
@@ -50,11 +59,22 @@ def _field_types(obj: Any) -> dict[str, Any]:
         return {}
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 3, 60, 60
+_REPR.maxdict = _REPR.maxlist = _REPR.maxtuple = _REPR.maxset = 6
+
+
+def short_repr(value: Any) -> str:
+    """``repr(value)`` cut to a few dozen characters and levels: safe in messages about any input
+    (a YAML alias bomb's repr would never finish)."""
+    return _REPR.repr(value)
+
+
 def _convert(value: Any, current: Any, hint: Any, path: str, source: str) -> Any:
     """``value`` from YAML, converted to the type of the field (its annotation, else its value)."""
 
     def bad(kind: str) -> FileFormatError:
-        return FileFormatError(f"{source}: {path} = {value!r} is not {kind}")
+        return FileFormatError(f"{source}: {path} = {short_repr(value)} is not {kind}")
 
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
@@ -73,12 +93,16 @@ def _convert(value: Any, current: Any, hint: Any, path: str, source: str) -> Any
             raise bad("true or false")
         return value
     if isinstance(current, int) or hint is int:
-        if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise bad("an integer")
+        if isinstance(value, float) and not value.is_integer():  # also NaN and ±inf
             raise bad("an integer")
         return int(value)
     if isinstance(current, float) or hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise bad("a number")
+        if not math.isfinite(value):
+            raise bad("a finite number")
         return float(value)
     if isinstance(current, str) or hint is str:
         if not isinstance(value, str | int | float) or isinstance(value, bool):
@@ -106,7 +130,9 @@ def _convert(value: Any, current: Any, hint: Any, path: str, source: str) -> Any
         merged = dict(known)
         for k, v in value.items():
             if known and k not in known:
-                raise FileFormatError(f"{source}: unknown key {path}.{k}; known: {sorted(known)}")
+                raise FileFormatError(
+                    f"{source}: unknown key {path}.{k if isinstance(k, str) and len(k) <= 60 else short_repr(k)}; known: {sorted(known)}"
+                )
             merged[k] = _convert(v, known.get(k), item, f"{path}.{k}", source)
         return merged
     if isinstance(current, list) or origin is list:
@@ -131,8 +157,8 @@ def update_dataclass(obj: T, data: Any, source: str, where: str = "") -> T:
     hints = _field_types(obj)
     for key, value in data.items():
         path = f"{where}.{key}" if where else str(key)
-        if key not in fields:
-            raise FileFormatError(f"{source}: unknown setting {path!r}; known: {sorted(fields)}")
+        if not isinstance(key, str) or key not in fields:
+            raise FileFormatError(f"{source}: unknown setting {short_repr(path)}; known: {sorted(fields)}")
         current = getattr(obj, key)
         if dataclasses.is_dataclass(current):
             update_dataclass(current, value, source, path)

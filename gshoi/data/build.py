@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import math
 import shlex
 import sys
 import time
@@ -36,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from gshoi.config import short_repr
 from gshoi.data.dataset import FORMAT, DatasetWriter, check_name
 from gshoi.errors import FileFormatError, GshoiError
 
@@ -83,14 +85,72 @@ SPLIT_RULE = (
 def _merge(base: dict, over: dict, where: str) -> dict:
     out = copy.deepcopy(base)
     for k, v in over.items():
-        if k not in base:
-            raise GshoiError(f"{where}: unknown preset field {k!r}; known: {sorted(base)}")
+        if not isinstance(k, str) or k not in base:
+            raise FileFormatError(f"{where}: unknown preset field {short_repr(k)}; known: {sorted(base)}")
+        if isinstance(base[k], dict) and v is not None and not isinstance(v, dict):
+            raise FileFormatError(f"{where}: preset field {k!r} must be a mapping, got {short_repr(v)}")
         out[k] = _merge(base[k], v, f"{where}.{k}") if isinstance(base[k], dict) and v is not None else v
     return out
 
 
+#: Preset fields whose values are not of their default's type: field → (allowed check, what it must be).
+_PRESET_SPECIAL: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "families": (lambda v: v == "all" or _str_list(v), "'all' or a list of family names"),
+    "grasp_kinds": (lambda v: v is None or _str_list(v), "null or a list of grasp kinds"),
+    "noise.pose_std": (lambda v: v is None or (_number(v) and v >= 0), "null or a number ≥ 0"),
+    "fps": (lambda v: _number(v) and v > 0, "a positive number"),
+    "frames": (lambda v: _integer(v) and v >= 1, "an integer ≥ 1"),
+    "sequences_per_object": (lambda v: _integer(v) and v >= 1, "an integer ≥ 1"),
+    "splits.user_test_fraction": (lambda v: _number(v) and 0 <= v <= 1, "a number in [0, 1]"),
+}
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _integer(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _str_list(v: Any) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+def _check_preset(cfg: dict, base: dict, where: str, prefix: str = "") -> None:
+    """Every field of a merged preset has its default's type (numbers finite, counts ≥ 0)."""
+    for k, default in base.items():
+        key = f"{prefix}{k}"
+        v = cfg.get(k)
+        if key in _PRESET_SPECIAL:
+            ok, what = _PRESET_SPECIAL[key]
+        elif isinstance(default, dict):
+            if not isinstance(v, dict):
+                raise FileFormatError(f"{where}: preset field {key!r} must be a mapping, got {short_repr(v)}")
+            _check_preset(v, default, where, key + ".")
+            continue
+        elif isinstance(default, bool):
+            ok, what = (lambda x: isinstance(x, bool)), "true or false"
+        elif isinstance(default, int):
+            ok, what = (lambda x: _integer(x) and x >= 0), "an integer ≥ 0"
+        elif isinstance(default, float):
+            ok, what = (lambda x: _number(x) and x >= 0), "a finite number ≥ 0"
+        elif isinstance(default, str):
+            ok, what = (lambda x: isinstance(x, str)), "a string"
+        elif isinstance(default, list):
+            ok, what = _str_list, "a list of names"
+        else:
+            continue
+        if not ok(v):
+            raise FileFormatError(f"{where}: preset field {key!r} = {short_repr(v)} must be {what}")
+
+
 def load_preset(preset: str | Path | dict) -> dict[str, Any]:
-    """A resolved preset: a name of :data:`PRESETS`, a YAML file or a dict (``base:`` + overrides)."""
+    """A resolved preset: a name of :data:`PRESETS`, a YAML file or a dict (``base:`` + overrides).
+
+    Overrides are checked field by field against the defaults' types (FileFormatError naming
+    the file and the field, e.g. ``fit.iters``).
+    """
     if isinstance(preset, dict):
         over, where = dict(preset), "preset"
     elif str(preset) in PRESETS:
@@ -99,20 +159,22 @@ def load_preset(preset: str | Path | dict) -> dict[str, Any]:
         path = Path(preset)
         if path.suffix.lower() not in (".yaml", ".yml") or not path.is_file():
             raise GshoiError(f"unknown preset {str(preset)!r}: use one of {sorted(PRESETS)} or a YAML file")
-        import yaml
+        from gshoi.config import read_yaml
 
-        try:
-            over = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise FileFormatError(f"{path}: not a readable YAML preset ({exc})") from exc
-        if not isinstance(over, dict):
-            raise FileFormatError(f"{path}: a preset file must hold a mapping of preset fields")
+        over = read_yaml(path, "dataset preset")
         where = str(path)
     base = over.pop("base", "small")
-    if base not in PRESETS:
-        raise GshoiError(f"{where}: 'base' must be one of {sorted(PRESETS)}, got {base!r}")
+    if not isinstance(base, str) or base not in PRESETS:
+        raise FileFormatError(f"{where}: 'base' must be one of {sorted(PRESETS)}, got {short_repr(base)}")
     name = over.pop("name", f"{base}+custom")
-    return {"name": name, **_merge(PRESETS[base], over, where)}
+    if not isinstance(name, str):
+        raise FileFormatError(f"{where}: 'name' must be a string, got {short_repr(name)}")
+    for k in over:
+        if not isinstance(k, str):
+            raise FileFormatError(f"{where}: preset field names must be strings, got {short_repr(k)}")
+    merged = _merge(PRESETS[base], over, where)
+    _check_preset(merged, PRESETS[base], where)
+    return {"name": name, **merged}
 
 
 # -- seeds and splits -------------------------------------------------------------------------

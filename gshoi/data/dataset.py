@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gshoi.config import short_repr
 from gshoi.data.track import PoseTrack
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
 from gshoi.io import read_json
@@ -57,13 +58,7 @@ class Dataset:
             raise MissingFileError(f"{root} is not a gshoi dataset: {path} is missing (make one with "
                                    f"`gshoi dataset make --out {root}`)")  # fmt: skip
         manifest = read_json(path)
-        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-            raise FileFormatError(f"{path}: 'format' must be {FORMAT!r}")
-        if int(manifest.get("version", 0)) > VERSION:
-            raise FileFormatError(f"{path}: dataset version {manifest['version']} is newer than this gshoi")
-        for key in ("objects", "sequences"):
-            if not isinstance(manifest.get(key), dict):
-                raise FileFormatError(f"{path}: {key!r} must be an object mapping ids to entries")
+        _check_manifest(manifest, path)
         return cls(root, manifest)
 
     # --- ids -------------------------------------------------------------------------------
@@ -145,6 +140,55 @@ class Dataset:
         return PosePCA.load(path) if path.is_file() else None
 
 
+def _check_manifest(manifest: Any, path: Path) -> None:
+    """Refuse a manifest that the readers could not use; errors name the file and the field."""
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise FileFormatError(f"{path}: 'format' must be {FORMAT!r}")
+    version = manifest.get("version", 0)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise FileFormatError(f"{path}: 'version' must be an integer, got {short_repr(version)}")
+    if version > VERSION:
+        raise FileFormatError(f"{path}: dataset version {version} is newer than this gshoi ({VERSION})")
+    for key in ("objects", "sequences"):
+        if not isinstance(manifest.get(key), dict):
+            raise FileFormatError(f"{path}: {key!r} must be an object mapping ids to entries")
+    for key in ("noise", "timings", "splits"):  # optional sections the readers look into
+        if manifest.get(key) is not None and not isinstance(manifest[key], dict):
+            raise FileFormatError(f"{path}: {key!r} must be an object, got {type(manifest[key]).__name__}")
+    held = manifest.get("held_out_families")
+    if held is not None and not (isinstance(held, list) and all(isinstance(f, str) for f in held)):
+        raise FileFormatError(
+            f"{path}: 'held_out_families' must be a list of family names, got {short_repr(held)}"
+        )
+    objects = manifest["objects"]
+    for section in ("objects", "sequences"):
+        for eid, entry in manifest[section].items():
+            where = f"{section}.{eid}"
+            if not _NAME.match(eid) or eid in (".", ".."):
+                raise FileFormatError(
+                    f"{path}: {section} id {short_repr(eid)} is not a valid name "
+                    "(letters, digits, '_', '.', '-')"
+                )
+            if not isinstance(entry, dict):
+                raise FileFormatError(f"{path}: {where} must be an object, got {type(entry).__name__}")
+            split = entry.get("split")
+            if not isinstance(split, str) or split not in SPLITS:
+                raise FileFormatError(f"{path}: {where}.split = {short_repr(split)} must be one of {SPLITS}")
+            if section == "sequences":
+                obj = entry.get("object")
+                if not isinstance(obj, str) or obj not in objects:
+                    raise FileFormatError(
+                        f"{path}: {where}.object = {short_repr(obj)} is not an object id of the manifest"
+                    )
+                frames = entry.get("frames")
+                if frames is not None and (
+                    isinstance(frames, bool) or not isinstance(frames, int) or frames < 1
+                ):
+                    raise FileFormatError(
+                        f"{path}: {where}.frames = {short_repr(frames)} must be a positive integer"
+                    )
+
+
 class DatasetWriter:
     """Builds a dataset directory entry by entry; :meth:`write_manifest` makes it readable.
 
@@ -213,8 +257,9 @@ class DatasetWriter:
 def manifest_summary(manifest: dict) -> dict:
     """Counts per split, the noise calibration and the timings of a dataset manifest."""
     objs, seqs = manifest["objects"], manifest["sequences"]
-    noise = manifest.get("noise") or {}
-    cal = noise.get("calibration") or {}
+    noise = _section(manifest, "noise")
+    cal = _section(noise, "calibration")
+    paper = _section(noise, "paper")
     count = lambda d, s: sum(e.get("split") == s for e in d.values())  # noqa: E731
     return {
         "command": manifest.get("command"),
@@ -222,10 +267,16 @@ def manifest_summary(manifest: dict) -> dict:
         "objects": {s: count(objs, s) for s in ("train", "val", "test")},
         "sequences": {s: count(seqs, s) for s in ("train", "val", "test")},
         "held_out_families": manifest.get("held_out_families"),
-        "pose_std": (noise.get("paper") or {}).get("pose_std"),
-        "pose_unit": (noise.get("paper") or {}).get("pose_unit"),
+        "pose_std": paper.get("pose_std"),
+        "pose_unit": paper.get("pose_unit"),
         "calibration_mpjpe_mm": cal.get("mpjpe_mm"),
         "achieved_mpjpe_mm": noise.get("achieved_mpjpe_mm"),
         "nominal_pose_std_0.4_mpjpe_mm": noise.get("nominal_pose_std_0.4_mpjpe_mm"),
-        "timings_s": {k: v for k, v in (manifest.get("timings") or {}).items() if isinstance(v, float)},
+        "timings_s": {k: v for k, v in _section(manifest, "timings").items() if isinstance(v, float)},
     }
+
+
+def _section(d: dict, key: str) -> dict:
+    """``d[key]`` when it is a mapping, else empty (optional, informational manifest sections)."""
+    v = d.get(key)
+    return v if isinstance(v, dict) else {}

@@ -31,6 +31,7 @@ framework. The core's own targets are in :mod:`gshoi.testing.fuzz_targets`.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import copy
 import dataclasses
@@ -231,10 +232,10 @@ _NASTY: tuple[Any, ...] = (
 def _paths(tree: Any, limit: int = 4000) -> list[tuple]:
     """Paths (tuples of keys and indices) of the nodes of a JSON-like tree, breadth first."""
     out: list[tuple] = [()]
-    queue: list[tuple[tuple, Any]] = [((), tree)]
+    queue: collections.deque[tuple[tuple, Any]] = collections.deque([((), tree)])
     seen: set[int] = set()
     while queue and len(out) < limit:
-        path, node = queue.pop(0)
+        path, node = queue.popleft()
         if id(node) in seen:
             continue
         seen.add(id(node))
@@ -279,8 +280,9 @@ def _shared_bomb(depth: int = 40) -> list:
     return x
 
 
-def mutate_tree(tree: Any, rng: Rng) -> tuple[Any, str, str | None]:
-    """One structural edit of a JSON-like tree (a copy): → (tree, what, field)."""
+def mutate_tree(tree: Any, rng: Rng, *, aliases: bool = True) -> tuple[Any, str, str | None]:
+    """One structural edit of a JSON-like tree (a copy): → (tree, what, field). ``aliases``: the
+    format keeps shared references (YAML anchors), so an alias bomb stays small."""
     tree = copy.deepcopy(tree)
     paths = _paths(tree)
     path = paths[int(rng.integers(len(paths)))]
@@ -298,9 +300,12 @@ def mutate_tree(tree: Any, rng: Rng) -> tuple[Any, str, str | None]:
     if op == 1 and isinstance(node, dict):
         node["unknown_fuzz_key"] = 1
         return tree, f"add an unknown key under {where}", "unknown_fuzz_key"
-    if op == 2:
+    if op == 2 and aliases:
         parent[key] = _bomb()
         return tree, f"alias bomb at {where}", name
+    if op == 2:
+        parent[key] = [0] * 5000
+        return tree, f"a list of 5,000 zeros at {where}", name
     if op == 3 and isinstance(node, int | float) and not isinstance(node, bool):
         factor = [1e6, -1.0, 1e30, 0.0, 1e-30][int(rng.integers(5))]
         parent[key] = node * factor
@@ -347,9 +352,7 @@ def _json_mutator(b: bytes, rng: Rng) -> Edit | None:
         return None
     r = rng.random()
     if r < 0.75:
-        t, how, name = mutate_tree(tree, rng)
-        if isinstance(t, list) and t and t is not tree and how.startswith("alias"):
-            pass
+        t, how, name = mutate_tree(tree, rng, aliases=False)
         try:
             text = json.dumps(t, indent=1)
         except (ValueError, RecursionError):
@@ -372,7 +375,8 @@ def _json_mutator(b: bytes, rng: Rng) -> Edit | None:
 def _yaml_dump(tree: Any) -> str:
     import yaml
 
-    return yaml.safe_dump(tree, sort_keys=False, allow_unicode=True, width=1000)
+    dumper = getattr(yaml, "CSafeDumper", None) or yaml.SafeDumper
+    return yaml.dump(tree, Dumper=dumper, sort_keys=False, allow_unicode=True, width=1000)
 
 
 _YAML_EXTRA = (
@@ -385,7 +389,7 @@ def _yaml_mutator(b: bytes, rng: Rng) -> Edit | None:
     import yaml
 
     try:
-        tree = yaml.safe_load(b)
+        tree = yaml.load(b, Loader=getattr(yaml, "CSafeLoader", None) or yaml.SafeLoader)
     except (yaml.YAMLError, ValueError, RecursionError):
         return None
     r = rng.random()
@@ -956,7 +960,7 @@ def check_message(message: str, path: Path, fld: str | None) -> str | None:
     return None
 
 
-def finite_tree(obj: Any, *, limit: int = 100_000) -> None:
+def finite_tree(obj: Any, *, limit: int = 1_000_000) -> None:
     """Raise ValueError if ``obj`` (dataclasses, mappings, sequences, arrays, tensors) holds a
     non-finite number; shared references are visited once, at most ``limit`` nodes."""
     stack, seen, n = [obj], set(), 0

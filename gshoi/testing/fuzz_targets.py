@@ -208,7 +208,6 @@ def _check_dataset(ds: Any) -> None:
         check_name(sid)
         assert ds.object_of(sid) in objects
     assert sorted(ds.objects()) == sorted(o for s in SPLITS for o in ds.objects(s))
-    finite_tree(ds.manifest)
 
 
 def dataset_samples() -> list[Sample]:
@@ -293,7 +292,10 @@ def checkpoint_target(shipped: bool = True) -> Target:
 def preset_samples(extra: Sequence[str | Path] = ()) -> list[Sample]:
     import yaml
 
+    from gshoi.data.build import PRESETS
+
     docs = [
+        {"base": "small", **PRESETS["small"]},  # every field, as configs/benchmark.yaml spells them
         {"base": "small", "frames": 20, "fit": {"iters": 10, "views": 8}, "noise": {"pose_std": 0.4}},
         {"base": "full", "name": "mine", "families": ["mug", "bottle"], "grasp_kinds": ["power", "pinch"]},
         {"splits": {"held_out_families": ["torus"], "user_test_fraction": 0.5}, "noise": {"tracker": False}},
