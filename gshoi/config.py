@@ -130,9 +130,8 @@ def _convert(value: Any, current: Any, hint: Any, path: str, source: str) -> Any
         merged = dict(known)
         for k, v in value.items():
             if known and k not in known:
-                raise FileFormatError(
-                    f"{source}: unknown key {path}.{k if isinstance(k, str) and len(k) <= 60 else short_repr(k)}; known: {sorted(known)}"
-                )
+                name = k if isinstance(k, str) and len(k) <= 60 else short_repr(k)
+                raise FileFormatError(f"{source}: unknown key {path}.{name}; known: {sorted(known)}")
             merged[k] = _convert(v, known.get(k), item, f"{path}.{k}", source)
         return merged
     if isinstance(current, list) or origin is list:
