@@ -29,7 +29,7 @@ from torch import Tensor
 
 from gshoi.data.track import PoseTrack
 from gshoi.denoiser_config import GDP_METHODS, SAMPLERS, DenoiseConfig
-from gshoi.errors import GshoiError, MissingFileError, ShapeError
+from gshoi.errors import FileFormatError, GshoiError, MissingFileError, ShapeError
 from gshoi.reprs.base import window_starts
 from gshoi.versions import installed_versions
 
@@ -99,7 +99,10 @@ class Denoiser:
             raise GshoiError(
                 f"checkpoint {path} was trained on the {name!r} representation, not {repr_name!r}"
             )
-        self.repr = get_representation(**rcfg.get("config", {"name": name}))
+        try:  # the settings were type-checked by read_config; their values are checked here
+            self.repr = get_representation(**rcfg.get("config", {"name": name}))
+        except (GshoiError, TypeError, ValueError) as exc:
+            raise FileFormatError(f"{path / 'config.json'}: representation.config: {exc}") from exc
         self.config = config or DenoiseConfig()
         self.checkpoint = path
         self._hand = hand

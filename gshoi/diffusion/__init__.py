@@ -40,8 +40,15 @@ def __getattr__(name: str):  # torch-backed parts load on first use; the configs
 
 def load_diffusion(directory, device=None):
     """(model, GaussianDiffusion, config) of a checkpoint directory, ready for ``denoise``."""
+    from pathlib import Path
+
     from gshoi.diffusion.checkpoint import load_checkpoint
     from gshoi.diffusion.schedule import GaussianDiffusion
+    from gshoi.errors import FileFormatError, GshoiError
 
     model, cfg = load_checkpoint(directory, device=device)
-    return model, GaussianDiffusion.from_config(cfg.get("diffusion", {})), cfg
+    try:
+        diffusion = GaussianDiffusion.from_config(cfg.get("diffusion", {}))
+    except GshoiError as exc:  # e.g. beta_start > beta_end
+        raise FileFormatError(f"{Path(directory) / 'config.json'}: diffusion: {exc}") from exc
+    return model, diffusion, cfg

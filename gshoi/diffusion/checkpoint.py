@@ -14,8 +14,10 @@ so a crash mid-save leaves the previous checkpoint readable. Each file records t
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
+import math
 import os
 import time
 from pathlib import Path
@@ -26,6 +28,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from gshoi.config import short_repr
 from gshoi.errors import FileFormatError, MissingFileError
 from gshoi.io import read_json
 
@@ -128,13 +131,126 @@ def read_config(directory: str | Path) -> dict:
         raise FileFormatError(
             f"{path}: 'format' must be {FORMAT!r}; this is not a gshoi diffusion checkpoint"
         )
-    if int(cfg.get("version", 0)) > VERSION:
-        raise FileFormatError(
-            f"{path}: checkpoint version {cfg['version']} is newer than this gshoi ({VERSION})"
-        )
+    version = cfg.get("version", 0)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise FileFormatError(f"{path}: 'version' must be an integer, got {short_repr(version)}")
+    if version > VERSION:
+        raise FileFormatError(f"{path}: checkpoint version {version} is newer than this gshoi ({VERSION})")
     if "model" not in cfg:
         raise FileFormatError(f"{path}: the 'model' section (network sizes) is missing")
+    _check_sections(cfg, path)
     return cfg
+
+
+#: Largest diffusion length a checkpoint may declare (the schedule's buffers are [T]).
+MAX_DIFFUSION_STEPS = 100_000
+
+
+def _check_sections(cfg: dict, path: Path) -> None:
+    """The sections the loaders use: ``model`` (network sizes), ``diffusion`` and ``representation``."""
+    try:
+        ModelConfig.from_dict(cfg["model"])
+    except FileFormatError as exc:
+        raise FileFormatError(f"{path}: 'model' section: {exc}") from exc
+
+    def section(name: str) -> dict:
+        v = cfg.get(name, {})
+        if not isinstance(v, dict):
+            raise FileFormatError(f"{path}: {name!r} must be an object, got {type(v).__name__}")
+        return v
+
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    diff = section("diffusion")
+    T = diff.get("T", 1000)
+    if isinstance(T, bool) or not isinstance(T, int) or not 2 <= T <= MAX_DIFFUSION_STEPS:
+        raise FileFormatError(
+            f"{path}: diffusion.T = {short_repr(T)} must be an integer in [2, {MAX_DIFFUSION_STEPS}]"
+        )
+    for key in ("beta_start", "beta_end"):
+        if key in diff and not number(diff[key]):
+            raise FileFormatError(
+                f"{path}: diffusion.{key} = {short_repr(diff[key])} must be a finite number"
+            )
+    if not isinstance(diff.get("schedule", "linear"), str):
+        raise FileFormatError(f"{path}: diffusion.schedule = {short_repr(diff['schedule'])} must be a string")
+    rep = section("representation")
+    if not isinstance(rep.get("name", ""), str):
+        raise FileFormatError(f"{path}: representation.name = {short_repr(rep['name'])} must be a string")
+    conf = rep.get("config", {})
+    if not isinstance(conf, dict):
+        raise FileFormatError(f"{path}: representation.config must be an object, got {type(conf).__name__}")
+    for k, v in conf.items():
+        if not (isinstance(v, str | bool) or number(v)):
+            raise FileFormatError(
+                f"{path}: representation.config.{k} = {short_repr(v)} must be a finite number, a string "
+                "or true/false"
+            )
+
+
+#: safetensors dtypes a weight may be stored in (they are cast to the network's float32).
+_FLOAT_DTYPES = {"F16": 2, "BF16": 2, "F32": 4, "F64": 8}
+
+
+def _check_header(path: Path, expected: dict[str, tuple[int, ...]], model: str = "") -> None:
+    """Compare a safetensors file's header with the network's tensors before reading any weight.
+
+    Names, shapes, dtypes and byte ranges are checked against ``expected`` and the file's size,
+    so a header cannot make the loader allocate more than the file holds; errors name the tensor.
+    """
+    if not path.is_file():
+        raise MissingFileError(f"{path} is missing: the checkpoint is incomplete")
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        head = f.read(8)
+        n = int.from_bytes(head, "little") if len(head) == 8 else -1
+        if not 0 < n <= size - 8:
+            raise FileFormatError(
+                f"{path}: not a safetensors file (its header length {n} does not fit a {size}-byte file)"
+            )
+        try:
+            header = json.loads(f.read(n))
+        except (ValueError, RecursionError) as exc:
+            raise FileFormatError(f"{path}: not a safetensors file (its header is not JSON: {exc})") from exc
+    if not isinstance(header, dict):
+        raise FileFormatError(f"{path}: not a safetensors file (its header is not a JSON object)")
+    data = size - 8 - n
+    found = {k: v for k, v in header.items() if k != "__metadata__"}
+    missing = sorted(set(expected) - set(found))
+    unexpected = sorted(set(found) - set(expected))
+    if missing or unexpected:
+        raise FileFormatError(
+            f"{path}: weights do not match the network in config.json "
+            f"(missing {missing[:5]}, unexpected {[short_repr(u) for u in unexpected[:5]]})"
+        )
+    spans: list[tuple[int, int, str]] = []
+    for name, shape in expected.items():
+        e = found[name]
+        ok = isinstance(e, dict) and e.get("dtype") in _FLOAT_DTYPES
+        offs = e.get("data_offsets") if ok else None
+        ok = ok and isinstance(offs, list) and len(offs) == 2 and all(type(o) is int for o in offs)
+        if not ok:
+            raise FileFormatError(
+                f"{path}: tensor {name!r}: entry {short_repr(e)} needs a float dtype "
+                f"({sorted(_FLOAT_DTYPES)}) and data_offsets [start, end]"
+            )
+        if e.get("shape") != list(shape):
+            raise FileFormatError(
+                f"{path}: tensor {name!r} has shape {short_repr(e.get('shape'))} but config.json's model "
+                f"({model}) needs {shape}; the weights and config.json come from different models"
+            )
+        start, end = offs
+        if not (0 <= start <= end <= data) or end - start != math.prod(shape) * _FLOAT_DTYPES[e["dtype"]]:
+            raise FileFormatError(
+                f"{path}: tensor {name!r}: data_offsets {offs} do not hold a {e['dtype']} tensor of shape "
+                f"{shape} within the file's {data} bytes of data"
+            )
+        spans.append((start, end, name))
+    spans.sort()
+    for (_, end, a), (start, _, b) in itertools.pairwise(spans):
+        if start < end:
+            raise FileFormatError(f"{path}: tensor {b!r}'s data_offsets overlap those of tensor {a!r}")
 
 
 def _read_tensors(path: Path, device=None) -> dict[str, torch.Tensor]:
@@ -147,6 +263,11 @@ def _read_tensors(path: Path, device=None) -> dict[str, torch.Tensor]:
 
 
 def _load_into(module: nn.Module, sd: dict[str, torch.Tensor], path: Path) -> None:
+    for k, v in sd.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise FileFormatError(f"{path}: tensor {k!r} holds NaN or Inf values")
+    if "x_std" in sd and bool((sd["x_std"] <= 0).any()):
+        raise FileFormatError(f"{path}: tensor 'x_std' (per-channel data scale) must be positive")
     own = module.state_dict()
     missing = sorted(set(own) - set(sd))
     unexpected = sorted(set(sd) - set(own))
@@ -170,7 +291,12 @@ def load_checkpoint(
     """Load the inference network of a checkpoint directory → (model in eval mode, config dict)."""
     d = Path(directory)
     cfg = read_config(d)
-    model = DenoiserNet(ModelConfig.from_dict(cfg["model"]))
+    mc = ModelConfig.from_dict(cfg["model"])
+    with torch.device("meta"):  # shapes only: compared with the file's header before anything is read
+        expected = {k: tuple(v.shape) for k, v in DenoiserNet(mc).state_dict().items()}
+    sizes = ", ".join(f"{k}={v}" for k, v in mc.to_dict().items())
+    _check_header(d / "model.safetensors", expected, sizes)
+    model = DenoiserNet(mc)
     _load_into(model, _read_tensors(d / "model.safetensors"), d / "model.safetensors")
     if device is not None:
         model = model.to(device)

@@ -10,6 +10,21 @@ from gshoi.errors import FileFormatError, GshoiError
 __all__ = ["ModelConfig", "TrainConfig"]
 
 
+#: Largest value of each ModelConfig size (far above any trained network; bounds what a config
+#: file can make the loader allocate before the weights are compared with it).
+_MODEL_BOUNDS = {
+    "frames": 10_000,
+    "joints": 1_000,
+    "anchors": 10_000,
+    "channels": 1_000,
+    "width": 16_384,
+    "layers": 256,
+    "heads": 1_024,
+    "ff": 65_536,
+    "anchor_width": 16_384,
+}
+
+
 @dataclass
 class ModelConfig:
     """Network sizes. ``anchors`` is the nominal A (the network accepts any A)."""
@@ -26,23 +41,17 @@ class ModelConfig:
     anchor_width: int = 32
 
     def __post_init__(self) -> None:
-        for name in (
-            "frames",
-            "joints",
-            "anchors",
-            "channels",
-            "width",
-            "layers",
-            "heads",
-            "ff",
-            "anchor_width",
-        ):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"ModelConfig.{name} must be >= 1, got {getattr(self, name)}")
+        from gshoi.config import short_repr
+
+        for name, most in _MODEL_BOUNDS.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= most:
+                raise ValueError(f"ModelConfig.{name} must be an integer in [1, {most}], got {short_repr(v)}")
         if self.width % self.heads:
             raise ValueError(f"ModelConfig.width ({self.width}) must be divisible by heads ({self.heads})")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout}")
+        d = self.dropout
+        if isinstance(d, bool) or not isinstance(d, int | float) or not 0.0 <= d < 1.0:
+            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {short_repr(d)}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -59,7 +68,7 @@ class ModelConfig:
         try:
             return cls(**d)
         except (TypeError, ValueError) as exc:
-            raise FileFormatError(f"invalid model config {d}: {exc}") from exc
+            raise FileFormatError(f"invalid model config: {exc}") from exc
 
 
 @dataclass

@@ -279,7 +279,8 @@ def _check_denoiser(den: Any) -> None:
     for name, p in den.model.state_dict().items():
         assert bool(torch.isfinite(p).all()), name
     assert den.diffusion.T >= 2 and bool(torch.isfinite(den.diffusion.posterior_variance).all())
-    finite_tree(den.ckpt_config)
+    cfg = den.ckpt_config
+    finite_tree([cfg["model"], cfg.get("diffusion"), cfg.get("representation", {}).get("config")])
 
 
 def checkpoint_target(shipped: bool = True) -> Target:
