@@ -97,7 +97,7 @@ def _field(data: Mapping[str, Any], key: str, shape: tuple[int, ...], source: st
             f"{source}: the MANO model has no '{key}' (expected shape {shape}); "
             f"found keys {sorted(map(str, data))}"
         )
-    arr = to_array(data[key], f"'{key}'", source)
+    arr = to_array(data[key], f"'{key}'", source, shape)
     if arr.shape != shape:
         raise FileFormatError(
             f"{source}: '{key}' has shape {arr.shape}, expected {shape} (not a MANO hand model?)"
@@ -233,7 +233,7 @@ class ManoHand:
             raise FileFormatError(f"{src}: 'f' has vertex indices outside 0…{NUM_VERTICES - 1}")
         sums = self._weights.sum(1)
         if np.abs(sums - 1).max() > 1e-3:
-            log.warning("%s: skinning weights rows sum to %.3f…%.3f", src, sums.min(), sums.max())
+            log.warning("%s: skinning weights rows sum to %.4g…%.4g", src, sums.min(), sums.max())
 
     def _side_from_geometry(self) -> str | None:
         """Palm side from the mean pose's finger curl, then chirality from the thumb side."""

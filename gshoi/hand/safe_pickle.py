@@ -26,6 +26,7 @@ import codecs
 import copyreg
 import io
 import logging
+import math
 import os
 import pickle
 from typing import IO, Any
@@ -79,6 +80,16 @@ def _latin1_encode(obj: str, encoding: str = "utf-8", errors: str = "strict") ->
     return codecs.encode(obj, "latin1", errors)
 
 
+def _bytes(*args: Any) -> bytes:
+    """``bytes`` as protocol-2 pickles use it (``bytes()`` for b"", e.g. an empty numpy array's
+    data), or from a list of ints; never ``bytes(n)``, which would allocate n bytes."""
+    if not args:
+        return b""
+    if len(args) == 1 and isinstance(args[0], list | tuple):
+        return bytes(args[0])
+    raise pickle.UnpicklingError("bytes() is only allowed without arguments or from a list of ints")
+
+
 def _numpy_globals() -> dict[tuple[str, str], Any]:
     try:  # numpy >= 2
         from numpy._core import multiarray
@@ -130,6 +141,8 @@ class _RestrictedUnpickler(pickle.Unpickler):
             return copyreg._reconstructor
         if module in ("builtins", "__builtin__") and name in _BUILTINS:
             return _BUILTINS[name]
+        if module in ("builtins", "__builtin__") and name == "bytes":
+            return _bytes
         if module == "_codecs" and name == "encode":
             return _latin1_encode
         if module in _SPARSE_MODULES and name in _SPARSE_NAMES:
@@ -156,6 +169,60 @@ def _state_dict(state: Any) -> dict | None:
             if isinstance(part, dict):
                 merged.update(part)
         return merged
+    return None
+
+
+#: Deepest nesting of containers a loaded pickle may have (MANO files nest 3 levels).
+MAX_DEPTH = 100
+
+
+def _check_graph(obj: Any, source: str, nbytes: int) -> None:
+    """Refuse object graphs nested deeper than :data:`MAX_DEPTH`, or whose shared references expand
+    them beyond ``2 · nbytes + 10,000`` items (a pickle bomb: every pickled item costs at least one
+    byte, so only references to the same container repeated over and over get past this).
+
+    Iterative, and each container is visited once (its expanded size is remembered).
+    """
+    limit = 2 * nbytes + 10_000
+    sizes: dict[int, int] = {}
+    open_: set[int] = set()  # containers whose items are being visited: meeting one again is a cycle
+    keep: list[Any] = []  # hold the visited objects so that their ids stay unique
+    stack: list[tuple[Any, int, bool]] = [(obj, 0, False)]
+    while stack:
+        x, depth, done = stack.pop()
+        children = _children(x)
+        if children is None or (id(x) in sizes and not done):
+            continue
+        if done:
+            open_.discard(id(x))
+            sizes[id(x)] = total = 1 + sum(sizes.get(id(c), 1) for c in children)
+            if total > limit:
+                raise FileFormatError(
+                    f"{source}: the pickle's shared references expand it to more than {limit} items "
+                    "(a pickle bomb?); refused"
+                )
+            continue
+        if depth > MAX_DEPTH:
+            raise FileFormatError(f"{source}: the pickle nests containers more than {MAX_DEPTH} levels deep")
+        sizes[id(x)] = 1
+        open_.add(id(x))
+        keep.append(x)
+        stack.append((x, depth, True))
+        for c in children:
+            if id(c) in open_:
+                raise FileFormatError(f"{source}: the pickle holds a container that contains itself")
+            if _children(c) is not None:
+                stack.append((c, depth + 1, False))
+
+
+def _children(x: Any) -> list | None:
+    """The items of a container (dict keys and values, list/tuple/set items, a stand-in's state)."""
+    if isinstance(x, dict):
+        return [*x.keys(), *x.values()]
+    if isinstance(x, list | tuple | set | frozenset):
+        return list(x)
+    if isinstance(x, ChumpyStandIn):
+        return [x.state]
     return None
 
 
@@ -201,11 +268,17 @@ def _sparse_to_dense(value: Any, what: str, source: str) -> np.ndarray:
         raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({exc})") from exc
 
 
-def to_array(value: Any, what: str, source: str) -> np.ndarray:
+#: Most elements :func:`to_array` densifies from a sparse matrix when no shape is expected.
+MAX_DENSE = 10_000_000
+
+
+def to_array(value: Any, what: str, source: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
     """A loaded value as a dense numeric numpy array (sparse matrices densified).
 
     ``what`` and ``source`` name the value and its file in the FileFormatError raised for
-    anything that is not an array (e.g. a chumpy expression that needs chumpy).
+    anything that is not an array (e.g. a chumpy expression that needs chumpy). A sparse
+    matrix is densified only if it has the expected ``shape`` (when given) and at most
+    :data:`MAX_DENSE` elements: its declared shape costs nothing to store.
     """
     import scipy.sparse
 
@@ -215,6 +288,15 @@ def to_array(value: Any, what: str, source: str) -> np.ndarray:
             "evaluated without chumpy; re-save the model with plain numpy arrays"
         )
     if scipy.sparse.issparse(value):
+        try:
+            declared = tuple(int(n) for n in value.shape)
+        except Exception as exc:
+            raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({exc})") from exc
+        if (shape is not None and declared != tuple(shape)) or math.prod(declared) > MAX_DENSE:
+            raise FileFormatError(
+                f"{source}: {what} is a sparse matrix of shape {declared}, expected "
+                f"{tuple(shape) if shape is not None else f'at most {MAX_DENSE} elements'}"
+            )
         return _sparse_to_dense(value, what, source)
     try:
         arr = np.asarray(value)
@@ -253,19 +335,41 @@ def safe_load_pickle(path_or_file: str | os.PathLike | IO[bytes]) -> object:
     """
     f, source, owned = _open(path_or_file)
     try:
-        try:
-            obj = _RestrictedUnpickler(f, source).load()
-        except GshoiError:
-            raise
-        except EOFError as exc:
-            raise FileFormatError(f"{source} is truncated or empty (not a complete pickle)") from exc
-        except Exception as exc:  # garbage data raises many types: all mean "not a pickle"
-            raise FileFormatError(f"{source} is not a valid pickle ({type(exc).__name__}: {exc})") from exc
+        data = f.read()
     finally:
         if owned:
             f.close()
+    if not data:
+        raise FileFormatError(f"{source} is truncated or empty (not a complete pickle)")
+    _prescan(data, source)
+    try:
+        obj = _RestrictedUnpickler(io.BytesIO(data), source).load()
+    except GshoiError:
+        raise
+    except EOFError as exc:
+        raise FileFormatError(f"{source} is truncated or empty (not a complete pickle)") from exc
+    except Exception as exc:  # garbage data raises many types: all mean "not a pickle"
+        text = str(exc)[:200]
+        raise FileFormatError(f"{source} is not a valid pickle ({type(exc).__name__}: {text})") from exc
     log.debug("loaded pickle %s (%s)", source, type(obj).__name__)
+    _check_graph(obj, source, len(data))
     return _convert(obj, source, "top level")
+
+
+def _prescan(data: bytes, source: str) -> None:
+    """Walk the opcodes without running them: every length an opcode declares must fit in the data.
+
+    The C unpickler allocates a counted string or bytes object at its declared length before
+    reading it, so a corrupt length field would cost up to 4 GiB (or 2^63 bytes) first.
+    """
+    import pickletools
+
+    try:
+        for _ in pickletools.genops(data):
+            pass
+    except Exception as exc:  # ValueError: "expected n bytes ... but only m remain", unknown opcode
+        text = str(exc)[:200]
+        raise FileFormatError(f"{source} is not a valid pickle ({type(exc).__name__}: {text})") from exc
 
 
 def safe_loads_pickle(data: bytes, source: str = "<bytes>") -> object:

@@ -1023,22 +1023,64 @@ def _reset_hwm() -> bool:
         return False
 
 
+class _MemoryGuard:
+    """A thread that stops an input whose resident memory grows past a hard limit (SIGALRM to the
+    main thread), so that one runaway input cannot take the machine down before it is measured."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._limit_kib: int | None = None
+        self.tripped = False
+        self._thread = threading.Thread(target=self._run, daemon=True, name="fuzz-memory-guard")
+        self._thread.start()
+
+    def arm(self, limit_bytes: float) -> None:
+        rss = _rss_kib("VmRSS")
+        with self._lock:
+            self.tripped = False
+            self._limit_kib = None if rss is None else rss + int(limit_bytes // 1024)
+
+    def disarm(self) -> None:
+        with self._lock:
+            self._limit_kib = None
+
+    def _run(self) -> None:
+        while True:
+            time.sleep(0.02)
+            with self._lock:
+                if self._limit_kib is None:
+                    continue
+                rss = _rss_kib("VmRSS")
+                if rss is not None and rss > self._limit_kib:
+                    self.tripped, self._limit_kib = True, None
+                    signal.pthread_kill(threading.main_thread().ident, signal.SIGALRM)
+
+
+_GUARD: _MemoryGuard | None = None
+
+
 @contextlib.contextmanager
-def _alarm(seconds: float):
-    """SIGALRM → FuzzTimeout after ``seconds`` (main thread on POSIX; elsewhere only timed)."""
+def _alarm(seconds: float, memory_limit: float):
+    """SIGALRM → FuzzTimeout after ``seconds`` or when the resident set grows by ``memory_limit``
+    bytes (main thread on POSIX; elsewhere the input is only timed and measured)."""
+    global _GUARD
     usable = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
     if not usable:
-        yield
+        yield None
         return
 
     def handler(signum, frame):
         raise FuzzTimeout(f"over {seconds} s")
 
     old = signal.signal(signal.SIGALRM, handler)
+    if _GUARD is None:
+        _GUARD = _MemoryGuard()
+    _GUARD.arm(memory_limit)
     signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
-        yield
+        yield _GUARD
     finally:
+        _GUARD.disarm()
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
 
@@ -1072,12 +1114,14 @@ def run_one(
         tracemalloc.reset_peak()
         base = tracemalloc.get_traced_memory()[0]
     result = None
+    limit = max(alloc_floor, alloc_factor * sample.size)
+    guard = None
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RuntimeWarning)
             try:
-                with _alarm(budget):
+                with _alarm(budget, max(4 * limit, 1 << 30)) as guard:
                     result = target.load(path)
                     if target.validate is not None:
                         try:
@@ -1088,7 +1132,13 @@ def run_one(
                 out.kind, out.error, out.message = "failure", "invalid result", str(exc)[:4000]
                 out.problem = "the loader returned data the validator rejects"
             except FuzzTimeout:
-                out.kind, out.problem = "failure", f"timeout (over {budget} s)"
+                if guard is not None and guard.tripped:
+                    out.kind, out.problem = (
+                        "failure",
+                        f"stopped: resident memory grew past {4 * limit:.3g} bytes",
+                    )
+                else:
+                    out.kind, out.problem = "failure", f"timeout (over {budget} s)"
             except GshoiError as exc:
                 out.kind, out.error, out.message = "refused", type(exc).__name__, str(exc)[:4000]
                 why = check_message(str(exc), path, sample.field)
@@ -1111,7 +1161,6 @@ def run_one(
         out.peak_bytes = int(peak)
         del result
         shutil.rmtree(root, ignore_errors=True)
-    limit = max(alloc_floor, alloc_factor * sample.size)
     if out.kind != "failure":
         if out.peak_bytes > limit:
             out.kind, out.problem = (

@@ -329,7 +329,8 @@ def _check_hand(hand: Any) -> None:
     import torch
 
     out = hand(torch.zeros(1, 16, 3, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64))
-    assert bool(torch.isfinite(out.keypoints).all()) and bool(torch.isfinite(out.vertices).all())
+    assert bool(torch.isfinite(out.keypoints).all())
+    assert out.vertices is None or bool(torch.isfinite(out.vertices).all())
     assert hand.side in ("right", "left")
 
 
