@@ -15,10 +15,7 @@ The returned track stores the pose relative to the flat template, so it is repro
 
 from __future__ import annotations
 
-import json
 import logging
-import struct
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -26,9 +23,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from gshoi.data.track import PoseTrack
+from gshoi.config import short_repr
+from gshoi.data.track import MAX_ABS, MAX_FPS, PoseTrack
 from gshoi.errors import FileFormatError, GshoiError, MissingFileError
 from gshoi.hand.safe_pickle import safe_load_pickle, safe_loads_pickle
+from gshoi.io import load_npy, load_npz, read_json
 
 __all__ = ["ALIASES", "load_mano_sequence", "mano_params_to_track", "read_params"]
 
@@ -47,54 +46,39 @@ _NESTS = {"right": ("rhand", "right_hand", "right"), "left": ("lhand", "left_han
 
 
 # ---------------------------------------------------------------------------------------- reading
-def _npy_member(data: bytes, source: str) -> Any:
-    """One .npy payload: numeric arrays by numpy (no pickle), object arrays by the safe unpickler."""
-    import io
-
-    if data[:6] != b"\x93NUMPY":
-        raise FileFormatError(f"{source}: not a .npy array")
-    major = data[6]
-    if major == 1:
-        (hlen,) = struct.unpack("<H", data[8:10])
-        start = 10 + hlen
-    else:
-        (hlen,) = struct.unpack("<I", data[8:12])
-        start = 12 + hlen
-    header = data[:start].decode("latin1")
-    if "'O'" not in header and "|O" not in header:
-        return np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
-    obj = safe_loads_pickle(data[start:], source)
+def _objects(payload: bytes, where: str) -> Any:
+    """An object array's pickle (GRAB's nested dicts) through the restricted unpickler; 0-d → its item."""
+    obj = safe_loads_pickle(payload, where)
     if isinstance(obj, np.ndarray) and obj.dtype == object and obj.ndim == 0:
         return obj.item()
     return obj
 
 
 def read_params(path: str | Path) -> dict[str, Any]:
-    """The raw (possibly nested) mapping of a .npz / .npy / .pkl / .json file, without plain pickle."""
+    """The raw (possibly nested) mapping of a .npz / .npy / .pkl / .json file, without plain pickle.
+
+    .npz members and .npy files are checked before they are read (:func:`gshoi.io.load_npz`:
+    headers against sizes, zip bombs); object arrays go through the restricted unpickler.
+    """
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(f"MANO sequence {path} does not exist")
     ext = path.suffix.lower()
     try:
         if ext == ".npz":
-            with zipfile.ZipFile(path) as z:
-                out = {
-                    n[:-4]: _npy_member(z.read(n), f"{path}[{n[:-4]}]")
-                    for n in z.namelist()
-                    if n.endswith(".npy")
-                }
+            out = load_npz(path, "MANO sequence", objects=_objects)
         elif ext == ".npy":
-            out = _npy_member(path.read_bytes(), str(path))
+            out = load_npy(path, "MANO sequence", objects=_objects)
         elif ext in (".pkl", ".pickle"):
             out = safe_load_pickle(path)
         elif ext == ".json":
-            out = json.loads(path.read_text())
+            out = read_json(path)
         else:
             raise FileFormatError(f"{path}: unsupported extension {ext!r}; use .npz, .npy, .pkl or .json")
     except GshoiError:
         raise
     except Exception as exc:
-        raise FileFormatError(f"{path}: cannot read ({type(exc).__name__}: {exc})") from exc
+        raise FileFormatError(f"{path}: cannot read ({type(exc).__name__}: {str(exc)[:200]})") from exc
     if not isinstance(out, Mapping):
         raise FileFormatError(f"{path}: expected a mapping of MANO parameters, got {type(out).__name__}")
     return dict(out)
@@ -128,13 +112,36 @@ def _get(data: Mapping, field: str, keys: Mapping[str, str] | None, source: str)
 
 
 def _arr(value, what: str, source: str) -> np.ndarray:
+    if isinstance(value, np.ndarray) and value.dtype.kind not in "biuf":
+        raise FileFormatError(f"{source}: {what} is not a numeric array (dtype {value.dtype})")
+    if isinstance(value, str | bytes | Mapping):
+        raise FileFormatError(f"{source}: {what} is not a numeric array ({type(value).__name__})")
     try:
-        a = np.asarray(value.detach().cpu().numpy() if hasattr(value, "detach") else value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise FileFormatError(f"{source}: {what} is not a numeric array ({exc})") from exc
+        with np.errstate(all="ignore"):
+            a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise FileFormatError(f"{source}: {what} is not a numeric array ({str(exc)[:120]})") from exc
     if not np.isfinite(a).all():
         raise FileFormatError(f"{source}: {what} contains NaN or Inf")
+    if a.size and np.abs(a).max() > MAX_ABS:
+        raise FileFormatError(f"{source}: {what} holds values beyond ±{MAX_ABS:g} (metres/radians)")
     return a
+
+
+def _scalar(value, what: str, source: str, kind: str):
+    """A 0-d or one-element value: "fps" (a frame rate in (0, MAX_FPS]) or "flag" (bool or 0/1)."""
+    a = np.asarray(value) if not isinstance(value, str | bytes | Mapping | list) else None
+    if a is None or a.size != 1 or a.dtype.kind not in ("b" if kind == "flag" else "") + "iuf":
+        must = "true/false" if kind == "flag" else "number"
+        raise FileFormatError(f"{source}: {what} must be a single {must}, got {short_repr(value)}")
+    v = a.reshape(-1)[0].item()
+    if kind == "flag":
+        if v not in (0, 1):
+            raise FileFormatError(f"{source}: {what} must be true or false, got {short_repr(v)}")
+        return bool(v)
+    if not (np.isfinite(v) and 0 < v <= MAX_FPS):
+        raise FileFormatError(f"{source}: {what} = {v} must be a frame rate in (0, {MAX_FPS:g}] Hz")
+    return float(v)
 
 
 def mano_params_to_track(
@@ -168,22 +175,40 @@ def mano_params_to_track(
             f"{source}: no hand pose; expected one of {ALIASES['hand_pose']} (found {sorted(data)})"
         )
     pose = _arr(pose, repr(k_pose), source)
-    pose = pose.reshape(pose.shape[0], -1) if pose.ndim >= 2 else pose.reshape(1, -1)
+    if pose.ndim > 2 or not pose.size or (pose.ndim == 2 and not pose.shape[1]):
+        raise FileFormatError(f"{source}: {k_pose!r} must be [F, 45], [F, 48] or [F, n], got {pose.shape}")
+    pose = pose.reshape(pose.shape[0], -1) if pose.ndim == 2 else pose.reshape(1, -1)
     F, width = pose.shape
+    from gshoi.limits import cap
+
+    if F > cap("max_track_frames"):
+        raise FileFormatError(
+            f"{source}: {k_pose!r} has {F} frames, more than the limit of {int(cap('max_track_frames'))} "
+            "(set GSHOI_MAX_TRACK_FRAMES to allow longer sequences)"
+        )
     k_go, go = _get(data, "global_orient", keys, source)
     if width == 48 and pca_components is None:
-        go = pose[:, :3] if go is None else _arr(go, repr(k_go), source).reshape(F, 3)
+        if go is not None:
+            go = _arr(go, repr(k_go), source)
+            if go.size != 3 * F:
+                raise FileFormatError(
+                    f"{source}: {k_go!r} must be [{F}, 3] to match {k_pose!r}, got {go.shape}"
+                )
+        go = pose[:, :3] if go is None else go.reshape(F, 3)
         pose, width = pose[:, 3:], 45
     elif go is None:
-        raise FileFormatError(f"{source}: no global orientation; expected one of {ALIASES['global_orient']}")
+        raise FileFormatError(
+            f"{source}: {k_pose!r} has {width} values a frame and there is no global orientation; expected "
+            f"one of {ALIASES['global_orient']}, or 48 values a frame (global orientation first)"
+        )
     else:
         go = _arr(go, repr(k_go), source)
         if go.size != 3 * F:
             raise FileFormatError(f"{source}: {k_go!r} must be [{F}, 3] to match {k_pose!r}, got {go.shape}")
         go = go.reshape(F, 3)
     if flat_hand_mean is None:
-        _, flag = _get(data, "flat_hand_mean", keys, source)
-        flat_hand_mean = True if flag is None else bool(np.asarray(flag).item())
+        k_flag, flag = _get(data, "flat_hand_mean", keys, source)
+        flat_hand_mean = True if flag is None else _scalar(flag, repr(k_flag), source, "flag")
     comps = hand.pca_components()
     if pca_components is not None or width != 45:
         n = width if pca_components is None else int(pca_components)
@@ -210,6 +235,8 @@ def mano_params_to_track(
         raise FileFormatError(f"{source}: {k_tr!r} must be [{F}, 3], got {trans.shape}")
     k_b, betas = _get(data, "betas", keys, source)
     betas = np.zeros(hand.shape_dim) if betas is None else _arr(betas, repr(k_b), source)
+    if betas.ndim > 2 or (betas.ndim == 2 and betas.shape[0] == 0):
+        raise FileFormatError(f"{source}: {k_b!r} must be [10] or [{F}, 10], got {betas.shape}")
     if betas.ndim == 2:
         if betas.shape[0] not in (1, F):
             raise FileFormatError(f"{source}: {k_b!r} must be [10] or [{F}, 10], got {betas.shape}")
@@ -221,15 +248,23 @@ def mano_params_to_track(
         log.warning("%s: %d betas given, the model uses the first %d", source, betas.size, hand.shape_dim)
     betas = np.pad(betas[: hand.shape_dim], (0, max(0, hand.shape_dim - betas.size)))
     if fps is None:
-        _, f = _get(data, "fps", keys, source)
-        fps = 30.0 if f is None else float(np.asarray(f).item())
+        k_fps, f = _get(data, "fps", keys, source)
+        fps = 30.0 if f is None else _scalar(f, repr(k_fps), source, "fps")
     full = np.concatenate([go[:, None], pose.reshape(F, 15, 3)], 1)  # flat-relative [F, 16, 3]
     t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
     model_pose = full.copy()
     if not hand.flat_hand_mean:  # the model adds hands_mean itself
         model_pose[:, 1:] -= comps[1].numpy().reshape(15, 3)
+    kp = np.empty((F, 21, 3))
+    step = 256  # forward kinematics in chunks: its temporaries are ~100 kB a frame
     with torch.no_grad():
-        kp = hand.forward(t(model_pose), t(trans.reshape(F, 3)), t(betas)).keypoints.numpy()
+        for i in range(0, F, step):
+            j = min(F, i + step)
+            kp[i:j] = hand.forward(
+                t(model_pose[i:j]), t(trans.reshape(F, 3)[i:j]), t(betas)
+            ).keypoints.numpy()
+    if not np.isfinite(kp).all() or np.abs(kp).max() > MAX_ABS:
+        raise FileFormatError(f"{source}: the MANO forward pass of this sequence gives non-finite keypoints")
     return PoseTrack(
         full[:, 0],
         full[:, 1:],

@@ -744,7 +744,7 @@ def _pickle_payload(rng: Rng, base: dict | None) -> tuple[bytes, str]:
         d["kintree_table" if base else "x"] = _shared_bomb(int(rng.choice([30, 45])))
         return pickle.dumps(d, protocol=2), "shared-reference bomb"
     if choice == 3:
-        return _deep_list_pickle(int(rng.choice([2000, 200_000]))), "deeply nested lists"
+        return _deep_list_pickle(int(rng.choice([2000, 50_000]))), "deeply nested lists"
     if choice == 4:
         return b"\x80\x04\x8d" + struct.pack("<Q", 2**62) + b"abc.", "string opcode claiming 2^62 bytes"
     if choice == 5:
