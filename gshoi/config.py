@@ -14,6 +14,7 @@ import math
 import reprlib
 import types
 import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -35,10 +36,12 @@ def read_yaml(path: str | Path, what: str, *, mapping: bool = True, hint: str = 
     if not path.is_file():
         raise MissingFileError(f"{what} {path} does not exist" + (f" ({hint})" if hint else ""))
     try:
-        data = yaml.load(path.read_text(), Loader=_safe_loader(yaml))
+        text = path.read_text()
+        data = yaml.load(text, Loader=_safe_loader(yaml))
     except (OSError, UnicodeDecodeError, ValueError, RecursionError, yaml.YAMLError) as exc:
         # ValueError: an integer of more than 4300 digits; RecursionError: very deep nesting
         raise FileFormatError(f"{path}: not a readable {what} YAML file ({str(exc)[:300]})") from exc
+    check_object_graph(data, str(path), max_items=2 * len(text) + 10_000, what=f"{what} YAML file")
     if data is None and mapping:
         return {}
     if mapping and not isinstance(data, dict):
@@ -57,6 +60,76 @@ def _field_types(obj: Any) -> dict[str, Any]:
         return typing.get_type_hints(type(obj))
     except (NameError, TypeError):  # unresolvable annotations: fall back to the current values
         return {}
+
+
+def _items(x: Any) -> list[tuple[Any, Any]] | None:
+    """(label, item) pairs of a container: dict values by key (keys labelled by themselves), sequence
+    items by index; None for a leaf."""
+    if isinstance(x, dict):
+        return [(k, v) for k, v in x.items()] + [(f"<key {k!r:.20}>", k) for k in x]
+    if isinstance(x, list | tuple):
+        return list(enumerate(x))
+    if isinstance(x, set | frozenset):
+        return [("<item>", v) for v in x]
+    return None
+
+
+def _path(labels: list) -> str:
+    out = ""
+    for k in labels:
+        out += f"[{k}]" if isinstance(k, int) else f".{k}" if out else str(k)
+    return out or "the top level"
+
+
+def check_object_graph(
+    obj: Any,
+    source: str,
+    *,
+    max_items: int,
+    max_depth: int = 100,
+    what: str = "file",
+    children: Callable[[Any], list[tuple[Any, Any]] | None] = _items,
+) -> None:
+    """Refuse loaded data (YAML, pickles) that is nested deeper than ``max_depth``, contains itself,
+    or whose shared references (YAML aliases, pickle memo) expand it beyond ``max_items`` items:
+    code that walks or prints it (``repr``, ``np.asarray``) would never finish. Errors name the
+    place (``chains.thumb.joints[2].name``).
+
+    Iterative; each container is visited once and its expanded size remembered.
+    """
+    sizes: dict[int, int] = {}
+    open_: set[int] = set()  # containers whose items are being visited: meeting one again is a cycle
+    keep: list[Any] = []  # hold the visited objects so that their ids stay unique
+    stack: list[tuple[Any, list, bool]] = [(obj, [], False)]
+    while stack:
+        x, where, done = stack.pop()
+        items = children(x)
+        if items is None or (id(x) in sizes and not done):
+            continue
+        if done:
+            open_.discard(id(x))
+            sizes[id(x)] = total = 1 + sum(sizes.get(id(c), 1) for _, c in items)
+            if total > max_items:
+                raise FileFormatError(
+                    f"{source}: {_path(where)}: the {what}'s shared references (aliases) expand it to "
+                    f"more than {max_items} items (a bomb?); refused"
+                )
+            continue
+        if len(where) > max_depth:
+            raise FileFormatError(
+                f"{source}: the {what} nests containers more than {max_depth} levels deep "
+                f"(at {_path(where[:5])}...)"
+            )
+        sizes[id(x)] = 1
+        open_.add(id(x))
+        keep.append(x)
+        stack.append((x, where, True))
+        for label, c in items:
+            if id(c) in open_:
+                raise FileFormatError(f"{source}: {_path([*where, label])}: the {what} holds a container "
+                                      "that contains itself")  # fmt: skip
+            if children(c) is not None:
+                stack.append((c, [*where, label], False))
 
 
 _REPR = reprlib.Repr()

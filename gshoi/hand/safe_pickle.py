@@ -177,53 +177,23 @@ MAX_DEPTH = 100
 
 
 def _check_graph(obj: Any, source: str, nbytes: int) -> None:
-    """Refuse object graphs nested deeper than :data:`MAX_DEPTH`, or whose shared references expand
-    them beyond ``2 · nbytes + 10,000`` items (a pickle bomb: every pickled item costs at least one
-    byte, so only references to the same container repeated over and over get past this).
+    """Refuse object graphs nested deeper than :data:`MAX_DEPTH`, holding a cycle, or whose shared
+    references expand them beyond ``2 · nbytes + 10,000`` items (a pickle bomb: every pickled item
+    costs at least one byte, so only references to the same container repeated over and over get
+    past this). See :func:`gshoi.config.check_object_graph`."""
+    from gshoi.config import check_object_graph
 
-    Iterative, and each container is visited once (its expanded size is remembered).
-    """
-    limit = 2 * nbytes + 10_000
-    sizes: dict[int, int] = {}
-    open_: set[int] = set()  # containers whose items are being visited: meeting one again is a cycle
-    keep: list[Any] = []  # hold the visited objects so that their ids stay unique
-    stack: list[tuple[Any, int, bool]] = [(obj, 0, False)]
-    while stack:
-        x, depth, done = stack.pop()
-        children = _children(x)
-        if children is None or (id(x) in sizes and not done):
-            continue
-        if done:
-            open_.discard(id(x))
-            sizes[id(x)] = total = 1 + sum(sizes.get(id(c), 1) for c in children)
-            if total > limit:
-                raise FileFormatError(
-                    f"{source}: the pickle's shared references expand it to more than {limit} items "
-                    "(a pickle bomb?); refused"
-                )
-            continue
-        if depth > MAX_DEPTH:
-            raise FileFormatError(f"{source}: the pickle nests containers more than {MAX_DEPTH} levels deep")
-        sizes[id(x)] = 1
-        open_.add(id(x))
-        keep.append(x)
-        stack.append((x, depth, True))
-        for c in children:
-            if id(c) in open_:
-                raise FileFormatError(f"{source}: the pickle holds a container that contains itself")
-            if _children(c) is not None:
-                stack.append((c, depth + 1, False))
+    check_object_graph(obj, source, max_items=2 * nbytes + 10_000, max_depth=MAX_DEPTH, what="pickle",
+                       children=_children)  # fmt: skip
 
 
-def _children(x: Any) -> list | None:
-    """The items of a container (dict keys and values, list/tuple/set items, a stand-in's state)."""
-    if isinstance(x, dict):
-        return [*x.keys(), *x.values()]
-    if isinstance(x, list | tuple | set | frozenset):
-        return list(x)
+def _children(x: Any) -> list[tuple[Any, Any]] | None:
+    """(label, item) pairs of a container (:func:`gshoi.config.check_object_graph`); a stand-in: its state."""
+    from gshoi.config import _items
+
     if isinstance(x, ChumpyStandIn):
-        return [x.state]
-    return None
+        return [("<chumpy state>", x.state)]
+    return _items(x)
 
 
 def _convert(obj: Any, source: str, where: str) -> Any:

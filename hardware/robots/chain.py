@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gshoi.config import read_yaml
+from gshoi.config import read_yaml, short_repr
 from gshoi.errors import FileFormatError, GshoiError, ShapeError
 from gshoi.hand.topology import KEYPOINT_NAMES
 
@@ -67,14 +67,24 @@ class RobotSpec:
     path: str = ""
 
 
+_MAX_ABS = 1e6  # largest coordinate (mm or m) of a joint offset, axis or tip
+
+
 def _vec3(value, where: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise FileFormatError(f"{where}: expected 3 numbers, got {value!r}") from exc
-    if arr.shape != (3,) or not np.isfinite(arr).all():
-        raise FileFormatError(f"{where}: expected 3 finite numbers, got {value!r}")
+    ok = isinstance(value, list | tuple) and len(value) == 3
+    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    arr = np.asarray(value, dtype=np.float64) if ok else None
+    if arr is None or not np.isfinite(arr).all() or np.abs(arr).max() > _MAX_ABS:
+        raise FileFormatError(
+            f"{where}: expected 3 finite numbers (|x| ≤ {_MAX_ABS:g}), got {short_repr(value)}"
+        )
     return arr
+
+
+def _limit(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+        raise FileFormatError(f"{where}: expected a finite number (rad), got {short_repr(value)}")
+    return float(value)
 
 
 def parse_robot_spec(data: dict, path: str = "<dict>") -> RobotSpec:
@@ -82,12 +92,14 @@ def parse_robot_spec(data: dict, path: str = "<dict>") -> RobotSpec:
     if not isinstance(data, dict):
         raise FileFormatError(f"{path}: expected a mapping at the top level")
     units = data.get("units", "m")
-    if units not in _UNITS:
-        raise FileFormatError(f"{path}: field 'units' must be one of {sorted(_UNITS)}, got {units!r}")
+    if not isinstance(units, str) or units not in _UNITS:
+        raise FileFormatError(
+            f"{path}: field 'units' must be one of {sorted(_UNITS)}, got {short_repr(units)}"
+        )
     unit = _UNITS[units]
     side = data.get("side", "right")
     if side not in ("right", "left"):
-        raise FileFormatError(f"{path}: field 'side' must be 'right' or 'left', got {side!r}")
+        raise FileFormatError(f"{path}: field 'side' must be 'right' or 'left', got {short_repr(side)}")
     chains_in = data.get("chains")
     if not isinstance(chains_in, dict) or not chains_in:
         raise FileFormatError(f"{path}: field 'chains' must map chain names to chains")
@@ -101,13 +113,19 @@ def parse_robot_spec(data: dict, path: str = "<dict>") -> RobotSpec:
             jw = f"{where}.joints[{i}]"
             if not isinstance(j, dict) or not {"name", "offset", "axis", "limits"} <= set(j):
                 raise FileFormatError(f"{jw}: needs name, offset, axis and limits")
+            if not isinstance(j["name"], str):
+                raise FileFormatError(f"{jw}.name: expected a string, got {short_repr(j['name'])}")
             axis = _vec3(j["axis"], f"{jw}.axis")
             n = float(np.linalg.norm(axis))
             if n < 1e-9:
                 raise FileFormatError(f"{jw}.axis: must not be zero")
             lim = j["limits"]
-            if not (isinstance(lim, list | tuple) and len(lim) == 2) or not float(lim[0]) < float(lim[1]):
-                raise FileFormatError(f"{jw}.limits: expected [lo, hi] with lo < hi (rad), got {lim!r}")
+            if not (isinstance(lim, list | tuple) and len(lim) == 2) or not (
+                _limit(lim[0], f"{jw}.limits[0]") < _limit(lim[1], f"{jw}.limits[1]")
+            ):
+                raise FileFormatError(
+                    f"{jw}.limits: expected [lo, hi] with lo < hi (rad), got {short_repr(lim)}"
+                )
             joints.append(
                 JointSpec(
                     name=str(j["name"]),
@@ -120,12 +138,13 @@ def parse_robot_spec(data: dict, path: str = "<dict>") -> RobotSpec:
             raise FileFormatError(f"{where}: missing 'tip'")
         rs = c.get("retarget_scale")
         if rs is not None and (isinstance(rs, bool) or not isinstance(rs, int | float) or not 0 < rs < 100):
-            raise FileFormatError(f"{where}.retarget_scale: expected a positive number, got {rs!r}")
+            raise FileFormatError(f"{where}.retarget_scale: expected a positive number, got {short_repr(rs)}")
         rv = c.get("retarget_vector")
         if rv is not None:
             names = [j.name for j in joints] + ["tip"]
             ok = isinstance(rv, dict) and set(rv) == {"robot", "human"}
             ok = ok and all(isinstance(rv[k], list) and len(rv[k]) == 2 for k in ("robot", "human"))
+            ok = ok and all(isinstance(n, str) for k in ("robot", "human") for n in rv[k])
             if (
                 not ok
                 or not all(n in names for n in rv["robot"])
@@ -133,7 +152,7 @@ def parse_robot_spec(data: dict, path: str = "<dict>") -> RobotSpec:
             ):
                 raise FileFormatError(
                     f"{where}.retarget_vector: expected {{robot: [from, to], human: [from, to]}} with robot "
-                    f"points among {names} and human keypoints among {KEYPOINT_NAMES}, got {rv!r}"
+                    f"points among {names} and human keypoints among {KEYPOINT_NAMES}, got {short_repr(rv)}"
                 )
             rv = (tuple(map(str, rv["robot"])), tuple(map(str, rv["human"])))
         rb = c.get("retarget_base", ["palm", "wrist"])
@@ -145,7 +164,7 @@ def parse_robot_spec(data: dict, path: str = "<dict>") -> RobotSpec:
         ):
             raise FileFormatError(
                 f"{where}.retarget_base: expected [palm or {joints[0].name}, a human keypoint among "
-                f"{KEYPOINT_NAMES}], got {rb!r}"
+                f"{KEYPOINT_NAMES}], got {short_repr(rb)}"
             )
         tip = _vec3(c["tip"], f"{where}.tip") * unit
         chains.append(

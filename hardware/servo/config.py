@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from gshoi.config import read_yaml
+from gshoi.config import read_yaml, short_repr
 from gshoi.errors import FileFormatError, GshoiError
 
 from .xseries import BAUD_TO_CODE, MAX_ID, OPERATING_MODES, TICKS_PER_RAD
@@ -163,7 +163,11 @@ class ServoConfig:
             if not j.lower < j.upper:
                 raise bad(f"{key}.lower", f"must be below upper ({j.lower} ≥ {j.upper})")
             if j.upper - j.lower > 2 * math.pi:
-                raise bad(f"{key}", "range wider than one turn (2π rad); check the limits' units (radians)")
+                raise bad(
+                    f"{key}",
+                    f"lower…upper = {j.lower:g}…{j.upper:g} is wider than one turn (2π rad); check the "
+                    "limits' units (radians)",
+                )
             if j.direction not in (1, -1):
                 raise bad(f"{key}.direction", f"must be 1 or -1, got {j.direction!r}")
             for g in ("p_gain", "i_gain", "d_gain"):
@@ -224,12 +228,20 @@ class ServoConfig:
 
 def _num(src: str, key: str, value: Any, kind: type = float) -> Any:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{src}: {key}: expected a number, got {value!r}")
+        raise ConfigError(f"{src}: {key}: expected a number, got {short_repr(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{src}: {key}: expected a finite number, got {value!r}")
     if kind is int:
-        if float(value) != int(value):
+        if isinstance(value, float) and not value.is_integer():
             raise ConfigError(f"{src}: {key}: expected an integer, got {value!r}")
         return int(value)
     return float(value)
+
+
+def _name(src: str, key: str, value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, str | int | float):
+        raise ConfigError(f"{src}: {key}: expected a name, got {short_repr(value)}")
+    return str(value)
 
 
 def _opt(src: str, key: str, value: Any, kind: type = float) -> Any:
@@ -242,12 +254,14 @@ def config_from_dict(data: Any, source: str = "<dict>") -> ServoConfig:
         raise ConfigError(f"{source}: the top level must be a mapping of keys (name, port, joints, …)")
     unknown = set(data) - _TOP_KEYS
     if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; known keys: {sorted(_TOP_KEYS)}")
+        raise ConfigError(
+            f"{source}: unknown key(s) {sorted(map(short_repr, unknown))}; known keys: {sorted(_TOP_KEYS)}"
+        )
     if "joints" not in data:
         raise ConfigError(f"{source}: joints: missing; list one mapping per servo (name, id, lower, upper)")
     driver = data.get("driver", "dynamixel")
     if driver != "dynamixel":
-        raise ConfigError(f"{source}: driver: only 'dynamixel' is supported, got {driver!r}")
+        raise ConfigError(f"{source}: driver: only 'dynamixel' is supported, got {short_repr(driver)}")
     joints_raw = data["joints"]
     if not isinstance(joints_raw, list) or not joints_raw:
         raise ConfigError(f"{source}: joints: must be a non-empty list of mappings")
@@ -259,14 +273,15 @@ def config_from_dict(data: Any, source: str = "<dict>") -> ServoConfig:
         unknown = set(jr) - _JOINT_KEYS
         if unknown:
             raise ConfigError(
-                f"{source}: {key}: unknown key(s) {sorted(unknown)}; known: {sorted(_JOINT_KEYS)}"
+                f"{source}: {key}: unknown key(s) {sorted(map(short_repr, unknown))}; "
+                f"known: {sorted(_JOINT_KEYS)}"
             )
         for req in ("name", "id", "lower", "upper"):
             if req not in jr:
                 raise ConfigError(f"{source}: {key}.{req}: missing")
         joints.append(
             JointConfig(
-                name=str(jr["name"]),
+                name=_name(source, f"{key}.name", jr["name"]),
                 id=_num(source, f"{key}.id", jr["id"], int),
                 lower=_num(source, f"{key}.lower", jr["lower"]),
                 upper=_num(source, f"{key}.upper", jr["upper"]),
@@ -275,16 +290,23 @@ def config_from_dict(data: Any, source: str = "<dict>") -> ServoConfig:
                 p_gain=_opt(source, f"{key}.p_gain", jr.get("p_gain"), int),
                 i_gain=_opt(source, f"{key}.i_gain", jr.get("i_gain"), int),
                 d_gain=_opt(source, f"{key}.d_gain", jr.get("d_gain"), int),
-                source=None if jr.get("source") is None else str(jr["source"]),
+                source=None if jr.get("source") is None else _name(source, f"{key}.source", jr["source"]),
                 source_scale=_num(source, f"{key}.source_scale", jr.get("source_scale", 1.0)),
             )
         )
     gains = data.get("gains", {}) or {}
     if not isinstance(gains, dict) or set(gains) - {"p", "i", "d"}:
-        raise ConfigError(f"{source}: gains: must be a mapping with keys p, i, d")
+        extra = sorted(map(short_repr, set(gains) - {"p", "i", "d"})) if isinstance(gains, dict) else []
+        raise ConfigError(
+            f"{source}: gains: must be a mapping with keys p, i, d" + (f" (unknown: {extra})" * bool(extra))
+        )
     sim = data.get("sim", {}) or {}
     if not isinstance(sim, dict) or set(sim) - {"time_constant_s"}:
-        raise ConfigError(f"{source}: sim: must be a mapping with key time_constant_s")
+        extra = sorted(map(short_repr, set(sim) - {"time_constant_s"})) if isinstance(sim, dict) else []
+        raise ConfigError(
+            f"{source}: sim: must be a mapping with key time_constant_s"
+            + (f" (unknown: {extra})" * bool(extra))
+        )
     kw: dict[str, Any] = {}
     for key, kind in (
         ("baudrate", int),
@@ -303,7 +325,7 @@ def config_from_dict(data: Any, source: str = "<dict>") -> ServoConfig:
     for key in ("require_all_servos", "fast_sync_read"):
         if key in data:
             if not isinstance(data[key], bool):
-                raise ConfigError(f"{source}: {key}: expected true or false, got {data[key]!r}")
+                raise ConfigError(f"{source}: {key}: expected true or false, got {short_repr(data[key])}")
             kw[key] = data[key]
     for g in ("p", "i", "d"):
         if g in gains:
@@ -311,10 +333,10 @@ def config_from_dict(data: Any, source: str = "<dict>") -> ServoConfig:
     if "time_constant_s" in sim:
         kw["sim_time_constant_s"] = _num(source, "sim.time_constant_s", sim["time_constant_s"])
     return ServoConfig(
-        name=str(data.get("name", Path(source).stem)),
+        name=_name(source, "name", data.get("name", Path(source).stem)),
         joints=tuple(joints),
-        port=str(data.get("port", "") or ""),
-        model=None if data.get("model") is None else str(data["model"]),
+        port=_name(source, "port", data.get("port", "") or ""),
+        model=None if data.get("model") is None else _name(source, "model", data["model"]),
         source=source,
         **kw,
     )

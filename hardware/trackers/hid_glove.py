@@ -27,14 +27,15 @@ No virtual HID device exists on Linux CI: tests inject a transport object with
 from __future__ import annotations
 
 import logging
+import math
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from gshoi.config import read_yaml
+from gshoi.config import read_yaml, short_repr
 from gshoi.errors import FileFormatError, require
 from gshoi.hand.topology import FINGERS, MANO_JOINT_NAMES
 from hardware.errors import DeviceError
@@ -98,86 +99,131 @@ class HidLayout:
 
 
 def _need(d: dict, key: str, where: str):
+    if not isinstance(d, dict):
+        raise FileFormatError(f"{where}: expected a mapping, got {short_repr(d)}")
     if key not in d:
         raise FileFormatError(f"{where}: missing field {key!r}")
     return d[key]
+
+
+def _list(v: Any, where: str) -> list:
+    if not isinstance(v, list):
+        raise FileFormatError(f"{where}: expected a list, got {short_repr(v)}")
+    return v
+
+
+def _str(v: Any, where: str) -> str:
+    if not isinstance(v, str):
+        raise FileFormatError(f"{where}: expected a string, got {short_repr(v)}")
+    return v
+
+
+def _int(v: Any, where: str, lo: int, hi: int) -> int:
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise FileFormatError(f"{where}: expected an integer in [{lo}, {hi}], got {short_repr(v)}")
+    return v
+
+
+def _float(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise FileFormatError(f"{where}: expected a finite number, got {short_repr(v)}")
+    return float(v)
+
+
+#: Longest input report a layout may describe (bytes).
+MAX_REPORT_LENGTH = 4096
 
 
 def parse_hid_layout(data: dict, where: str = "HID layout") -> HidLayout:
     """Validate a layout mapping (as loaded from YAML); errors name the field."""
     if not isinstance(data, dict):
         raise FileFormatError(f"{where}: expected a mapping at the top level")
-    try:
-        length = int(_need(data, "report_length", where))
-        values = []
-        for i, v in enumerate(_need(data, "values", where)):
-            w = f"{where}: values[{i}]"
-            t = str(_need(v, "type", w))
-            if t not in TYPES:
-                raise FileFormatError(f"{w}: type {t!r} is not one of {sorted(TYPES)}")
-            hv = HidValue(
-                str(_need(v, "name", w)),
-                int(_need(v, "offset", w)),
-                t,
-                float(v.get("scale", 1.0)),
-                float(v.get("bias", 0.0)),
-                None if v.get("min") is None else float(v["min"]),
-                None if v.get("max") is None else float(v["max"]),
+    length = _int(_need(data, "report_length", where), f"{where}: report_length", 1, MAX_REPORT_LENGTH)
+    values = []
+    for i, v in enumerate(_list(_need(data, "values", where), f"{where}: values")):
+        w = f"{where}: values[{i}]"
+        t = _str(_need(v, "type", w), f"{w}.type")
+        if t not in TYPES:
+            raise FileFormatError(f"{w}: type {t!r} is not one of {sorted(TYPES)}")
+        opt = {k: None if v.get(k) is None else _float(v[k], f"{w}.{k}") for k in ("min", "max")}
+        hv = HidValue(
+            _str(_need(v, "name", w), f"{w}.name"),
+            _int(_need(v, "offset", w), f"{w}.offset", 0, MAX_REPORT_LENGTH),
+            t,
+            _float(v.get("scale", 1.0), f"{w}.scale"),
+            _float(v.get("bias", 0.0), f"{w}.bias"),
+            opt["min"],
+            opt["max"],
+        )
+        if hv.offset + hv.size > length:
+            raise FileFormatError(
+                f"{w}: offset {hv.offset}: bytes {hv.offset}…{hv.offset + hv.size - 1} lie outside the "
+                f"report (report_length {length})"
             )
-            if hv.offset < 0 or hv.offset + hv.size > length:
-                raise FileFormatError(
-                    f"{w}: bytes {hv.offset}…{hv.offset + hv.size - 1} lie outside the report"
+        values.append(hv)
+    names = {v.name for v in values}
+    if len(names) != len(values):
+        raise FileFormatError(f"{where}: value names must be unique")
+    drives = []
+    for i, d in enumerate(_list(_need(data, "drives", where), f"{where}: drives")):
+        w = f"{where}: drives[{i}]"
+        value = _str(_need(d, "value", w), f"{w}.value")
+        if value not in names:
+            raise FileFormatError(
+                f"{w}: value {value!r} is not defined under 'values' (their names: {sorted(names)})"
+            )
+        if "curl" in d or "splay" in d:
+            kind = "curl" if "curl" in d else "splay"
+            finger = _str(d[kind], f"{w}.{kind}")
+            if finger not in FINGERS:
+                raise FileFormatError(f"{w}: {kind} finger {finger!r} is not one of {FINGERS}")
+            drives.append(HidDrive(value, kind, finger=finger))
+        elif "joint" in d:
+            joint = _str(d["joint"], f"{w}.joint")
+            if joint not in MANO_JOINT_NAMES[1:]:
+                raise FileFormatError(f"{w}: joint {joint!r} is not one of {MANO_JOINT_NAMES[1:]}")
+            axis = _str(d.get("axis", "flexion"), f"{w}.axis")
+            if axis not in AXES:
+                raise FileFormatError(f"{w}: axis {axis!r} is not one of {sorted(AXES)}")
+            drives.append(
+                HidDrive(
+                    value,
+                    "joint",
+                    joint=MANO_JOINT_NAMES.index(joint),
+                    axis=AXES[axis],
+                    gain=_float(d.get("gain", 1.0), f"{w}.gain"),
+                    offset=_float(d.get("offset", 0.0), f"{w}.offset"),
                 )
-            values.append(hv)
-        names = {v.name for v in values}
-        if len(names) != len(values):
-            raise FileFormatError(f"{where}: value names must be unique")
-        drives = []
-        for i, d in enumerate(_need(data, "drives", where)):
-            w = f"{where}: drives[{i}]"
-            value = str(_need(d, "value", w))
-            if value not in names:
-                raise FileFormatError(f"{w}: value {value!r} is not defined under 'values'")
-            if "curl" in d or "splay" in d:
-                kind = "curl" if "curl" in d else "splay"
-                finger = str(d[kind])
-                if finger not in FINGERS:
-                    raise FileFormatError(f"{w}: {kind} finger {finger!r} is not one of {FINGERS}")
-                drives.append(HidDrive(value, kind, finger=finger))
-            elif "joint" in d:
-                joint = str(d["joint"])
-                if joint not in MANO_JOINT_NAMES[1:]:
-                    raise FileFormatError(f"{w}: joint {joint!r} is not one of {MANO_JOINT_NAMES[1:]}")
-                axis = str(d.get("axis", "flexion"))
-                if axis not in AXES:
-                    raise FileFormatError(f"{w}: axis {axis!r} is not one of {sorted(AXES)}")
-                drives.append(
-                    HidDrive(
-                        value,
-                        "joint",
-                        joint=MANO_JOINT_NAMES.index(joint),
-                        axis=AXES[axis],
-                        gain=float(d.get("gain", 1.0)),
-                        offset=float(d.get("offset", 0.0)),
-                    )
-                )
-            else:
-                raise FileFormatError(f"{w}: needs one of 'curl', 'splay' or 'joint'")
-        coupling = FingerCoupling(**data.get("coupling", {}))
+            )
+        else:
+            raise FileFormatError(f"{w}: needs one of 'curl', 'splay' or 'joint'")
+    coupling = data.get("coupling", {})
+    if not isinstance(coupling, dict):
+        raise FileFormatError(f"{where}: coupling: expected a mapping, got {short_repr(coupling)}")
+    known = {f.name: f.default for f in fields(FingerCoupling)}
+    for k, v in coupling.items():
+        if k not in known:
+            raise FileFormatError(f"{where}: coupling: unknown field {short_repr(k)}; known: {sorted(known)}")
+        if isinstance(known[k], str):
+            _str(v, f"{where}: coupling.{k}")
+        else:
+            coupling[k] = _float(v, f"{where}: coupling.{k}")
+    try:
+        coupling = FingerCoupling(**coupling)
     except (TypeError, ValueError) as exc:
-        if isinstance(exc, FileFormatError):
-            raise
-        raise FileFormatError(f"{where}: {exc}") from exc
+        raise FileFormatError(f"{where}: coupling: {exc}") from exc
     rid = data.get("report_id")
-    side = str(data.get("side", "right"))
+    side = _str(data.get("side", "right"), f"{where}: side")
     if side not in ("right", "left"):
         raise FileFormatError(f"{where}: side must be 'right' or 'left', got {side!r}")
     return HidLayout(
-        str(data.get("name", "hid-glove")),
+        _str(data.get("name", "hid-glove"), f"{where}: name"),
         length,
         values,
         drives,
-        None if rid is None else int(rid),
+        None if rid is None else _int(rid, f"{where}: report_id", 0, 255),
         side,
         coupling,
     )
