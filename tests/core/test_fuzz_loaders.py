@@ -5,14 +5,25 @@ proportion to the file (gshoi.testing.fuzz). A seeded subset; `python bench/reli
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
+from synthetic_mano import make_model, mirror_model
 
 from gshoi.errors import FileFormatError
 from gshoi.testing import fuzz
 from gshoi.testing import fuzz_targets as T
 
 N = fuzz.environ_int("GSHOI_FUZZ_N", 60)
+
+
+def _mano_hand(tmp_path_factory):
+    from gshoi.hand.mano import ManoHand
+
+    path = tmp_path_factory.mktemp("mano") / "MANO_RIGHT.pkl"
+    path.write_bytes(pickle.dumps(make_model(seed=3), protocol=2))
+    return ManoHand(path)
 
 
 TARGETS = {
@@ -22,15 +33,14 @@ TARGETS = {
     "dataset": lambda f: T.dataset_target(),
     "dataset_preset": lambda f: T.preset_target(),
     "checkpoint": lambda f: T.checkpoint_target(shipped=False),
+    "mano_model": lambda f: T.mano_target([make_model(seed=1), mirror_model(make_model(seed=2))]),
+    "mano_sequence": lambda f: T.mano_sequence_target(_mano_hand(f)),
 }
-# Not yet here, with open findings: the MANO pickle target (deeply nested pickles raise RecursionError,
-# a shared-reference bomb runs past the time budget) and the external MANO sequences (a .npy header
-# that lies about its shape allocates up to 11 TiB before failing; 1e30 poses are accepted).
 
 
 @pytest.mark.parametrize("name", sorted(TARGETS))
 def test_loader_survives_mutated_inputs(name, tmp_path_factory):
-    n = max(10, N // 2) if name == "checkpoint" else N  # the slow loader
+    n = max(10, N // 2) if name in ("checkpoint", "mano_model") else N  # the slow loaders
     stats = fuzz.run_target(TARGETS[name](tmp_path_factory), n, seed=0)
     assert stats["inputs"] == n and stats["failures"] == 0, fuzz.summarize(stats)
     assert stats["refused"] > 0 and stats["ok"] > 0  # the mutations reach both outcomes
