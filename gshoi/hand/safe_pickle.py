@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import codecs
 import copyreg
+import functools
 import io
 import logging
 import math
@@ -330,16 +331,54 @@ def _prescan(data: bytes, source: str) -> None:
     """Walk the opcodes without running them: every length an opcode declares must fit in the data.
 
     The C unpickler allocates a counted string or bytes object at its declared length before
-    reading it, so a corrupt length field would cost up to 4 GiB (or 2^63 bytes) first.
+    reading it, so a corrupt length field would cost up to 4 GiB (or 2^63 bytes) first. Only
+    the arguments' lengths are parsed (nothing is decoded): a few microseconds per opcode.
     """
+    table = _opcode_table()
+    i, n = 0, len(data)
+    while i < n:
+        spec = table.get(data[i])
+        if spec is None:
+            raise FileFormatError(f"{source} is not a valid pickle (unknown opcode {data[i]:#x} at byte {i})")
+        code, size = spec
+        i += 1
+        if size >= 0:
+            i += size
+        elif size in (-1, -6):  # up to a newline (two for a GLOBAL's module and name)
+            for _ in range(1 if size == -1 else 2):
+                j = data.find(b"\n", i)
+                i = n + 1 if j < 0 else j + 1
+        else:  # a counted argument: 1-, 4- or 8-byte little-endian length, then that many bytes
+            width = {-2: 1, -3: 4, -4: 4, -5: 8}[size]
+            if i + width > n:
+                break
+            length = int.from_bytes(data[i : i + width], "little", signed=size == -3)
+            if length < 0:
+                raise FileFormatError(f"{source} is not a valid pickle (negative length at byte {i})")
+            i += width + length
+        if i > n:
+            break
+        if code == ".":  # STOP
+            return
+    raise FileFormatError(
+        f"{source} is truncated or not a valid pickle (an opcode's argument runs past the end of the data)"
+    )
+
+
+@functools.lru_cache(maxsize=1)
+def _opcode_table() -> dict[int, tuple[str, int]]:
+    """Opcode byte → (code, argument size: ≥ 0 fixed, -1 up to a newline, -6 two lines, -2/-3/-4/-5
+    counted by a 1-byte / signed 4-byte / unsigned 4-byte / 8-byte length), from :mod:`pickletools`."""
     import pickletools
 
-    try:
-        for _ in pickletools.genops(data):
-            pass
-    except Exception as exc:  # ValueError: "expected n bytes ... but only m remain", unknown opcode
-        text = str(exc)[:200]
-        raise FileFormatError(f"{source} is not a valid pickle ({type(exc).__name__}: {text})") from exc
+    out = {}
+    for op in pickletools.opcodes:
+        arg = op.arg
+        size = 0 if arg is None else arg.n
+        if arg is not None and arg.name == "stringnl_noescape_pair":
+            size = -6  # GLOBAL, INST: "module\nname\n"
+        out[ord(op.code)] = (op.code, size)
+    return out
 
 
 def safe_loads_pickle(data: bytes, source: str = "<bytes>") -> object:

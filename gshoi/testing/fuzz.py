@@ -1085,6 +1085,16 @@ def _alarm(seconds: float, memory_limit: float):
         signal.signal(signal.SIGALRM, old)
 
 
+def _peak(tracing: bool, base: int, rss0: int | None) -> int:
+    """Bytes allocated at the peak since the input started: tracemalloc's and the resident set's."""
+    peak = tracemalloc.get_traced_memory()[1] - base if tracing else 0
+    if rss0 is not None:
+        hwm = _rss_kib("VmHWM")
+        if hwm is not None:
+            peak = max(peak, (hwm - rss0) * 1024)
+    return int(peak)
+
+
 def _write(sample: Sample, root: Path) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     for rel, data in sample.files.items():
@@ -1109,11 +1119,12 @@ def run_one(
     path = _write(sample, root)
     out = Outcome("ok", sample.how, sample.size)
     rss0 = _rss_kib("VmRSS") if _reset_hwm() else None
-    tracing = tracemalloc.is_tracing()
+    tracing, base = tracemalloc.is_tracing(), 0
     if tracing:
         tracemalloc.reset_peak()
         base = tracemalloc.get_traced_memory()[0]
     result = None
+    peak_at_load: int | None = None
     limit = max(alloc_floor, alloc_factor * sample.size)
     guard = None
     t0 = time.perf_counter()
@@ -1122,7 +1133,11 @@ def run_one(
             warnings.simplefilter("always", RuntimeWarning)
             try:
                 with _alarm(budget, max(4 * limit, 1 << 30)) as guard:
-                    result = target.load(path)
+                    try:
+                        result = target.load(path)
+                    finally:  # the loader's cost only, not the validator's
+                        peak_at_load = _peak(tracing, base, rss0)
+                        out.seconds = time.perf_counter() - t0
                     if target.validate is not None:
                         try:
                             target.validate(result)
@@ -1150,15 +1165,10 @@ def run_one(
                 out.problem = "not a GshoiError"
             numpy_warnings = [w for w in caught if issubclass(w.category, RuntimeWarning)]
     finally:
-        out.seconds = time.perf_counter() - t0
-        peak = 0
-        if tracing:
-            peak = tracemalloc.get_traced_memory()[1] - base
-        if rss0 is not None:
-            hwm = _rss_kib("VmHWM")
-            if hwm is not None:
-                peak = max(peak, (hwm - rss0) * 1024)
-        out.peak_bytes = int(peak)
+        if peak_at_load is None:  # stopped before the loader returned (timeout, memory guard)
+            peak_at_load = _peak(tracing, base, rss0)
+            out.seconds = time.perf_counter() - t0
+        out.peak_bytes = peak_at_load
         del result
         shutil.rmtree(root, ignore_errors=True)
     if out.kind != "failure":

@@ -63,6 +63,20 @@ def check_track(t: Any) -> None:
     t.frames("last")  # sub-tracks work on every loaded track (extras included)
 
 
+def check_replay(tracker: Any) -> None:
+    """A replay tracker built from a recording (``hardware.trackers.replay.ReplayTracker``, duck-typed:
+    the core does not import hardware): keypoints [F, 21, 3] (NaN marks lost frames), confidence
+    [F, 21] in [0, 1], a positive finite frame rate."""
+    kp, conf = np.asarray(tracker.keypoints), np.asarray(tracker.confidence)
+    F = len(tracker.track)
+    assert kp.shape == (F, 21, 3) and kp.dtype.kind == "f", (kp.shape, kp.dtype)
+    assert conf.shape == (F, 21) and conf.dtype.kind == "f" and np.isfinite(conf).all()
+    assert ((conf >= 0) & (conf <= 1)).all()
+    assert np.isfinite(tracker.fps) and tracker.fps > 0
+    with np.errstate(invalid="ignore"):
+        assert (np.abs(kp[np.isfinite(kp)]) <= 1e6).all()
+
+
 def check_gaussians(g: Any) -> None:
     import torch
 
@@ -399,4 +413,4 @@ def mano_sequence_target(hand: Any) -> Target:
     )
 
 
-__all__ += ["check_gaussians", "check_track", "npy_bytes"]
+__all__ += ["check_gaussians", "check_replay", "check_track", "npy_bytes"]
