@@ -133,14 +133,15 @@ def check_object_graph(
 
 
 _REPR = reprlib.Repr()
-_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 3, 60, 60
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 2, 60, 60
 _REPR.maxdict = _REPR.maxlist = _REPR.maxtuple = _REPR.maxset = 6
 
 
 def short_repr(value: Any) -> str:
     """``repr(value)`` cut to a few dozen characters and levels: safe in messages about any input
     (a YAML alias bomb's repr would never finish)."""
-    return _REPR.repr(value)
+    text = _REPR.repr(value)
+    return text if len(text) <= 120 else text[:117] + "..."
 
 
 def _convert(value: Any, current: Any, hint: Any, path: str, source: str) -> Any:

@@ -68,6 +68,7 @@ __all__ = [
     "Outcome",
     "Sample",
     "Target",
+    "assert_clean",
     "check_message",
     "file_seeds",
     "finite_tree",
@@ -1270,3 +1271,15 @@ def environ_int(name: str, default: int) -> int:
     """An integer from the environment (for CI knobs such as the number of inputs)."""
     v = os.environ.get(name)
     return default if v is None or not v.strip() else int(v)
+
+
+def assert_clean(target: Target, n: int, seed: int = 0, **kw: Any) -> dict:
+    """Run ``n`` inputs (``GSHOI_FUZZ_INPUTS`` overrides ``n``) and raise AssertionError listing the
+    failures, if any; also require both outcomes to occur (a fuzzer that only ever produces
+    refusals, or only valid files, tests little). Returns the counts."""
+    stats = run_target(target, environ_int("GSHOI_FUZZ_INPUTS", n), seed, **kw)
+    if stats["failures"]:
+        raise AssertionError(f"{target.name}: {summarize(stats)}")
+    if not (stats["ok"] and stats["refused"]):
+        raise AssertionError(f"{target.name}: expected both valid and refused inputs, got {stats}")
+    return stats
