@@ -130,6 +130,9 @@ def run(full: bool = True, seed: int = 0, only: list[str] | None = None) -> dict
 
 
 if __name__ == "__main__":
+    import faulthandler
+
+    faulthandler.enable()  # a crash in native code (a loader's C extension) leaves a trace
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help=f"{QUICK} inputs per loader instead of {FULL}")
     ap.add_argument("--seed", type=int, default=0)

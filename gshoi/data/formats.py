@@ -232,14 +232,16 @@ def mano_params_to_track(
         raise FileFormatError(f"{source}: no translation; expected one of {ALIASES['trans']}")
     trans = _arr(trans, repr(k_tr), source)
     if trans.size != 3 * F:
-        raise FileFormatError(f"{source}: {k_tr!r} must be [{F}, 3], got {trans.shape}")
+        raise FileFormatError(f"{source}: {k_tr!r} must be [{F}, 3] to match {k_pose!r}, got {trans.shape}")
     k_b, betas = _get(data, "betas", keys, source)
     betas = np.zeros(hand.shape_dim) if betas is None else _arr(betas, repr(k_b), source)
     if betas.ndim > 2 or (betas.ndim == 2 and betas.shape[0] == 0):
         raise FileFormatError(f"{source}: {k_b!r} must be [10] or [{F}, 10], got {betas.shape}")
     if betas.ndim == 2:
         if betas.shape[0] not in (1, F):
-            raise FileFormatError(f"{source}: {k_b!r} must be [10] or [{F}, 10], got {betas.shape}")
+            raise FileFormatError(
+                f"{source}: {k_b!r} must be [10] or [{F}, 10] to match {k_pose!r}, got {betas.shape}"
+            )
         if np.ptp(betas, axis=0).max() > 1e-6:
             log.warning("%s: per-frame betas vary; using their mean", source)
         betas = betas.mean(0)

@@ -52,7 +52,8 @@ class PoseTrack:
             arr = np.asarray(getattr(self, key), dtype=np.float32)
             if arr.shape != (F, *tail):
                 raise FileFormatError(
-                    f"pose track field {key!r} must be [{F}, {', '.join(map(str, tail))}], got {arr.shape}"
+                    f"pose track field {key!r} must be [{F}, {', '.join(map(str, tail))}] ({F} frames, as "
+                    f"'global_orient'), got {arr.shape}"
                 )
             setattr(self, key, arr)
         self.shape = np.asarray(self.shape, dtype=np.float32).reshape(-1)

@@ -217,26 +217,49 @@ def _convert(obj: Any, source: str, where: str) -> Any:
     return obj
 
 
+def _checked(m: Any) -> Any:
+    """``m`` after checking what scipy's dense conversion trusts: it does not bounds-check indices,
+    so a corrupt index array would write outside the dense array (a crash, or worse)."""
+    if m.data.dtype.kind not in "biuf":
+        raise ValueError(f"data of dtype {m.data.dtype}")
+    if m.format in ("csr", "csc"):
+        m.check_format(full_check=True)  # index bounds, indptr monotonic and consistent lengths
+    elif m.format == "coo":
+        rows, cols = m.row, m.col
+        if not (len(rows) == len(cols) == len(m.data)):
+            raise ValueError("row, col and data lengths differ")
+        if len(rows) and not (
+            0 <= rows.min() and rows.max() < m.shape[0] and 0 <= cols.min() and cols.max() < m.shape[1]
+        ):
+            raise ValueError("indices outside the shape")
+    else:
+        raise ValueError(f"unsupported sparse format {m.format!r}")
+    return m
+
+
 def _sparse_to_dense(value: Any, what: str, source: str) -> np.ndarray:
     import scipy.sparse
 
     try:
-        return np.asarray(value.toarray())
-    except Exception:  # an old scipy's attribute layout: rebuild from the raw arrays
-        pass
-    d = value.__dict__
-    fmt = type(value).__name__[:3]
-    try:
-        shape = d.get("_shape") or d.get("shape")
-        if fmt == "coo":
-            coords = d.get("coords") or (d["row"], d["col"])
-            rebuilt = scipy.sparse.coo_matrix((d["data"], tuple(coords)), shape=shape)
-        else:
-            args = (d["data"], d["indices"], d["indptr"])
-            rebuilt = getattr(scipy.sparse, f"{fmt}_matrix")(args, shape=shape)
-        return np.asarray(rebuilt.toarray())
+        checked = _checked(value)
+    except AttributeError:  # an old scipy's attribute layout: rebuild from the raw arrays below
+        checked = None
     except Exception as exc:
-        raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({exc})") from exc
+        raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({str(exc)[:200]})") from exc
+    try:
+        if checked is None:
+            d = value.__dict__
+            fmt = type(value).__name__[:3]
+            shape = d.get("_shape") or d.get("shape")
+            if fmt == "coo":
+                coords = d.get("coords") or (d["row"], d["col"])
+                checked = _checked(scipy.sparse.coo_matrix((d["data"], tuple(coords)), shape=shape))
+            else:
+                args = (d["data"], d["indices"], d["indptr"])
+                checked = _checked(getattr(scipy.sparse, f"{fmt}_matrix")(args, shape=shape))
+        return np.asarray(checked.toarray())
+    except Exception as exc:
+        raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({str(exc)[:200]})") from exc
 
 
 #: Most elements :func:`to_array` densifies from a sparse matrix when no shape is expected.

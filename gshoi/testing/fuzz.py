@@ -431,11 +431,14 @@ def _npz_members(b: bytes) -> dict[str, np.ndarray] | None:
         with zipfile.ZipFile(io.BytesIO(b)) as z:
             if sum(i.file_size for i in z.infolist()) > 8 << 20:
                 return None  # a bomb from an earlier edit: decoding it would make a huge input
+            from gshoi.io import read_npy  # checks each header against its size before allocating
+
             out = {}
-            for n in z.namelist():
-                if not n.endswith(".npy"):
+            for info in z.infolist():
+                if not info.filename.endswith(".npy"):
                     return None
-                out[n[:-4]] = np.lib.format.read_array(io.BytesIO(z.read(n)), allow_pickle=False)
+                with z.open(info) as f:
+                    out[info.filename[:-4]] = read_npy(f, info.file_size, info.filename)
             return out
     except Exception:  # a mutated archive: structure mutators do not apply
         return None
@@ -561,8 +564,10 @@ def _npz_mutator(b: bytes, rng: Rng) -> Edit | None:
 
 
 def _npy_mutator(b: bytes, rng: Rng) -> Edit | None:
+    from gshoi.io import read_npy
+
     try:
-        a = np.lib.format.read_array(io.BytesIO(b), allow_pickle=False)
+        a = read_npy(io.BytesIO(b), len(b), "<fuzz>")
     except Exception:
         a = None
     r = rng.random()

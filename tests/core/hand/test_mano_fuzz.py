@@ -75,6 +75,16 @@ def test_sparse_matrices_are_densified_only_at_the_expected_shape(tmp_path, mode
     )
 
 
+@pytest.mark.parametrize("fmt", ["csc", "csr", "coo"])
+def test_sparse_matrices_with_indices_out_of_bounds_are_refused_not_densified(tmp_path, model, fmt):
+    """scipy's dense conversion does not bounds-check: such a file used to crash the process."""
+    m = getattr(scipy.sparse, f"{fmt}_matrix")(model["J_regressor"], copy=True)
+    (m.row if fmt == "coo" else m.indices)[3] = 10**8
+    _refused(
+        tmp_path, {**model, "J_regressor": m}, r"MANO_RIGHT\.pkl: 'J_regressor' is a broken sparse matrix"
+    )
+
+
 def test_a_corrupt_length_field_is_refused_before_allocating(tmp_path, model):
     data = bytearray(pickle.dumps(model, protocol=2))
     i = data.index(b"X")  # the first BINUNICODE: 4-byte length follows
