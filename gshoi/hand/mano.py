@@ -197,9 +197,20 @@ class ManoHand:
         # The side comes first (it may need a forward pass); frames are not used by it.
         self._A = np.tile(np.eye(3), (NUM_JOINTS, 1, 1))
         self._cache: dict[tuple[torch.device, torch.dtype], dict[str, Tensor]] = {}
-        self.side = self._resolve_side(side, data)
-        tips = {k: self._v_template[v] for k, v in _TIP_JOINT.items()}
-        self._A = rest_frames(self._J_rest, tips, self.side)  # [16, 3, 3]
+        try:  # a degenerate rest skeleton (coincident joints, a flat palm) has no bone frames
+            with np.errstate(divide="raise", invalid="raise", over="raise"):
+                self.side = self._resolve_side(side, data)
+                tips = {k: self._v_template[v] for k, v in _TIP_JOINT.items()}
+                self._A = rest_frames(self._J_rest, tips, self.side)  # [16, 3, 3]
+        except FloatingPointError as exc:
+            raise FileFormatError(
+                f"{src}: the rest skeleton given by 'J_regressor' and 'v_template' is degenerate "
+                f"(coincident joints or a flat palm: {exc}); not a MANO hand model?"
+            ) from exc
+        if not np.isfinite(self._A).all():
+            raise FileFormatError(
+                f"{src}: the rest skeleton given by 'J_regressor' and 'v_template' is not finite"
+            )
         self._cache = {}
         log.info("loaded %r", self)
 

@@ -108,3 +108,12 @@ def test_empty_arrays_pickled_with_protocol_2_are_read_and_refused_by_key(tmp_pa
 def test_a_valid_model_file_still_loads(tmp_path, model):
     hand = ManoHand(write(tmp_path / "MANO_RIGHT.pkl", model))
     assert hand.side == "right" and hand.num_vertices == 778
+
+
+def test_a_degenerate_rest_skeleton_is_refused_without_warnings(tmp_path, model):
+    import warnings
+
+    bad = {**model, "J_regressor": model["J_regressor"].toarray().astype(np.int8)}  # rounds to all zeros
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _refused(tmp_path, bad, r"MANO_RIGHT\.pkl: the rest skeleton given by 'J_regressor' and 'v_template'")
