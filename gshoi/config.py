@@ -62,6 +62,18 @@ def _field_types(obj: Any) -> dict[str, Any]:
         return {}
 
 
+def finite_number(v: Any) -> bool:
+    """True for an int or a float (not a bool) that is finite as a float: YAML and JSON give Python
+    ints of any size, and ``math.isfinite`` raises OverflowError (``np.isfinite`` TypeError) beyond
+    ±1.8e308."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 def _items(x: Any) -> list[tuple[Any, Any]] | None:
     """(label, item) pairs of a container: dict values by key (keys labelled by themselves), sequence
     items by index; None for a leaf."""
@@ -171,11 +183,13 @@ def _convert(value: Any, current: Any, hint: Any, path: str, source: str) -> Any
             raise bad("an integer")
         if isinstance(value, float) and not value.is_integer():  # also NaN and ±inf
             raise bad("an integer")
+        if not -(2**63) <= value < 2**63:
+            raise bad("an integer within ±2^63")
         return int(value)
     if isinstance(current, float) or hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise bad("a number")
-        if not math.isfinite(value):
+        if not finite_number(value):
             raise bad("a finite number")
         return float(value)
     if isinstance(current, str) or hint is str:

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gshoi.config import read_yaml
+from gshoi.config import finite_number, read_yaml
 from gshoi.errors import FileFormatError, GshoiError, ShapeError
 from gshoi.hand.topology import FINGER_KEYPOINTS, KEYPOINT_NAMES, NUM_KEYPOINTS
 from hardware.constants import LEAP_JOINT_NAMES
@@ -114,7 +114,7 @@ class RetargetConfig:
     def __post_init__(self) -> None:
         def positive(name: str, allow_zero: bool = False) -> None:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+            if not finite_number(v):  # (np.isfinite raised TypeError on ints beyond float range)
                 raise GshoiError(f"retarget config: {name} must be a number, got {v!r}")
             if v < 0 or (v == 0 and not allow_zero):
                 raise GshoiError(f"retarget config: {name} must be {'≥' if allow_zero else '>'} 0, got {v}")
@@ -147,7 +147,7 @@ class RetargetConfig:
         else:
             try:
                 s = np.atleast_1d(np.asarray(self.scale, dtype=np.float64))
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 s = np.array([np.nan])
             if s.ndim != 1 or not np.isfinite(s).all() or (s <= 0).any():
                 raise GshoiError(f"retarget config: scale must be positive, got {self.scale!r}")
@@ -161,7 +161,7 @@ class RetargetConfig:
         for k, v in self.joint_limits.items():
             try:
                 lo_hi = np.asarray(v, dtype=np.float64)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 lo_hi = np.array([np.nan])
             if lo_hi.shape != (2,) or not np.isfinite(lo_hi).all() or not lo_hi[0] < lo_hi[1]:
                 raise GshoiError(

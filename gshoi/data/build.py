@@ -24,7 +24,6 @@ from __future__ import annotations
 import copy
 import json
 import logging
-import math
 import shlex
 import sys
 import time
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from gshoi.config import short_repr
+from gshoi.config import finite_number, short_repr
 from gshoi.data.dataset import FORMAT, DatasetWriter, check_name
 from gshoi.errors import FileFormatError, GshoiError
 
@@ -106,7 +105,7 @@ _PRESET_SPECIAL: dict[str, tuple[Callable[[Any], bool], str]] = {
 
 
 def _number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    return finite_number(v)
 
 
 def _integer(v: Any) -> bool:

@@ -28,7 +28,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from gshoi.config import short_repr
+from gshoi.config import finite_number, short_repr
 from gshoi.errors import FileFormatError, MissingFileError
 from gshoi.io import read_json
 
@@ -160,7 +160,7 @@ def _check_sections(cfg: dict, path: Path) -> None:
         return v
 
     def number(v: Any) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        return finite_number(v)
 
     diff = section("diffusion")
     T = diff.get("T", 1000)

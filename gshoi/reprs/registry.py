@@ -19,7 +19,7 @@ def get_representation(name: str, **cfg: Any) -> Representation:
     ``get_representation(**rep.config)`` rebuilds ``rep``.
     """
     if not isinstance(name, str) or name not in REPRESENTATIONS:
-        raise GshoiError(f"unknown representation {name!r:.60}; choose one of {sorted(REPRESENTATIONS)}")
+        raise GshoiError(f"unknown representation name {name!r:.60}; choose one of {sorted(REPRESENTATIONS)}")
     cls = REPRESENTATIONS[name]
     # A setting must have its default's type (settings come from checkpoints' config.json).
     for k, p in inspect.signature(cls).parameters.items():

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gshoi.config import read_yaml, short_repr
+from gshoi.config import finite_number, read_yaml, short_repr
 from gshoi.errors import FileFormatError, GshoiError, ShapeError
 from gshoi.hand.topology import KEYPOINT_NAMES
 
@@ -72,7 +72,7 @@ _MAX_ABS = 1e6  # largest coordinate (mm or m) of a joint offset, axis or tip
 
 def _vec3(value, where: str) -> np.ndarray:
     ok = isinstance(value, list | tuple) and len(value) == 3
-    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    ok = ok and all(finite_number(v) for v in value)
     arr = np.asarray(value, dtype=np.float64) if ok else None
     if arr is None or not np.isfinite(arr).all() or np.abs(arr).max() > _MAX_ABS:
         raise FileFormatError(
@@ -82,7 +82,7 @@ def _vec3(value, where: str) -> np.ndarray:
 
 
 def _limit(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+    if not finite_number(value):
         raise FileFormatError(f"{where}: expected a finite number (rad), got {short_repr(value)}")
     return float(value)
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from gshoi.config import read_yaml, short_repr
+from gshoi.config import finite_number, read_yaml, short_repr
 from gshoi.errors import FileFormatError, GshoiError
 
 from .xseries import BAUD_TO_CODE, MAX_ID, OPERATING_MODES, TICKS_PER_RAD
@@ -229,8 +229,8 @@ class ServoConfig:
 def _num(src: str, key: str, value: Any, kind: type = float) -> Any:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{src}: {key}: expected a number, got {short_repr(value)}")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"{src}: {key}: expected a finite number, got {value!r}")
+    if not finite_number(value):  # NaN, ±inf, or an int beyond float range
+        raise ConfigError(f"{src}: {key}: expected a finite number, got {short_repr(value)}")
     if kind is int:
         if isinstance(value, float) and not value.is_integer():
             raise ConfigError(f"{src}: {key}: expected an integer, got {value!r}")

@@ -27,7 +27,6 @@ No virtual HID device exists on Linux CI: tests inject a transport object with
 from __future__ import annotations
 
 import logging
-import math
 import struct
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -35,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from gshoi.config import read_yaml, short_repr
+from gshoi.config import finite_number, read_yaml, short_repr
 from gshoi.errors import FileFormatError, require
 from gshoi.hand.topology import FINGERS, MANO_JOINT_NAMES
 from hardware.errors import DeviceError
@@ -127,7 +126,7 @@ def _int(v: Any, where: str, lo: int, hi: int) -> int:
 
 
 def _float(v: Any, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+    if not finite_number(v):
         raise FileFormatError(f"{where}: expected a finite number, got {short_repr(v)}")
     return float(v)
 
