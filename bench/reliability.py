@@ -30,9 +30,12 @@ MUST_BE_ZERO = ("failures", "crashes", "unsafe_commands", "step_cap_violations",
 
 def _sum_key(tree, key: str) -> int:
     if isinstance(tree, dict):
-        return sum(
-            int(v) if k == key and isinstance(v, int | float) else _sum_key(v, key) for k, v in tree.items()
-        )
+        own = tree.get(key)
+        if isinstance(own, int | float):  # a part's own total: do not add its items again
+            return int(own)
+        if isinstance(own, list):  # a list of the failed runs
+            return len(own)
+        return sum(_sum_key(v, key) for v in tree.values())
     if isinstance(tree, list):
         return sum(_sum_key(v, key) for v in tree)
     return 0

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import codecs
 import copyreg
+import functools
 import io
 import logging
 import math
@@ -216,26 +217,49 @@ def _convert(obj: Any, source: str, where: str) -> Any:
     return obj
 
 
+def _checked(m: Any) -> Any:
+    """``m`` after checking what scipy's dense conversion trusts: it does not bounds-check indices,
+    so a corrupt index array would write outside the dense array (a crash, or worse)."""
+    if m.data.dtype.kind not in "biuf":
+        raise ValueError(f"data of dtype {m.data.dtype}")
+    if m.format in ("csr", "csc"):
+        m.check_format(full_check=True)  # index bounds, indptr monotonic and consistent lengths
+    elif m.format == "coo":
+        rows, cols = m.row, m.col
+        if not (len(rows) == len(cols) == len(m.data)):
+            raise ValueError("row, col and data lengths differ")
+        if len(rows) and not (
+            0 <= rows.min() and rows.max() < m.shape[0] and 0 <= cols.min() and cols.max() < m.shape[1]
+        ):
+            raise ValueError("indices outside the shape")
+    else:
+        raise ValueError(f"unsupported sparse format {m.format!r}")
+    return m
+
+
 def _sparse_to_dense(value: Any, what: str, source: str) -> np.ndarray:
     import scipy.sparse
 
     try:
-        return np.asarray(value.toarray())
-    except Exception:  # an old scipy's attribute layout: rebuild from the raw arrays
-        pass
-    d = value.__dict__
-    fmt = type(value).__name__[:3]
-    try:
-        shape = d.get("_shape") or d.get("shape")
-        if fmt == "coo":
-            coords = d.get("coords") or (d["row"], d["col"])
-            rebuilt = scipy.sparse.coo_matrix((d["data"], tuple(coords)), shape=shape)
-        else:
-            args = (d["data"], d["indices"], d["indptr"])
-            rebuilt = getattr(scipy.sparse, f"{fmt}_matrix")(args, shape=shape)
-        return np.asarray(rebuilt.toarray())
+        checked = _checked(value)
+    except AttributeError:  # an old scipy's attribute layout: rebuild from the raw arrays below
+        checked = None
     except Exception as exc:
-        raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({exc})") from exc
+        raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({str(exc)[:200]})") from exc
+    try:
+        if checked is None:
+            d = value.__dict__
+            fmt = type(value).__name__[:3]
+            shape = d.get("_shape") or d.get("shape")
+            if fmt == "coo":
+                coords = d.get("coords") or (d["row"], d["col"])
+                checked = _checked(scipy.sparse.coo_matrix((d["data"], tuple(coords)), shape=shape))
+            else:
+                args = (d["data"], d["indices"], d["indptr"])
+                checked = _checked(getattr(scipy.sparse, f"{fmt}_matrix")(args, shape=shape))
+        return np.asarray(checked.toarray())
+    except Exception as exc:
+        raise FileFormatError(f"{source}: {what} is a broken sparse matrix ({str(exc)[:200]})") from exc
 
 
 #: Most elements :func:`to_array` densifies from a sparse matrix when no shape is expected.
@@ -330,16 +354,54 @@ def _prescan(data: bytes, source: str) -> None:
     """Walk the opcodes without running them: every length an opcode declares must fit in the data.
 
     The C unpickler allocates a counted string or bytes object at its declared length before
-    reading it, so a corrupt length field would cost up to 4 GiB (or 2^63 bytes) first.
+    reading it, so a corrupt length field would cost up to 4 GiB (or 2^63 bytes) first. Only
+    the arguments' lengths are parsed (nothing is decoded): a few microseconds per opcode.
     """
+    table = _opcode_table()
+    i, n = 0, len(data)
+    while i < n:
+        spec = table.get(data[i])
+        if spec is None:
+            raise FileFormatError(f"{source} is not a valid pickle (unknown opcode {data[i]:#x} at byte {i})")
+        code, size = spec
+        i += 1
+        if size >= 0:
+            i += size
+        elif size in (-1, -6):  # up to a newline (two for a GLOBAL's module and name)
+            for _ in range(1 if size == -1 else 2):
+                j = data.find(b"\n", i)
+                i = n + 1 if j < 0 else j + 1
+        else:  # a counted argument: 1-, 4- or 8-byte little-endian length, then that many bytes
+            width = {-2: 1, -3: 4, -4: 4, -5: 8}[size]
+            if i + width > n:
+                break
+            length = int.from_bytes(data[i : i + width], "little", signed=size == -3)
+            if length < 0:
+                raise FileFormatError(f"{source} is not a valid pickle (negative length at byte {i})")
+            i += width + length
+        if i > n:
+            break
+        if code == ".":  # STOP
+            return
+    raise FileFormatError(
+        f"{source} is truncated or not a valid pickle (an opcode's argument runs past the end of the data)"
+    )
+
+
+@functools.lru_cache(maxsize=1)
+def _opcode_table() -> dict[int, tuple[str, int]]:
+    """Opcode byte → (code, argument size: ≥ 0 fixed, -1 up to a newline, -6 two lines, -2/-3/-4/-5
+    counted by a 1-byte / signed 4-byte / unsigned 4-byte / 8-byte length), from :mod:`pickletools`."""
     import pickletools
 
-    try:
-        for _ in pickletools.genops(data):
-            pass
-    except Exception as exc:  # ValueError: "expected n bytes ... but only m remain", unknown opcode
-        text = str(exc)[:200]
-        raise FileFormatError(f"{source} is not a valid pickle ({type(exc).__name__}: {text})") from exc
+    out = {}
+    for op in pickletools.opcodes:
+        arg = op.arg
+        size = 0 if arg is None else arg.n
+        if arg is not None and arg.name == "stringnl_noescape_pair":
+            size = -6  # GLOBAL, INST: "module\nname\n"
+        out[ord(op.code)] = (op.code, size)
+    return out
 
 
 def safe_loads_pickle(data: bytes, source: str = "<bytes>") -> object:

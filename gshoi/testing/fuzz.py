@@ -68,6 +68,7 @@ __all__ = [
     "Outcome",
     "Sample",
     "Target",
+    "assert_clean",
     "check_message",
     "file_seeds",
     "finite_tree",
@@ -222,7 +223,7 @@ BYTE_MUTATORS: tuple[FileMutator, ...] = (
 
 # ============================================================================ tree mutators (JSON, YAML)
 _NASTY: tuple[Any, ...] = (
-    None, True, False, 0, -1, 1, 2**31, 2**63, 10**12, -(10**12), 10**30, 0.5, -0.0, 1e-320,
+    None, True, False, 0, -1, 1, 2**31, 2**63, 10**12, -(10**12), 10**30, 10**400, 0.5, -0.0, 1e-320,
     1e30, -1e30, 1e308, float("nan"), float("inf"), float("-inf"), "", "x", "nan", "1e30",
     "../../escape", "a/b", "é\u2603", "\x00", [], [None], [1, 2, 3], ["a"], {}, {"x": 1},
     [[1, 2], [3]], [1e30, 1e30, 1e30], [float("nan")] * 3,
@@ -430,11 +431,14 @@ def _npz_members(b: bytes) -> dict[str, np.ndarray] | None:
         with zipfile.ZipFile(io.BytesIO(b)) as z:
             if sum(i.file_size for i in z.infolist()) > 8 << 20:
                 return None  # a bomb from an earlier edit: decoding it would make a huge input
+            from gshoi.io import read_npy  # checks each header against its size before allocating
+
             out = {}
-            for n in z.namelist():
-                if not n.endswith(".npy"):
+            for info in z.infolist():
+                if not info.filename.endswith(".npy"):
                     return None
-                out[n[:-4]] = np.lib.format.read_array(io.BytesIO(z.read(n)), allow_pickle=False)
+                with z.open(info) as f:
+                    out[info.filename[:-4]] = read_npy(f, info.file_size, info.filename)
             return out
     except Exception:  # a mutated archive: structure mutators do not apply
         return None
@@ -560,8 +564,10 @@ def _npz_mutator(b: bytes, rng: Rng) -> Edit | None:
 
 
 def _npy_mutator(b: bytes, rng: Rng) -> Edit | None:
+    from gshoi.io import read_npy
+
     try:
-        a = np.lib.format.read_array(io.BytesIO(b), allow_pickle=False)
+        a = read_npy(io.BytesIO(b), len(b), "<fuzz>")
     except Exception:
         a = None
     r = rng.random()
@@ -1085,6 +1091,16 @@ def _alarm(seconds: float, memory_limit: float):
         signal.signal(signal.SIGALRM, old)
 
 
+def _peak(tracing: bool, base: int, rss0: int | None) -> int:
+    """Bytes allocated at the peak since the input started: tracemalloc's and the resident set's."""
+    peak = tracemalloc.get_traced_memory()[1] - base if tracing else 0
+    if rss0 is not None:
+        hwm = _rss_kib("VmHWM")
+        if hwm is not None:
+            peak = max(peak, (hwm - rss0) * 1024)
+    return int(peak)
+
+
 def _write(sample: Sample, root: Path) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     for rel, data in sample.files.items():
@@ -1109,11 +1125,12 @@ def run_one(
     path = _write(sample, root)
     out = Outcome("ok", sample.how, sample.size)
     rss0 = _rss_kib("VmRSS") if _reset_hwm() else None
-    tracing = tracemalloc.is_tracing()
+    tracing, base = tracemalloc.is_tracing(), 0
     if tracing:
         tracemalloc.reset_peak()
         base = tracemalloc.get_traced_memory()[0]
     result = None
+    peak_at_load: int | None = None
     limit = max(alloc_floor, alloc_factor * sample.size)
     guard = None
     t0 = time.perf_counter()
@@ -1122,7 +1139,11 @@ def run_one(
             warnings.simplefilter("always", RuntimeWarning)
             try:
                 with _alarm(budget, max(4 * limit, 1 << 30)) as guard:
-                    result = target.load(path)
+                    try:
+                        result = target.load(path)
+                    finally:  # the loader's cost only, not the validator's
+                        peak_at_load = _peak(tracing, base, rss0)
+                        out.seconds = time.perf_counter() - t0
                     if target.validate is not None:
                         try:
                             target.validate(result)
@@ -1150,15 +1171,10 @@ def run_one(
                 out.problem = "not a GshoiError"
             numpy_warnings = [w for w in caught if issubclass(w.category, RuntimeWarning)]
     finally:
-        out.seconds = time.perf_counter() - t0
-        peak = 0
-        if tracing:
-            peak = tracemalloc.get_traced_memory()[1] - base
-        if rss0 is not None:
-            hwm = _rss_kib("VmHWM")
-            if hwm is not None:
-                peak = max(peak, (hwm - rss0) * 1024)
-        out.peak_bytes = int(peak)
+        if peak_at_load is None:  # stopped before the loader returned (timeout, memory guard)
+            peak_at_load = _peak(tracing, base, rss0)
+            out.seconds = time.perf_counter() - t0
+        out.peak_bytes = peak_at_load
         del result
         shutil.rmtree(root, ignore_errors=True)
     if out.kind != "failure":
@@ -1260,3 +1276,15 @@ def environ_int(name: str, default: int) -> int:
     """An integer from the environment (for CI knobs such as the number of inputs)."""
     v = os.environ.get(name)
     return default if v is None or not v.strip() else int(v)
+
+
+def assert_clean(target: Target, n: int, seed: int = 0, **kw: Any) -> dict:
+    """Run ``n`` inputs (``GSHOI_FUZZ_INPUTS`` overrides ``n``) and raise AssertionError listing the
+    failures, if any; also require both outcomes to occur (a fuzzer that only ever produces
+    refusals, or only valid files, tests little). Returns the counts."""
+    stats = run_target(target, environ_int("GSHOI_FUZZ_INPUTS", n), seed, **kw)
+    if stats["failures"]:
+        raise AssertionError(f"{target.name}: {summarize(stats)}")
+    if not (stats["ok"] and stats["refused"]):
+        raise AssertionError(f"{target.name}: expected both valid and refused inputs, got {stats}")
+    return stats
