@@ -21,6 +21,7 @@ file or none, plus at most a hidden ``.*.gshoi-tmp-*`` file that readers never o
 from __future__ import annotations
 
 import json
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,8 @@ FORMAT = "gshoi-dataset"
 VERSION = 1
 SPLITS = ("train", "val", "test")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["FORMAT", "SPLITS", "VERSION", "Dataset", "DatasetWriter", "check_name"]
 
@@ -62,6 +65,15 @@ class Dataset:
                                    f"`gshoi dataset make --out {root}`)")  # fmt: skip
         manifest = read_json(path)
         _check_manifest(manifest, path)
+        status = manifest.get("status")
+        if status is not None and status != "complete":
+            # A build that was stopped, failed on some objects or is running right now: usable, but
+            # a result computed on it is not the preset's result.
+            _log.warning(
+                "%s: the dataset build is %s (%d sequences so far); finish it with the same "
+                "`gshoi dataset make --out %s ...` command",
+                root, short_repr(status), len(manifest["sequences"]), root,
+            )  # fmt: skip
         return cls(root, manifest)
 
     # --- ids -------------------------------------------------------------------------------

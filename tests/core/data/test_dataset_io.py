@@ -81,3 +81,24 @@ def test_errors(tmp_path):
         w.add_object("o", make_shape("box"), split="holdout")
     with pytest.raises(GshoiError, match="before"):
         w.add_sequence("s", "missing", _track())
+
+
+@pytest.mark.parametrize("status", ["stopped", "building", "incomplete"])
+def test_an_unfinished_build_opens_with_a_warning_that_says_how_to_finish(tmp_path, caplog, status):
+    _write(tmp_path)
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    (tmp_path / "manifest.json").write_text(json.dumps(m | {"status": status}))
+    with caplog.at_level("WARNING", logger="gshoi.data.dataset"):
+        ds = Dataset.open(tmp_path)
+    assert len(ds.sequences()) == 2
+    assert len(caplog.records) == 1 and status in caplog.text and "gshoi dataset make --out" in caplog.text
+
+
+def test_a_complete_build_opens_silently(tmp_path, caplog):
+    _write(tmp_path)
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    for manifest in (m | {"status": "complete"}, {k: v for k, v in m.items() if k != "status"}):
+        (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+        with caplog.at_level("WARNING", logger="gshoi.data.dataset"):
+            Dataset.open(tmp_path)
+    assert not caplog.records
