@@ -81,7 +81,7 @@ def test_object_members_go_through_the_restricted_unpickler(tmp_path, hand, seq)
     path = tmp_path / "grab.npz"
     path.write_bytes(fuzz.npz_bytes({"rhand": obj}))
     check_track(load_mano_sequence(path, hand))
-    evil = fuzz._lying_header((1,), "|O", b"cos\nsystem\n(S'true'\ntR.")
+    evil = fuzz.lying_header((1,), "|O", b"cos\nsystem\n(S'true'\ntR.")
     path.write_bytes(fuzz.npz_bytes({"rhand": evil}))
     with pytest.raises(
         FileFormatError, match=r"refused to load os\.system from .*grab\.npz: MANO sequence field 'rhand'"
@@ -91,7 +91,7 @@ def test_object_members_go_through_the_restricted_unpickler(tmp_path, hand, seq)
 
 def test_a_lying_npy_header_is_refused_before_allocating(tmp_path, hand):
     path = tmp_path / "s.npy"
-    path.write_bytes(fuzz._lying_header((10**7, 48), "<f8"))
+    path.write_bytes(fuzz.lying_header((10**7, 48), "<f8"))
     with pytest.raises(
         FileFormatError, match=r"s\.npy: MANO sequence: the header declares shape \(10000000, 48\)"
     ):

@@ -81,7 +81,7 @@ def test_object_arrays_are_refused_without_advising_unpickling(tmp_path, demo, k
 
 
 def test_a_header_that_lies_about_its_size_is_refused_before_allocating(tmp_path, demo):
-    lie = fuzz._lying_header((10**9, 21, 3))
+    lie = fuzz.lying_header((10**9, 21, 3))
     path = _save(tmp_path / "l.npz", {**demo, "keypoints": lie})
     tracemalloc.start()
     try:
@@ -95,7 +95,7 @@ def test_a_header_that_lies_about_its_size_is_refused_before_allocating(tmp_path
 
 
 def test_zip_bombs_are_refused_before_inflating(tmp_path, demo, monkeypatch):
-    buf = io.BytesIO(fuzz._bomb_archive(80, "keypoints.npy"))
+    buf = io.BytesIO(fuzz.bomb_archive(80, "keypoints.npy"))
     with zipfile.ZipFile(buf, "a") as z:
         for k, v in demo.items():
             if k != "keypoints":

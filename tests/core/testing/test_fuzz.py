@@ -1,4 +1,4 @@
-"""The fuzz machinery itself (gshoi/testing/fuzz.py): outcomes are classified as documented, inputs
+"""The fuzz machinery itself (gshoi/testing/fuzz/): outcomes are classified as documented, inputs
 are reproducible, every mutator works on a valid file of its format."""
 
 from __future__ import annotations
