@@ -2,7 +2,7 @@
 
     python bench/reliability_devices.py [--quick] [--seed N] [--out FILE]
 
-Everything goes through the emulators and the real protocols (see hardware/emulators/faults.py,
+Everything goes through the emulators and the real protocols (see hardware/emulators/faults/,
 the one home of the fault-injection helpers, shared with tests/hardware/emulators/test_faults.py):
 
 * trackers: malformed messages of every kind — Leap v6 JSON over the WebSocket emulator,

@@ -1,6 +1,6 @@
 """Fault injection with counted outcomes: the quick, seeded subset of bench/reliability_devices.py.
 
-Through the emulators and the real protocols (hardware/emulators/faults.py): malformed tracker
+Through the emulators and the real protocols (hardware/emulators/faults/): malformed tracker
 messages land in the counter their kind names and never crash a reader; disconnected trackers
 report the loss, hold the last frame and are back within 1 s; random servo targets under faults
 never put an out-of-limit or over-cap goal on the wire; SIGINT, SIGTERM and exceptions leave every

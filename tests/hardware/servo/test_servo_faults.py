@@ -1,4 +1,4 @@
-"""Regressions found by fault injection (hardware/emulators/faults.py): the torque-off survives a
+"""Regressions found by fault injection (hardware/emulators/faults/): the torque-off survives a
 failing step, a lost or stale read-back is a comm failure rather than a refusal, and a reply of the
 wrong length never becomes data."""
 
