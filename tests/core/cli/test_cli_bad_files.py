@@ -42,3 +42,18 @@ def test_denoise_refuses_a_broken_track_in_one_line(tmp_path, capsys, demo, edit
     assert "RANDOM.npz" in err and field in err
     for phrase in fuzz.BANNED_PHRASES:
         assert phrase not in err.lower()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_denoise_refuses_random_bytes_without_advising_unpickling(tmp_path, capsys, seed):
+    track = tmp_path / "RANDOM.npz"
+    rng = np.random.default_rng(seed)
+    # Random bytes, and random bytes behind numpy's magic: the case numpy answers with pickle advice.
+    track.write_bytes(rng.bytes(4096) if seed == 0 else b"\x93NUMPY" + rng.bytes(4096))
+    args = ["denoise", "--input", str(track), "--object", str(DEMO / "gaussians.ply")]
+    assert main([*args, "--output", str(tmp_path / "out.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gshoi: error: ") and "Traceback" not in err and len(err.splitlines()) == 1
+    assert "RANDOM.npz" in err
+    for phrase in fuzz.BANNED_PHRASES:
+        assert phrase not in err.lower()
