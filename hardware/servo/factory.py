@@ -1,4 +1,4 @@
-"""Servo hands from spec strings: ``dynamixel:PORT[@BAUD]``, ``dynamixel`` or ``sim``.
+"""Servo hands from spec strings: ``dynamixel:PORT[@BAUD]``, ``dynamixel``, ``sim`` or ``none``.
 
 Kept apart from :mod:`hardware.servo.base` so that the interface never imports a driver; the
 drivers are imported here, when a spec names them.
@@ -21,7 +21,7 @@ def parse_servo_spec(spec: str) -> tuple[str, str, int | None]:
     port and baud rate apply). Raises :class:`GshoiError` for an unknown kind or a bad baud rate.
     """
     kind, _, rest = spec.partition(":")
-    if kind == "sim":
+    if kind in ("sim", "none"):
         return kind, "", None
     if kind == "dynamixel":
         port, _, baud = rest.rpartition("@") if "@" in rest else (rest, "", "")
@@ -29,13 +29,16 @@ def parse_servo_spec(spec: str) -> tuple[str, str, int | None]:
             return kind, port, int(baud) if baud else None
         except ValueError as exc:
             raise GshoiError(f"servo spec {spec!r}: baud rate {baud!r} is not a number") from exc
-    raise GshoiError(f"unknown servo spec {spec!r}; use 'dynamixel:PORT', 'dynamixel:PORT@BAUD' or 'sim'")
+    raise GshoiError(
+        f"unknown servo spec {spec!r}; use 'dynamixel:PORT', 'dynamixel:PORT@BAUD', 'sim' or 'none'"
+    )
 
 
 def open_servo(spec: str, config_path: str | Path | ServoConfig) -> ServoHand:
     """A servo hand (not yet connected) from a spec and a hand config (YAML path or loaded config).
 
-    ``dynamixel:PORT[@BAUD]``, ``dynamixel`` (port from the config) or ``sim``. Use the result as
+    ``dynamixel:PORT[@BAUD]``, ``dynamixel`` (port from the config), ``sim`` (first-order dynamics)
+    or ``none`` (no device: the safety filter alone, see :mod:`hardware.servo.null`). Use the result as
     a context manager: ``with open_servo("sim", "configs/leap_hand.yaml") as hand: hand.send(q)``.
     """
     config = config_path if isinstance(config_path, ServoConfig) else load_servo_config(config_path)
@@ -44,6 +47,10 @@ def open_servo(spec: str, config_path: str | Path | ServoConfig) -> ServoHand:
         from .sim import SimServoHand
 
         return SimServoHand(config)
+    if kind == "none":
+        from .null import NullServoHand
+
+        return NullServoHand(config)
     from .dynamixel import DynamixelServoHand
 
     port = port or config.port

@@ -1,4 +1,10 @@
-"""Replay a recorded PoseTrack (``.npz``) as a tracker, at the track's fps.
+"""Replay a recorded PoseTrack (``.npz``) or a teleop recording (``.gstl``) as a tracker.
+
+A pose track plays at its fps (frame i at i / fps); a teleop recording
+(:mod:`hardware.teleop.record`, as ``gshoi teleop --record`` writes it) plays its raw tracker
+frames of the chosen side (default: the recording's) at their recorded times, and keeps the
+whole :class:`~hardware.teleop.record.Recording` in ``recording`` so that ``gshoi teleop`` can
+replay its ticks exactly (stepped mode). Either way ``times`` [F] holds the frames' times (s).
 
 The keypoints played are the tracker's own when the recording kept them
 (``extras["tracker_keypoints"]``, as ``gshoi tracker probe`` and the teleop recorder
@@ -36,9 +42,13 @@ class ReplayTracker(Tracker):
     ) -> None:
         from gshoi.data.track import PoseTrack
 
-        self.track = PoseTrack.load(track) if isinstance(track, (str, Path)) else track
         if not speed > 0:
             raise GshoiError(f"replay speed must be positive, got {speed}")
+        self.recording = None
+        if isinstance(track, (str, Path)) and _is_recording(track):
+            self._init_recording(Path(track), loop=loop, speed=speed, side=side, stale_after=stale_after)
+            return
+        self.track = PoseTrack.load(track) if isinstance(track, (str, Path)) else track
         fps = float(self.track.fps) * float(speed)
         super().__init__(
             side=side or self.track.side,
@@ -51,8 +61,35 @@ class ReplayTracker(Tracker):
         conf = self.track.extras.get("confidence")
         conf = np.ones((len(kp), 21)) if conf is None or np.shape(conf) != (len(kp), 21) else np.asarray(conf)
         self.keypoints, self.confidence = kp, conf
+        self.times = np.arange(len(kp)) / float(self.track.fps)
+        self.speed = float(speed)
         self.loop = bool(loop)
         self.fps = fps
+        self.position = 0
+        self.loops = 0
+        self.finished = False
+
+    def _init_recording(self, path: Path, *, loop, speed, side, stale_after) -> None:
+        from hardware.teleop.record import read_recording
+
+        rec = read_recording(path)
+        side = side or rec.header["side"]
+        mine = rec.frame_side == side
+        self.track = None
+        self.recording = rec
+        self.keypoints = rec.keypoints[mine]
+        self.confidence = rec.confidence[mine]
+        t = rec.frame_time[mine]
+        self.times = t - t[0] if len(t) else t
+        dt = np.diff(self.times)
+        dt = dt[dt > 0]
+        nominal = 1.0 / float(np.median(dt)) if len(dt) else 30.0
+        self.fps = nominal * float(speed)
+        super().__init__(
+            side=side, stale_after=stale_after if stale_after is not None else max(0.25, 3.0 / self.fps)
+        )
+        self.speed = float(speed)
+        self.loop = bool(loop)
         self.position = 0
         self.loops = 0
         self.finished = False
@@ -69,6 +106,10 @@ class ReplayTracker(Tracker):
     def _run(self) -> None:
         self._set_connected(True)
         F = len(self.keypoints)
+        if F == 0:
+            self.finished = True
+            return
+        span = float(self.times[-1]) + 1.0 / (self.fps / self.speed)  # one loop, in track time
         t0 = time.monotonic()
         n = 0  # frames played since t0 (across loops)
         while not self._stop.is_set():
@@ -78,7 +119,7 @@ class ReplayTracker(Tracker):
                     self.finished = True
                     return
                 self.loops += 1
-            wait = t0 + n / self.fps - time.monotonic()
+            wait = t0 + (self.loops * span + float(self.times[i])) / self.speed - time.monotonic()
             if wait > 0 and self._stop.wait(wait):
                 return
             self._count("messages")
@@ -86,8 +127,14 @@ class ReplayTracker(Tracker):
                 self.keypoints[i],
                 self.confidence[i],
                 self.side,
-                device_time=i / float(self.track.fps),
+                device_time=float(self.times[i]),
                 data={"frame_index": i},
             )
             n += 1
             self.position = i + 1
+
+
+def _is_recording(path) -> bool:
+    from hardware.teleop.record import is_recording
+
+    return is_recording(path)
