@@ -6,7 +6,7 @@ mujoco and the device packages are imported inside the handlers that need them, 
 and ``hardware`` are imported only here, in the CLI, lazily.
 
 Command names are ``gshoi <verb>`` for the main jobs (demo, denoise, evaluate, train,
-render) and ``gshoi <group> <verb>`` for the rest (hand, object, dataset, sim, servo,
+render, teleop) and ``gshoi <group> <verb>`` for the rest (hand, object, dataset, sim, servo,
 tracker, emulate). Older spellings stay as hidden aliases for one release
 (:data:`ALIASES`). User errors (:class:`gshoi.errors.GshoiError`) are printed without a
 traceback and exit 2. A long command (``dataset make``, ``train``) stopped cleanly by
@@ -21,14 +21,41 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from gshoi.cli import dataset, demo, denoise, emulate, evaluate, hand, render, servo, sim, tracker, train
+from gshoi.cli import (
+    dataset,
+    demo,
+    denoise,
+    emulate,
+    evaluate,
+    hand,
+    render,
+    servo,
+    sim,
+    teleop,
+    tracker,
+    train,
+)
 from gshoi.cli import object as object_cmd
 from gshoi.errors import GshoiError, Stopped
 
 log = logging.getLogger("gshoi")
 
 #: Command modules in the order ``gshoi --help`` lists them.
-COMMANDS = (demo, denoise, evaluate, train, render, hand, object_cmd, dataset, sim, servo, tracker, emulate)
+COMMANDS = (
+    demo,
+    denoise,
+    evaluate,
+    train,
+    render,
+    teleop,
+    hand,
+    object_cmd,
+    dataset,
+    sim,
+    servo,
+    tracker,
+    emulate,
+)
 
 
 #: Hidden old spellings → the arguments they stand for (kept for one release).
