@@ -285,16 +285,18 @@ def _header(path: Path, obj: Any) -> tuple[dict, tuple[str, ...]]:
 
     if not isinstance(obj, dict):
         raise RecordingError(f"{path}: header: must be a JSON object")
+    from gshoi.config import short_repr
+
     if obj.get("format") != FORMAT:
-        raise bad("format", f"expected {FORMAT!r}, got {obj.get('format')!r}")
-    if obj.get("version") != VERSION:
-        raise bad("version", f"this gshoi reads version {VERSION}, got {obj.get('version')!r}")
+        raise bad("format", f"expected {FORMAT!r}, got {short_repr(obj.get('format'))}")
+    if obj.get("version") != VERSION or isinstance(obj.get("version"), bool):
+        raise bad("version", f"this gshoi reads version {VERSION}, got {short_repr(obj.get('version'))}")
     names = obj.get("joint_names")
     if not (isinstance(names, list) and 1 <= len(names) <= 64 and all(isinstance(n, str) for n in names)):
         raise bad("joint_names", "must be a list of 1 to 64 joint names")
     J = len(names)
-    if obj.get("side") not in SIDE_CODE:
-        raise bad("side", f"must be 'right' or 'left', got {obj.get('side')!r}")
+    if not isinstance(obj.get("side"), str) or obj["side"] not in SIDE_CODE:
+        raise bad("side", f"must be 'right' or 'left', got {short_repr(obj.get('side'))}")
     for key in ("start_position", "lower", "upper"):
         v = obj.get(key)
         if not (
@@ -305,7 +307,7 @@ def _header(path: Path, obj: Any) -> tuple[dict, tuple[str, ...]]:
             raise bad(key, f"must be a list of {J} finite numbers")
     ms = obj.get("max_step_rad")
     if isinstance(ms, bool) or not isinstance(ms, int | float) or not (math.isfinite(ms) and ms > 0):
-        raise bad("max_step_rad", f"must be a positive number, got {ms!r}")
+        raise bad("max_step_rad", f"must be a positive number, got {short_repr(ms)}")
     if not isinstance(obj.get("config"), dict):
         raise bad("config", "must be a mapping of teleop settings")
     from .config import TeleopConfig
