@@ -195,7 +195,9 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
                 else:
                     steps = steps_from_tracker(tracker, cfg.rate_hz)
                 steps = _first_seconds(steps, args.seconds)
-                stats = loop.run_stepped(steps, pace=not args.fast, start_position=start)
+                stats = loop.run_stepped(
+                    steps, pace=not args.fast, start_position=start, recorded_events=recording is not None
+                )
             else:
                 with loop:
                     if cfg.denoise == "trigger" and not args.no_stdin:

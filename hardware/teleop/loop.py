@@ -154,7 +154,9 @@ class TeleopLoop:
         self.last_command: np.ndarray | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------
-    def open(self, *, stepped: bool = False, start_position: np.ndarray | None = None) -> TeleopLoop:
+    def open(
+        self, *, stepped: bool = False, start_position: np.ndarray | None = None, deferred: bool = False
+    ) -> TeleopLoop:
         """Connect the servo hand (torque on) and read where it is; set up the recorder."""
         self.mode = "stepped" if stepped else "live"
         self.ik.warmup()
@@ -172,7 +174,7 @@ class TeleopLoop:
         )
         self.last_command = self.supervisor.command.copy()
         if self._denoise_fn is not None and self.cfg.denoise == "trigger":
-            self.denoise = TriggerDenoise(self._denoise_fn, self.cfg, synchronous=stepped, deferred=stepped)
+            self.denoise = TriggerDenoise(self._denoise_fn, self.cfg, synchronous=stepped, deferred=deferred)
         if self._record_path is not None:
             header = {
                 **self._header,

@@ -14,7 +14,7 @@ appends them with one ``os.write`` every ``flush_s`` (≤ 0.1 s), so a ``kill -9
 that much and leaves a file whose last chunk may be torn. :func:`read_recording` stops cleanly
 at a torn tail (a chunk cut short, or a bad CRC on the file's last chunk) and reports the
 bytes it dropped; anything else malformed (a bad magic or header, a corrupt chunk followed by
-more data, wrong sizes, NaN/Inf where a number is needed) raises :class:`RecordingError`
+more data, wrong sizes, NaN/Inf in times or commands) raises :class:`RecordingError`
 naming the file and the field.
 """
 
@@ -427,11 +427,9 @@ def _arrays(
     for name, ok in (
         ("frames.timestamp", np.isfinite(fh["t"])),
         ("frames.side", fh["side"] <= 1),
-        ("frames.keypoints", np.isfinite(kp).all((1, 2)) & (np.abs(np.nan_to_num(kp)) < 1e3).all((1, 2))),
-        (
-            "frames.confidence",
-            np.isfinite(conf).all(1) & (np.nan_to_num(conf) >= 0).all(1) & (np.nan_to_num(conf) <= 1).all(1),
-        ),
+        # raw frames may hold NaN/Inf (the loop's gate refused them); finite values must be sane
+        ("frames.keypoints", (np.abs(np.where(np.isfinite(kp), kp, 0.0)) < 1e3).all((1, 2))),
+        ("frames.confidence", (np.abs(np.where(np.isfinite(conf), conf, 0.5) - 0.5) <= 0.5).all(1)),
         ("frames.seq", fh["seq"] > 0),
     ):
         if not ok.all():

@@ -121,8 +121,10 @@ def _header_mutator(b: bytes, rng):
 
 
 def _validate(r) -> None:
-    assert np.isfinite(r.keypoints).all() and np.isfinite(r.ticks["command"]).all()
-    assert np.isfinite(r.frame_time).all() and ((r.confidence >= 0) & (r.confidence <= 1)).all()
+    kp, conf = r.keypoints, r.confidence
+    assert (np.abs(kp[np.isfinite(kp)]) < 1e3).all() and np.isfinite(r.ticks["command"]).all()
+    c = conf[np.isfinite(conf)]
+    assert np.isfinite(r.frame_time).all() and ((c >= 0) & (c <= 1)).all()
     assert len(r.ticks["t"]) < 2 or (np.diff(r.ticks["t"]) > 0).all()
     assert r.dropped_bytes >= 0
     TeleopConfig.from_dict(r.header["config"])

@@ -16,7 +16,9 @@ DT = 1.0 / 100.0
 
 
 def make(**kw) -> Supervisor:
-    cfg = TeleopConfig(rate_hz=100.0, reengage_s=0.1, ramp_s=0.2, hold_after_s=0.1, rest_after_s=0.5, rest_ease_s=0.2, **kw)
+    cfg = TeleopConfig(
+        rate_hz=100.0, reengage_s=0.1, ramp_s=0.2, hold_after_s=0.1, rest_after_s=0.5, rest_ease_s=0.2, **kw
+    )
     return Supervisor(cfg, LO, HI, STEP, start=np.full(J, 0.2), rest=np.array([0.5, -0.5, 0.0, 0.0]))
 
 
@@ -69,7 +71,10 @@ def test_watchdog_holds_at_100ms_rests_at_1s_and_reengages_only_after_valid_trac
     states = [d.state for d in decs]
     assert "rest" in states and sup.counts["rests"] == 1
     assert np.allclose(decs[-1].command, [0.5, -0.5, 0.0, 0.0])  # eased to the rest pose
-    assert all(np.abs(d.command - held).max() <= np.abs(np.array([0.5, -0.5, 0, 0]) - held).max() + 1e-9 for d in decs)
+    assert all(
+        np.abs(d.command - held).max() <= np.abs(np.array([0.5, -0.5, 0, 0]) - held).max() + 1e-9
+        for d in decs
+    )
     # a valid frame does not re-engage at once: filters reset, then reengage_s of valid tracking
     d = sup.step(t, "valid", np.full(J, 0.8), frame_time=t)
     assert d.state == "reengage" and d.reset_filters and not d.following

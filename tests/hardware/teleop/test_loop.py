@@ -1,0 +1,134 @@
+"""The control loop in stepped mode (no devices): gates, hold within one tick, exact replay, trigger."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from gshoi.errors import GshoiError
+from hardware.servo.config import load_servo_config
+from hardware.servo.null import NullServoHand
+from hardware.teleop.config import TeleopConfig
+from hardware.teleop.denoise import TriggerDenoise
+from hardware.teleop.loop import Step, TeleopLoop
+from hardware.teleop.record import read_recording
+from hardware.teleop.replay import steps_from_recording
+from hardware.trackers.base import HandFrame
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+HAND = load_servo_config("configs/leap_hand.yaml")
+BAD = {20: "nonfinite", 25: "low_confidence", 30: "wrong_side"}
+
+
+def demo_steps(rate: float = 120.0, fps: float = 30.0) -> list[Step]:
+    """The demo track's keypoints as tracker frames at 30 Hz, with three bad frames, ticked at 120 Hz."""
+    from gshoi.data.track import PoseTrack
+
+    kp = np.asarray(PoseTrack.load("gshoi/assets/demo/gt.npz").keypoints, dtype=np.float64)
+    frames = []
+    for i, k in enumerate(kp):
+        k, conf, side = k.copy(), np.ones(21), "right"
+        if BAD.get(i) == "nonfinite":
+            k[8] = np.nan
+        elif BAD.get(i) == "low_confidence":
+            conf[:] = 0.1
+        elif BAD.get(i) == "wrong_side":
+            side = "left"
+        frames.append(HandFrame(100.0 + i / fps, k, conf, side, "test", i + 1))
+    steps, j, newest = [], 0, None
+    for n in range(int(len(kp) / fps * rate) + 1):
+        t = 100.0 + n / rate
+        new = []
+        while j < len(frames) and frames[j].timestamp <= t + 1e-12:
+            newest = frames[j]
+            new.append(newest)
+            j += 1
+        steps.append(Step(t, newest, True, new))
+    return steps
+
+
+def run(steps, cfg=None, record=None, start=None, **kw):
+    cfg = cfg or TeleopConfig(reengage_s=0.1, ramp_s=0.2)
+    loop = TeleopLoop(None, NullServoHand(HAND, initial=start), cfg, record=record, status=False, **kw)
+    cmds = []
+    tick = loop.tick
+    loop.tick = lambda s: cmds.append(tick(s)) or cmds[-1]
+    stats = loop.run_stepped(steps, start_position=start)
+    return np.array(cmds), stats, loop
+
+
+def test_bad_frames_hold_on_their_tick_and_the_replay_sends_the_same_commands(tmp_path):
+    steps = demo_steps()
+    cmds, stats, _ = run(steps, record=tmp_path / "run.gstl")
+    assert stats["refused_by_reason"] == {"nonfinite": 1, "low_confidence": 1, "wrong_side": 1}
+    assert stats["holds"] == 3 and stats["ticks_by_state"]["track"] > 0
+    rec = read_recording(tmp_path / "run.gstl")
+    state = rec.ticks["state"]
+    for i in BAD:  # the first tick that sees bad frame i holds the previous command
+        k = next(n for n, s in enumerate(steps) if s.frame is not None and s.frame.seq == i + 1)
+        assert state[k] == 3, (i, state[k])  # "hold"
+        assert np.array_equal(cmds[k], cmds[k - 1])
+    assert np.array_equal(rec.ticks["command"], cmds)
+    cap = HAND.max_step_rad + 1e-12
+    assert np.all(np.abs(np.diff(cmds, axis=0)) <= cap)
+    assert np.all(cmds >= HAND.lower - 1e-12) and np.all(cmds <= HAND.upper + 1e-12)
+    # replay: the recorded ticks through the same pipeline, with the recorded settings and start
+    cfg = TeleopConfig.from_dict(rec.header["config"])
+    replay, _, _ = run(steps_from_recording(rec), cfg, start=np.asarray(rec.header["start_position"]))
+    assert np.array_equal(replay, rec.ticks["command"])
+
+
+def test_one_euro_changes_the_commands_and_stays_safe():
+    off, _, _ = run(demo_steps())
+    on, stats, _ = run(demo_steps(), TeleopConfig(reengage_s=0.1, ramp_s=0.2, filter="oneeuro"))
+    assert stats["filter"] == "oneeuro" and not np.allclose(off, on)
+    assert np.all(np.abs(np.diff(on, axis=0)) <= HAND.max_step_rad + 1e-12)
+
+
+def test_trigger_eases_into_the_denoised_target_holds_it_and_releases():
+    goal = np.clip(np.full(16, 0.6), HAND.lower, HAND.upper)
+    calls = []
+
+    def fn(poses, trans, fps):
+        calls.append((poses.shape, trans.shape, fps))
+        return goal, poses[-1], trans[-1]
+
+    cfg = TeleopConfig(reengage_s=0.1, ramp_s=0.2, denoise="trigger", trigger_ease_s=0.2, denoise_frames=6)
+    steps = demo_steps()
+    steps[80].events = ("trigger",)
+    steps[140].events = ("release",)
+    cmds, stats, _ = run(steps, cfg, denoise_fn=fn)
+    assert calls == [((6, 16, 3), (6, 3), 30.0)] and stats["trigger"]["results"] == 1
+    assert np.allclose(cmds[135], goal)  # eased in and held
+    assert not np.allclose(cmds[-1], goal)  # released: back on live tracking
+    assert np.all(np.abs(np.diff(cmds, axis=0)) <= HAND.max_step_rad + 1e-12)
+
+
+def test_the_trigger_worker_never_blocks_the_control_thread():
+    def slow(poses, trans, fps):
+        time.sleep(0.4)
+        return np.zeros(16), poses[-1], trans[-1]
+
+    den = TriggerDenoise(slow, TeleopConfig(denoise="trigger"))
+    try:
+        for k in range(5):
+            den.push(k * 0.01, np.zeros((16, 3)), np.zeros(3))
+        den.trigger()
+        worst = 0.0
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end and den.phase in ("idle", "pending"):
+            a = time.perf_counter()
+            den.step(time.monotonic(), np.ones(16))
+            worst = max(worst, time.perf_counter() - a)
+            time.sleep(0.005)
+        assert den.phase == "ease_in" and worst < 0.05
+        assert den.stats()["denoise_ms"]["p50"] >= 400
+    finally:
+        den.close()
+
+
+def test_online_denoise_is_a_clear_error():
+    with pytest.raises(GshoiError, match="online is not available yet"):
+        TeleopLoop(None, NullServoHand(HAND), TeleopConfig(denoise="online"), status=False)
