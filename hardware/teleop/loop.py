@@ -321,12 +321,14 @@ class TeleopLoop:
 
     # -- stepped mode -----------------------------------------------------------------------------
     def run_stepped(
-        self, steps: Iterable[Step], *, pace: bool = False, start_position=None
+        self, steps: Iterable[Step], *, pace: bool = False, start_position=None, recorded_events: bool = False
     ) -> dict[str, Any]:
         """Run the ticks of ``steps`` on the calling thread (deterministic; ``pace``: in real time).
+        ``recorded_events``: the steps come from a recording, whose ``denoise_ready`` events say
+        on which tick each trigger's result was applied (else a result applies on the next tick).
         Opens and closes the loop (torque off at the end, whatever happens)."""
         try:
-            self.open(stepped=True, start_position=start_position)
+            self.open(stepped=True, start_position=start_position, deferred=recorded_events)
             self._wall0 = time.perf_counter()
             t_first = None
             for step in steps:
@@ -451,7 +453,7 @@ class TeleopLoop:
         command = self.servo.send(dec.command)
         done = time.perf_counter()
         T.add("send", done - a)
-        self.last_command = command
+        self.last_command = command  # in effect on the device (e.g. rounded to encoder ticks)
         latency = math.nan
         if new and event == "valid" and frame is not None:
             if self.mode == "live":
@@ -486,7 +488,7 @@ class TeleopLoop:
                 denoised_pose=den.pose if den is not None and triggered else None,
                 denoised_trans=den.trans if den is not None and triggered else None,
                 target=target,
-                command=command,
+                command=dec.command,  # the loop's command (the device may quantise what it applies)
             )
         T.add("record", time.perf_counter() - a)
         T.add("tick", time.perf_counter() - tick_t0)
