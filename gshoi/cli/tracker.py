@@ -39,6 +39,7 @@ def _cmd_probe(args: argparse.Namespace) -> int:
         fit_window=args.fit_window,
         smooth_weight=args.smooth,
         iterations=args.iterations,
+        fit_method=args.fit_method,
     )
     if track is not None and args.out:
         report["out"] = str(track.save(args.out))
@@ -65,7 +66,10 @@ def register(subparsers) -> None:
     p.add_argument("--tracker", required=True, help=SPEC_HELP)
     p.add_argument("--seconds", type=float, default=2.0, help="how long to read (s)")
     p.add_argument("--out", help="write the PoseTrack .npz here")
-    p.add_argument("--fit", action="store_true", help="fit the OpenHand pose to the frames (fit_pose)")
+    p.add_argument("--fit", action="store_true", help="fit the OpenHand pose to the frames (streaming IK)")
+    p.add_argument(
+        "--fit-method", choices=("stream", "fit_pose"), default="stream", help="IK: streaming or fit_pose"
+    )
     p.add_argument("--side", choices=("right", "left"), default="right", help="which hand to record")
     p.add_argument("--fit-window", type=int, default=16, help="frames per warm-started fit window")
     p.add_argument("--smooth", type=float, default=0.01, help="fit_pose smoothness weight")

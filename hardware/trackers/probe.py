@@ -1,9 +1,11 @@
 """``gshoi tracker probe``: read a tracker for a few seconds, report, save a PoseTrack.
 
 The saved track's ``keypoints`` are the tracker's own keypoints (metres, gshoi frame,
-before any fitting). Its pose fields are, with ``fit=True``, the :func:`fit_pose` result
-on the OpenHand: frames are fitted in windows of ``fit_window`` with the smoothness term
-on, each window warm-started from the previous window's last solution. Without fitting,
+before any fitting). Its pose fields are, with ``fit=True``, the streaming IK's solution
+(:class:`gshoi.hand.stream_ik.StreamingIK`, as in the teleop loop; ``pose_source`` "stream_ik"),
+or with ``fit_method="fit_pose"`` the :func:`fit_pose` result on the OpenHand: frames fitted
+in windows of ``fit_window`` with the smoothness term on, each window warm-started from the
+previous window's last solution. Without fitting,
 the pose is only the rigid palm alignment (Kabsch on the palm keypoints, fingers flat),
 marked by ``extras["pose_source"] = "palm_rigid"``.
 
@@ -95,6 +97,26 @@ def _fit_track(hand, keypoints, confidence, window: int, smooth_weight: float, i
     return TrackFit(pose.numpy(), trans.numpy(), fitted.numpy(), torch.cat(errs).numpy())
 
 
+def stream_fit_track(hand, keypoints: np.ndarray, confidence: np.ndarray | None = None) -> TrackFit:
+    """Fit a track frame by frame with :class:`gshoi.hand.stream_ik.StreamingIK` (the teleop
+    loop's IK: warm-started, thousands of frames/s, within ~1 mm of fit_pose). A frame it could
+    not solve holds the previous solution, as in the loop."""
+    from gshoi.hand.stream_ik import StreamingIK
+
+    ik = StreamingIK(hand)
+    conf = [None] * len(keypoints) if confidence is None else confidence
+    res = [ik.step(k, c) for k, c in zip(np.asarray(keypoints), conf, strict=True)]
+    kp_in = np.asarray(keypoints, dtype=np.float64)
+    fitted = np.stack([r.keypoints for r in res])
+    err = np.nanmean(np.linalg.norm(fitted - kp_in, axis=-1), axis=-1)
+    return TrackFit(
+        np.stack([r.pose for r in res]).astype(np.float32),
+        np.stack([r.trans for r in res]).astype(np.float32),
+        fitted.astype(np.float32),
+        err.astype(np.float32),
+    )
+
+
 def rigid_palm_pose(hand, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Global orientation + translation from the palm keypoints, fingers flat: ([F,16,3], [F,3])."""
     from gshoi import geometry as geo
@@ -143,8 +165,10 @@ def frames_to_track(
     fit_window: int = 16,
     smooth_weight: float = 0.01,
     iterations: int = 20,
+    fit_method: str = "stream",
 ):
-    """Frames → a PoseTrack (see the module docstring)."""
+    """Frames → a PoseTrack (see the module docstring). ``fit_method``: "stream" (StreamingIK,
+    the default) or "fit_pose" (windowed fit_pose)."""
     from gshoi.data.track import PoseTrack
     from gshoi.hand.openhand import OpenHand
 
@@ -162,11 +186,18 @@ def frames_to_track(
         "tracker_keypoints": kp.copy(),
     }
     if fit:
-        res = fit_track(hand, kp, conf, window=fit_window, smooth_weight=smooth_weight, iterations=iterations)
+        if fit_method == "stream":
+            res = stream_fit_track(hand, kp, conf)
+        elif fit_method == "fit_pose":
+            res = fit_track(
+                hand, kp, conf, window=fit_window, smooth_weight=smooth_weight, iterations=iterations
+            )
+        else:
+            raise GshoiError(f"fit method must be 'stream' or 'fit_pose', got {fit_method!r}")
         pose, trans = res.pose, res.trans
         extras["fitted_keypoints"] = res.keypoints.astype(np.float32)
         extras["fit_error_m"] = res.error.astype(np.float32)
-        extras["pose_source"] = np.array("fit_pose")
+        extras["pose_source"] = np.array("stream_ik" if fit_method == "stream" else "fit_pose")
     else:
         pose, trans = rigid_palm_pose(hand, kp)
         extras["pose_source"] = np.array("palm_rigid")
@@ -193,6 +224,7 @@ def probe(
     fit_window: int = 16,
     smooth_weight: float = 0.01,
     iterations: int = 20,
+    fit_method: str = "stream",
     **overrides: Any,
 ) -> tuple[dict, Any]:
     """Read a tracker and build its track: → (report dict, PoseTrack or None if no frames)."""
@@ -211,7 +243,13 @@ def probe(
         return report, None
     t0 = time.perf_counter()
     track = frames_to_track(
-        frames, side=side, fit=fit, fit_window=fit_window, smooth_weight=smooth_weight, iterations=iterations
+        frames,
+        side=side,
+        fit=fit,
+        fit_window=fit_window,
+        smooth_weight=smooth_weight,
+        iterations=iterations,
+        fit_method=fit_method,
     )
     report["track_fps"] = round(track.fps, 2)
     if fit:

@@ -45,8 +45,19 @@ def write(path, n: int = 20, close: bool = True, seed: int = 0):
         f = HandFrame(1.0 + k * 0.01, rng.normal(0, 0.05, (21, 3)), rng.random(21), "right", "test", k + 1)
         frames.append(f)
         rec.frame(f)
-        rec.tick(k, 1.0 + k * 0.01, f.timestamp, f.seq, 2, 3, 0.004, ik_pose=rng.normal(size=(16, 3)),
-                 ik_trans=rng.normal(size=3), target=rng.normal(size=3), command=rng.uniform(-1, 1, 3))  # fmt: skip
+        rec.tick(
+            k,
+            1.0 + k * 0.01,
+            f.timestamp,
+            f.seq,
+            2,
+            3,
+            0.004,
+            ik_pose=rng.normal(size=(16, 3)),
+            ik_trans=rng.normal(size=3),
+            target=rng.normal(size=3),
+            command=rng.uniform(-1, 1, 3),
+        )
         if k == 5:
             rec.event("trigger", tick=k, t=f.timestamp)
     rec.close({"ticks": n} if close else None)

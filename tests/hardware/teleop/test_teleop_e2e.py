@@ -70,8 +70,10 @@ def test_leap_to_dynamixel_with_faults_is_safe_and_replays_exactly(dxl, websocke
     from gshoi.cli.main import main
 
     out = tmp_path / "replay.gstl"
-    rc = main(["teleop", "--tracker", f"replay:{rec_path}", "--servo", "none", "--fast", "--quiet",
-               "--record", str(out), "--stats", str(tmp_path / "replay.json")])  # fmt: skip
+    rc = main(
+        ["teleop", "--tracker", f"replay:{rec_path}", "--servo", "none", "--fast", "--quiet"]
+        + ["--record", str(out), "--stats", str(tmp_path / "replay.json")]
+    )
     assert rc == 0
     again = read_recording(out)
     assert np.array_equal(again.ticks["command"], rec.ticks["command"])
@@ -106,8 +108,13 @@ def teleop_cmd(*extra: str) -> list[str]:
 def test_a_signal_stops_cleanly_with_torque_off(dxl, tmp_path, sig):
     with bus() as emu:
         stats = tmp_path / "s.json"
-        p = subprocess.Popen(teleop_cmd("--servo", f"dynamixel:{emu.port}", "--stats", str(stats)),
-                             env=_child_env(), cwd=str(REPO_ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+        p = subprocess.Popen(
+            teleop_cmd("--servo", f"dynamixel:{emu.port}", "--stats", str(stats)),
+            env=_child_env(),
+            cwd=str(REPO_ROOT),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
         try:
             end = time.monotonic() + 60
             while not all(torque(emu)) and time.monotonic() < end and p.poll() is None:
@@ -126,8 +133,13 @@ def test_a_signal_stops_cleanly_with_torque_off(dxl, tmp_path, sig):
 
 def test_kill_9_leaves_a_readable_recording_missing_at_most_a_tenth_of_a_second(tmp_path):
     path = tmp_path / "k.gstl"
-    p = subprocess.Popen(teleop_cmd("--servo", "none", "--record", str(path)), env=_child_env(),
-                         cwd=str(REPO_ROOT), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    p = subprocess.Popen(
+        teleop_cmd("--servo", "none", "--record", str(path)),
+        env=_child_env(),
+        cwd=str(REPO_ROOT),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         end = time.monotonic() + 60
         while time.monotonic() < end and not (path.exists() and path.stat().st_size > 200_000):

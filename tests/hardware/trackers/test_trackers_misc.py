@@ -420,11 +420,14 @@ def test_probe_glove(tmp_path, capsys):
     np.testing.assert_allclose(track.keypoints, track.keypoints[0:1].repeat(len(track), 0), atol=1e-6)
 
 
-def test_probe_synthetic_with_fit(tmp_path, capsys):
+@pytest.mark.parametrize("method", ["fit_pose", "stream"])
+def test_probe_synthetic_with_fit(tmp_path, capsys, method):
     report, track = _probe(
-        capsys, "synthetic:9?fps=20", tmp_path / "syn.npz", "--seconds", "0.6", "--fit", "--fit-window", "6"
-    )
-    assert 6 <= len(track) <= 14 and str(track.extras["pose_source"]) == "fit_pose"
+        capsys, "synthetic:9?fps=20", tmp_path / "syn.npz", "--seconds", "0.6", "--fit", "--fit-window", "6",
+        "--fit-method", method,
+    )  # fmt: skip
+    want = "stream_ik" if method == "stream" else "fit_pose"
+    assert 6 <= len(track) <= 14 and str(track.extras["pose_source"]) == want
     fitted = track.extras["fitted_keypoints"]
     err = np.linalg.norm(fitted - track.keypoints, axis=-1).mean()
     assert err < 0.008 and report["fit"]["mean_error_mm"] == pytest.approx(err * 1e3, rel=0.05)

@@ -1,0 +1,148 @@
+"""Teleop loop benchmark: prints one JSON object (save it with ``> docs/results/bench_teleop.json``).
+
+    python bench/teleop.py [--seconds S] [--rate HZ] [--skip-denoise]
+
+* the live loop with ``--denoise off``: Leap WebSocket emulator (110 fps) → tracker thread →
+  control thread → DYNAMIXEL bus emulator on a pty (16 XC330 through dynamixel-sdk):
+  sustained loop rate, overruns, tracker-to-servo-write latency p50/p99, per-stage p50/p99
+  (targets: ≥ 120 Hz, p99 ≤ 15 ms);
+* streaming IK frames/s (one thread) on the emulator's keypoints;
+* trigger mode: the full denoise pipeline (J2GS + diffusion + GDP, shipped checkpoint, the
+  demo object) on one window, median of three (target ≤ 1 s).
+Timings depend on the machine and its load; the JSON says which machine it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, ROOT)  # the repository's `hardware` package, not bench/hardware.py
+
+from gshoi.versions import with_versions  # noqa: E402
+
+
+def live_loop(seconds: float, rate: float) -> dict:
+    from hardware.emulators.dynamixel_bus import DynamixelBusEmulator
+    from hardware.emulators.leap_ws_server import LeapWsEmulator
+    from hardware.servo.config import load_servo_config
+    from hardware.servo.dynamixel import DynamixelServoHand
+    from hardware.teleop.config import TeleopConfig
+    from hardware.teleop.loop import TeleopLoop
+    from hardware.trackers.factory import open_tracker
+
+    hand = load_servo_config(os.path.join(ROOT, "configs", "leap_hand.yaml"))
+    emu = DynamixelBusEmulator(
+        hand.ids, model=hand.model, baudrate=hand.baudrate, return_delay_time=0, record=False
+    )
+    with emu, LeapWsEmulator(fps=110, seed=0, synthetic_seconds=seconds + 5) as leap:
+        loop = TeleopLoop(
+            open_tracker(f"leap-ws:{leap.url}"),
+            DynamixelServoHand(hand, port=emu.port),
+            TeleopConfig(rate_hz=rate, reengage_s=0.1, ramp_s=0.3),
+            status=False,
+        )
+        with loop:
+            time.sleep(1.0)  # warm-up: re-engage, ramp, the retargeter's cold start
+            loop.times = type(loop.times)(loop.times.stages)  # measure the steady state only
+            loop.latency = type(loop.latency)()
+            n0, o0, w0 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
+            time.sleep(seconds)
+            n1, o1, w1 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
+        s = loop.stats()
+    return {
+        "seconds": seconds,
+        "rate_hz": rate,
+        "loop_hz": round((n1 - n0) / (w1 - w0), 2),
+        "overruns": o1 - o0,
+        "latency_p50_ms": s["latency_p50_ms"],
+        "latency_p99_ms": s["latency_p99_ms"],
+        "latency_max_ms": s["latency_max_ms"],
+        "stages": {k: {"p50_ms": v["p50_ms"], "p99_ms": v["p99_ms"]} for k, v in s["stages"].items()},
+        "tracker_fps": s["tracker"]["mean_fps"],
+        "holds": s["holds"],
+        "tracking_lost": s["tracking_lost"],
+    }
+
+
+def stream_ik(frames: int = 3000) -> dict:
+    from gshoi.hand import OpenHand
+    from gshoi.hand.stream_ik import StreamingIK
+    from hardware.emulators.leap_ws_server import LeapWsEmulator
+
+    emu = LeapWsEmulator(fps=110, seed=1, synthetic_seconds=frames / 110 + 1)
+    kp = np.stack([emu.hands_at(i)[0][0] for i in range(frames)]).astype(np.float64)
+    ik = StreamingIK(OpenHand())
+    ik.warmup()
+    ik.step(kp[0])
+    t0 = time.perf_counter()
+    errs = [ik.step(k).error_m for k in kp]
+    dt = time.perf_counter() - t0
+    return {
+        "frames": frames,
+        "frames_per_s": round(frames / dt, 1),
+        "mean_error_mm": round(1e3 * float(np.nanmean(errs)), 3),
+    }
+
+
+def trigger_denoise(repeats: int = 3) -> dict:
+    from gshoi.data.track import PoseTrack
+    from gshoi.denoiser import Denoiser
+    from gshoi.gaussians.ply import read_ply
+    from hardware.retarget import LeapRetargeter
+    from hardware.teleop.denoise import make_denoise_fn
+
+    demo = os.path.join(ROOT, "gshoi", "assets", "demo")
+    track = PoseTrack.load(os.path.join(demo, "noisy.npz"))
+    g = read_ply(os.path.join(demo, "gaussians.ply"))
+    rt = LeapRetargeter()
+    fn = make_denoise_fn(Denoiser(), g, lambda kp: rt.retarget(kp))
+    poses = np.concatenate([track.global_orient[:10, None], track.finger_pose[:10]], axis=1).astype(
+        np.float64
+    )
+    trans = np.asarray(track.trans[:10], dtype=np.float64)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(poses, trans, 30.0)
+        times.append(time.perf_counter() - t0)
+    return {
+        "window_frames": 10,
+        "seconds": [round(t, 3) for t in times],
+        "median_s": round(statistics.median(times), 3),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--rate", type=float, default=120.0)
+    ap.add_argument("--skip-denoise", action="store_true")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    out = {
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "load_avg": os.getloadavg(),
+        },
+        "live_loop_denoise_off": live_loop(a.seconds, a.rate),
+        "stream_ik": stream_ik(),
+        "online_mode": "not available yet (needs the causal denoiser of the denoiser v2 issue)",
+    }
+    if not a.skip_denoise:
+        out["trigger_denoise"] = trigger_denoise()
+    print(json.dumps(with_versions(out), indent=1))
+
+
+if __name__ == "__main__":
+    main()
