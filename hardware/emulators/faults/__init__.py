@@ -25,7 +25,7 @@ Modules: ``messages``, ``reconnect``, ``servo``, ``signals``, ``esp32`` (and ``c
 function returns a JSON-safe dict of counts. Nothing here is needed at run time.
 """
 
-from hardware.emulators.faults.common import LEAP_HAND_CONFIG, OUTCOME_KEYS
+from hardware.emulators.faults.common import LEAP_HAND_CONFIG, OUTCOME_KEYS, REPO_ROOT
 from hardware.emulators.faults.esp32 import esp32_detection
 from hardware.emulators.faults.messages import (
     GLOVE_KINDS,
@@ -46,6 +46,7 @@ from hardware.emulators.faults.signals import (
     CHILD_MODES,
     RaisingBus,
     child_command,
+    child_env,
     servo_child_main,
     signal_runs,
 )
@@ -58,11 +59,13 @@ __all__ = [
     "LEAP_HAND_CONFIG",
     "LEAP_KINDS",
     "OUTCOME_KEYS",
+    "REPO_ROOT",
     "RaisingBus",
     "ScriptedHidTransport",
     "UnpluggableHidGlove",
     "WireSafetyMonitor",
     "child_command",
+    "child_env",
     "esp32_detection",
     "fuzz_config",
     "fuzz_glove",

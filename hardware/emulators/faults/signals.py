@@ -124,7 +124,7 @@ def child_command(port: str, config: str | Path, seed: int, mode: str, rng: np.r
     return argv
 
 
-def _child_env() -> dict[str, str]:
+def child_env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH", "")]))
     env.setdefault("PYTHONUNBUFFERED", "1")
@@ -154,7 +154,7 @@ def signal_runs(
     config = load_servo_config(config_path)
     rng = np.random.default_rng(seed)
     runs = []
-    env = _child_env()
+    env = child_env()
     emu = DynamixelBusEmulator(
         config.ids,
         model=config.model or "XC330-M288",
