@@ -6,8 +6,9 @@
     python bench/reliability.py --quick    # the seeded subset CI runs as tests
 
 Each part also runs alone (`python bench/reliability_loaders.py`, `reliability_devices.py`,
-`reliability_crash.py`). ``totals`` sums what must be zero: loader failures, device crashes,
-unsafe servo commands, torque left on, and crash runs that did not resume identically.
+`reliability_crash.py`, `reliability_teleop.py`). ``totals`` sums what must be zero: loader
+failures, device crashes, unsafe servo commands, torque left on, crash runs that did not resume
+identically, and killed teleop recordings that did not read or lost more than 0.1 s.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from gshoi.versions import with_versions
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-PARTS = ("reliability_loaders", "reliability_devices", "reliability_crash")
+PARTS = ("reliability_loaders", "reliability_devices", "reliability_crash", "reliability_teleop")
 
 #: (part, key) pairs that must be zero, summed over nested dicts.
 MUST_BE_ZERO = ("failures", "crashes", "unsafe_commands", "step_cap_violations", "torque_left_on")
