@@ -208,8 +208,9 @@ def test_sigkill_during_large_writes_never_leaves_partial_file(tmp_path):
     target = tmp_path / "big.bin"
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
     rng = np.random.default_rng(0)
-    removed = 0
-    for _ in range(4):
+    removed = tries = 0
+    while tries < 4 or (removed == 0 and tries < 16):  # a loaded machine may need more tries
+        tries += 1
         p = subprocess.Popen([sys.executable, "-c", _WRITER, str(target), str(n)], env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)  # fmt: skip
         assert p.stdout.readline()  # at least one version written

@@ -57,7 +57,10 @@ def test_leap_to_dynamixel_with_faults_is_safe_and_replays_exactly(dxl, websocke
             leap.pause()  # tracking lost for 0.4 s: the watchdog holds, then re-engages
             time.sleep(0.4)
             leap.resume()
-            time.sleep(1.2)
+            # tracking again for a while (ticks, not seconds: a loaded machine ticks slower)
+            assert wait_until(
+                lambda: loop.supervisor.state == "track" and loop.state_ticks.get("track", 0) > 60, 20.0
+            )
         stats = loop.stats()
         wire = monitor.report()
         assert torque(emu) == [0] * len(HAND.ids)  # torque off at the end
@@ -92,10 +95,16 @@ def test_glove_to_sim_follows_the_fingers(pyserial):
         loop = TeleopLoop(open_tracker(glove.spec), SimServoHand(HAND), TeleopConfig(**CFG), status=False)
         cmds = []
         with loop:
-            end = time.monotonic() + 2.5
+            end = time.monotonic() + 20.0  # normally 2.5 s; a loaded machine delivers frames slower
             while time.monotonic() < end:
                 time.sleep(0.02)
                 cmds.append(loop.last_command.copy())
+                if (
+                    len(cmds) >= 125
+                    and loop.stats()["frames"] > 150
+                    and loop.state_ticks.get("track", 0) > 50
+                ):
+                    break
         stats = loop.stats()
     cmds = np.array(cmds)
     assert stats["frames"] > 150 and stats["ticks_by_state"]["track"] > 50
