@@ -121,11 +121,16 @@ def test_handshake_and_frames_match_the_served_keypoints(emulator):
     with open_tracker(f"leap-ws:{emulator.url}?focused=true") as tr:
         assert tr.wait_frame(5.0) is not None
         assert wait_until(lambda: tr.stats()["frames"] >= 20)
+
+        # The client's control messages reach the server thread asynchronously (slowly when loaded).
+        def sent() -> bool:
+            got = emulator.stats["client_messages"]
+            return {"background": True} in got and {"focused": True} in got
+
+        assert wait_until(sent, 10.0), emulator.stats["client_messages"]
         frames = tr.drain()
         stats = tr.stats()
     assert stats["handshakes"] == 1 and stats["server_version"] == 6 and stats["malformed"] == 0
-    assert {"background": True} in emulator.stats["client_messages"]
-    assert {"focused": True} in emulator.stats["client_messages"]
     hand = OpenHand()
     bones = hand.bone_lengths().double().numpy()
     F = len(emulator.keypoints)
