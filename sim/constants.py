@@ -42,3 +42,11 @@ def default_cache_dir() -> Path:
         return Path(os.environ["GSHOI_CACHE"])
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "gshoi"
+
+#: The LEAP hand scene (sim/leap_hand.py). Joints keep the robot YAML's names; each joint's
+#: position actuator, fingertip site and link geoms are named from it with these affixes.
+LEAP_PALM_BODY = "leap_palm"
+LEAP_ACTUATOR_PREFIX = "act_"
+LEAP_LINK_PREFIX = "leap_link_"
+LEAP_TIP_SITE_SUFFIX = "_tip"
+LEAP_CAMERA = "teleop_view"

@@ -47,8 +47,14 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 # --- gshoi servo play ------------------------------------------------------------------------------
 def cmd_play(args: argparse.Namespace) -> int:
+    from hardware.servo.factory import parse_servo_spec
     from hardware.servo.playback import play_track
 
+    make_plant = None
+    if parse_servo_spec(args.servo)[0] == "sim":
+        from gshoi.cli.teleop import make_sim_plant
+
+        make_plant = make_sim_plant
     res = play_track(
         args.servo,
         args.config,
@@ -57,6 +63,7 @@ def cmd_play(args: argparse.Namespace) -> int:
         loops=args.loops,
         retargeter=args.retargeter,
         progress=True,
+        make_plant=make_plant,
     )
     text = json.dumps(res, indent=2)
     if args.out:
@@ -79,7 +86,10 @@ def register(subparsers) -> None:
     scan.set_defaults(func=cmd_scan)
     play = ssub.add_parser("play", help="retarget a pose track to the robot hand and stream it")
     play.add_argument(
-        "--servo", required=True, help="dynamixel:PORT[@BAUD], dynamixel (port from config) or sim"
+        "--servo",
+        required=True,
+        help="dynamixel:PORT[@BAUD], dynamixel (port from config), sim (the MuJoCo LEAP hand) or "
+        "sim-kinematic (first-order dynamics)",
     )
     play.add_argument("--config", required=True, help="hand YAML, e.g. configs/leap_hand.yaml")
     play.add_argument("--track", required=True, help="pose track .npz")

@@ -3,9 +3,12 @@
 Argument parsing and wiring only (the composition root, docs/architecture.md): the loop is
 :mod:`hardware.teleop`, imported when the command runs. ``--tracker replay:REC.gstl`` replays a
 recording in stepped mode (its recorded ticks, the same commands); ``replay:TRACK.npz`` steps
-through a pose track at ``--rate``. ``--seconds``, SIGINT and SIGTERM end the run cleanly: the
-control thread stops, torque goes off, the recording is closed and the stats are written;
-a run stopped by a signal exits 3 (``gshoi: stopped: ...``), like ``gshoi dataset make``.
+through a pose track at ``--rate``. ``--servo sim`` injects the MuJoCo LEAP hand of
+:mod:`sim.leap_hand` (with ``--object`` in its scene) into the hardware layer's servo adapter
+(:mod:`hardware.servo.plant`); ``--video`` renders it (:mod:`sim.video`); ``--force-feedback``
+drives a LucidGloves glove from the contact depth (:mod:`hardware.teleop.haptics`).
+``--seconds``, SIGINT and SIGTERM end the run cleanly: the control thread stops, torque goes
+off, the recording is closed and the stats are written; a run stopped by a signal exits 3 (``gshoi: stopped: ...``), like ``gshoi dataset make``.
 """
 
 from __future__ import annotations
@@ -48,6 +51,80 @@ def parse_object_pose(text: str):
     return M
 
 
+def is_gaussian_ply(path: str | Path) -> bool:
+    """Whether ``path`` is a Gaussian PLY (3DGS/2DGS properties), not a mesh PLY."""
+    if not str(path).lower().endswith(".ply") or not Path(path).is_file():
+        return False
+    from gshoi.errors import GshoiError
+    from gshoi.gaussians.ply import read_ply_header
+
+    try:
+        header = read_ply_header(path)
+    except (GshoiError, OSError, ValueError):
+        return False
+    names = {n for e in header.elements if e.name == "vertex" for n, _ in e.properties}
+    return {"opacity", "f_dc_0"} <= names
+
+
+def split_objects(specs: list[str] | None) -> tuple[str | None, str | None]:
+    """``--object`` values → (object spec of the mesh, Gaussian PLY): at most one of each.
+
+    A Gaussian ``.ply`` is for ``--denoise trigger``; anything else is an object spec
+    (``shape:NAME``, ``FAMILY-NNNN``, a mesh file; docs/objects.md) for the ``sim`` scene and the
+    force feedback's signed distance. The spec is parsed here, so a typo fails before the run.
+    """
+    from gshoi.data.object_spec import parse_object_spec
+    from gshoi.errors import GshoiError
+
+    mesh = gaussians = None
+    for spec in specs or []:
+        if is_gaussian_ply(spec):
+            if gaussians is not None:
+                raise GshoiError(f"--object {spec}: a second Gaussian .ply (first: {gaussians})")
+            gaussians = spec
+        else:
+            parse_object_spec(spec)
+            if mesh is not None:
+                raise GshoiError(f"--object {spec}: a second object mesh (first: {mesh})")
+            mesh = spec
+    return mesh, gaussians
+
+
+def make_sim_plant(hand_cfg, object_spec: str | None = None, object_pose=None):
+    """The MuJoCo LEAP hand (:class:`sim.leap_hand.LeapHandSim`) for ``hand_cfg``'s joints, built from
+    ``hardware/robots/leap_hand.yaml``, with ``object_spec`` at ``object_pose`` (palm frame).
+    Without MuJoCo: a clear error naming the extra and ``--servo sim-kinematic``."""
+    from gshoi.errors import GshoiError, MissingDependencyError, require
+
+    try:
+        require("mujoco", "sim")
+    except MissingDependencyError as exc:
+        raise GshoiError(
+            f"--servo sim is the MuJoCo LEAP hand and {exc}; or use --servo sim-kinematic "
+            "(first-order servo dynamics, no physics)"
+        ) from exc
+    from hardware.robots.chain import load_robot_spec
+    from hardware.robots.leap_hand import LEAP_YAML
+    from sim.leap_hand import LeapHandSim, build_leap_model
+
+    model = build_leap_model(load_robot_spec(LEAP_YAML), object_spec, object_pose)
+    return LeapHandSim(model, hand_cfg.joint_names)
+
+
+class _LoopClock:
+    """The simulated hand's clock: the loop's tick time (recorded times in a replay, so ``--fast``
+    simulates the recorded timing), the monotonic clock before the first tick."""
+
+    def __init__(self) -> None:
+        self.loop = None
+
+    def __call__(self) -> float:
+        import time
+
+        t = None if self.loop is None else self.loop._t_last
+        return time.monotonic() if t is None else t
+
+
 def _settings(args, recorded: dict | None):
     from gshoi.config import update_dataclass
     from hardware.teleop.config import TeleopConfig
@@ -62,7 +139,7 @@ def _settings(args, recorded: dict | None):
     return update_dataclass(cfg, {k: v for k, v in flags.items() if v is not None}, "command line")
 
 
-def _denoise_fn(args, cfg):
+def _denoise_fn(args, cfg, gaussians_path: str | None):
     import numpy as np
 
     from gshoi.denoiser import Denoiser
@@ -73,13 +150,12 @@ def _denoise_fn(args, cfg):
     from hardware.servo.playback import leap_to_config
     from hardware.teleop.denoise import make_denoise_fn
 
-    if not args.object:
-        raise GshoiError("--denoise trigger needs --object OBJ.ply (the object's Gaussians)")
-    if not str(args.object).lower().endswith(".ply"):
+    if not gaussians_path:
         raise GshoiError(
-            f"--object {args.object}: teleop takes object Gaussians (.ply); fit them with `gshoi object fit`"
+            "--denoise trigger needs --object OBJ.ply (the object's Gaussians; fit them from a mesh with "
+            "`gshoi object fit`)"
         )
-    gaussians = read_ply(args.object)
+    gaussians = read_ply(gaussians_path)
     hand_cfg = load_servo_config(args.hand)
     rt = LeapRetargeter()
 
@@ -140,6 +216,41 @@ def _first_seconds(steps, seconds: float | None):
         yield step
 
 
+def _force_feedback(tracker, servo, kind: str, mesh_spec: str, pose):
+    """The force-feedback worker and its control-thread observer: sim contacts (``--servo sim``) or
+    the tracked fingertips against the object's signed distance (any other servo)."""
+    from hardware.teleop.haptics import FingertipSdfDepth, ForceFeedback, ForceFeedbackConfig, sim_depths
+
+    cfg = ForceFeedbackConfig()
+    if kind == "sim":
+        chains = servo.plant.lm.chain_names
+        ff = ForceFeedback(tracker.send_force_feedback, None, cfg)
+
+        def observer(t, command, kp) -> None:
+            ff.publish(sim_depths(servo.contact_depths(), chains))
+
+        return ff, observer
+    from gshoi.data.object_spec import load_object_mesh
+    from gshoi.mesh import MeshSDF
+
+    depth = FingertipSdfDepth(MeshSDF.of(load_object_mesh(mesh_spec)), pose, cfg.pad_radius_m)
+    ff = ForceFeedback(tracker.send_force_feedback, depth, cfg)
+
+    def observer(t, command, kp) -> None:
+        if kp is not None:
+            ff.publish(kp)
+
+    return ff, observer
+
+
+def _video_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give WIDTHxHEIGHT, e.g. 320x240") from None
+    return w, h
+
+
 def _cmd_teleop(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -157,13 +268,31 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
             "--denoise online is not available yet: it needs the causal denoiser (the denoiser v2 issue); "
             "use --denoise trigger, or --filter oneeuro for smoothing"
         )
+    kind, _, _ = parse_servo_spec(args.servo)
+    mesh_spec, gaussians_path = split_objects(args.object)
+    pose = parse_object_pose(args.object_pose) if args.object_pose else None
+    if args.video:
+        if kind != "sim":
+            raise GshoiError("--video renders the MuJoCo hand: use it with --servo sim")
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen, no display needed (before mujoco loads)
+        from sim.video import check_video_path
+
+        check_video_path(args.video)
     tracker = open_tracker(args.tracker)
+    if args.force_feedback and not hasattr(tracker, "send_force_feedback"):
+        raise GshoiError(
+            f"--force-feedback: tracker {args.tracker!r} takes no force feedback; use a LucidGloves glove "
+            "(lucidgloves:PORT)"
+        )
+    if args.force_feedback and mesh_spec is None:
+        raise GshoiError("--force-feedback needs the object: --object shape:NAME, FAMILY-NNNN or a mesh file")
     recording = getattr(tracker, "recording", None)
     cfg = _settings(args, None if recording is None else recording.header.get("config"))
     hand_cfg = load_servo_config(args.hand)
-    kind, _, _ = parse_servo_spec(args.servo)
     start = None
-    if recording is not None and kind in ("none", "sim"):
+    if recording is not None and kind in ("none", "sim", "sim-kinematic"):
         start = np.asarray(recording.header["start_position"], dtype=np.float64)
         if start.shape != (hand_cfg.num_joints,):
             raise GshoiError(
@@ -173,17 +302,45 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         from hardware.servo.null import NullServoHand
 
         servo = NullServoHand(hand_cfg, initial=start)
-    elif kind == "sim":
+    elif kind == "sim-kinematic":
         from hardware.servo.sim import SimServoHand
 
         servo = SimServoHand(hand_cfg, initial=start)
+    elif kind == "sim":
+        from hardware.servo.plant import PlantServoHand
+
+        plant = make_sim_plant(hand_cfg, mesh_spec, pose)
+        sim_clock = _LoopClock()
+        servo = PlantServoHand(hand_cfg, plant, clock=sim_clock, initial=start)
     else:
         servo = open_servo(args.servo, hand_cfg)
-    denoise_fn = _denoise_fn(args, cfg) if cfg.denoise == "trigger" else None
+    denoise_fn = _denoise_fn(args, cfg, gaussians_path) if cfg.denoise == "trigger" else None
     header = {"tracker": args.tracker, "servo": args.servo, "hand": str(args.hand)}
+    observers, extras = [], {}
+    video = ff = None
+    if args.video:
+        from sim import constants as SC
+        from sim.video import SimVideo
+
+        video = SimVideo(
+            plant.model, args.video, fps=args.video_fps, size=args.video_size, camera=SC.LEAP_CAMERA
+        )
+        observers.append(lambda t, command, kp: video.offer(t, plant.snapshot))
+    if args.force_feedback:
+        ff, observer = _force_feedback(tracker, servo, kind, mesh_spec, pose)
+        observers.append(observer)
     loop = TeleopLoop(
-        tracker, servo, cfg, denoise_fn=denoise_fn, record=args.record, header=header, status=not args.quiet
+        tracker,
+        servo,
+        cfg,
+        denoise_fn=denoise_fn,
+        record=args.record,
+        header=header,
+        status=not args.quiet,
+        observers=observers,
     )
+    if kind == "sim":
+        sim_clock.loop = loop
     stats = None
     try:
         with _signals_stop(loop, servo):
@@ -202,12 +359,21 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
                 with loop:
                     if cfg.denoise == "trigger" and not args.no_stdin:
                         _stdin_trigger(loop)
-                    loop.wait(args.seconds)
+                    try:
+                        if ff is not None:
+                            ff.start()
+                        loop.wait(args.seconds)
+                    finally:
+                        if ff is not None:  # release the glove before the tracker closes
+                            extras["force_feedback"] = ff.close()
                 stats = loop.stats()
     finally:
+        if video is not None:
+            extras["video"] = video.close()
         if stats is None:
             stats = loop.stats()
             stats["error"] = True
+        stats.update(extras)
         text = json.dumps(with_versions(json_safe(stats)), indent=1, default=str)
         if args.stats:
             atomic_write(args.stats, text + "\n")
@@ -229,14 +395,26 @@ def register(subparsers) -> None:
     p.add_argument(
         "--tracker", required=True, help="tracker spec (as `gshoi tracker probe`), or replay:REC.gstl"
     )
-    p.add_argument("--servo", required=True, help="dynamixel:PORT[@BAUD], dynamixel, sim or none")
+    p.add_argument(
+        "--servo",
+        required=True,
+        help="dynamixel:PORT[@BAUD], dynamixel, sim (the MuJoCo LEAP hand), sim-kinematic (first-order "
+        "servo dynamics, no MuJoCo) or none",
+    )
     p.add_argument(
         "--hand", default=str(DEFAULT_HAND), help="servo-hand YAML (default configs/leap_hand.yaml)"
     )
     p.add_argument("--config", help="teleop settings YAML (hardware.teleop.config.TeleopConfig)")
-    p.add_argument("--object", help="object Gaussians (.ply) for --denoise trigger")
     p.add_argument(
-        "--object-pose", help="X,Y,Z,RX,RY,RZ: the object's pose in the tracker frame (m, axis-angle)"
+        "--object",
+        action="append",
+        help="the object, up to twice: an object spec (shape:NAME, FAMILY-NNNN or a mesh file) for the "
+        "sim scene and force feedback, and/or its Gaussians (.ply) for --denoise trigger",
+    )
+    p.add_argument(
+        "--object-pose",
+        help="X,Y,Z,RX,RY,RZ: the object's pose (m, axis-angle) in the tracker frame; in the sim scene, "
+        "whose world is the robot palm frame, the same pose places it relative to the palm",
     )
     p.add_argument("--checkpoint", help="denoiser checkpoint directory (default: the shipped one)")
     p.add_argument("--denoise", choices=("off", "trigger", "online"), default=None, help="default off")
@@ -247,6 +425,16 @@ def register(subparsers) -> None:
     p.add_argument("--rate", type=float, default=None, help="control rate in Hz (default 120)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--record", help="write a recording (.gstl) here")
+    p.add_argument("--video", help="--servo sim: write a video of the run (.gif; .mp4 with imageio-ffmpeg)")
+    p.add_argument("--video-fps", type=float, default=15.0, help="video frames per second (default 15)")
+    p.add_argument(
+        "--video-size", type=_video_size, default=(320, 240), help="video WIDTHxHEIGHT (default 320x240)"
+    )
+    p.add_argument(
+        "--force-feedback",
+        action="store_true",
+        help="LucidGloves: force feedback per finger from the contact depth with --object",
+    )
     p.add_argument("--stats", help="write the stats JSON here")
     p.add_argument("--fast", action="store_true", help="replays: run as fast as possible, not in real time")
     p.add_argument("--quiet", action="store_true", help="no live status line on stderr")

@@ -108,8 +108,10 @@ def play_track(
     loops: int = 1,
     retargeter: str = "auto",
     progress: bool = False,
+    make_plant=None,
 ) -> dict:
-    """Retarget a pose track and stream it to a servo hand at ``rate`` Hz; returns the stats."""
+    """Retarget a pose track and stream it to a servo hand at ``rate`` Hz; returns the stats.
+    ``make_plant``: builds the simulated hand for ``servo="sim"`` (see :func:`open_servo`)."""
     from tqdm import tqdm
 
     from gshoi.data.track import PoseTrack
@@ -125,7 +127,7 @@ def play_track(
     commands = np.tile(leap_to_config(q_leap, config), (loops, 1))
     period = 1.0 / rate
     err_sum, err_max, n_read = 0.0, 0.0, 0
-    with open_servo(servo, config) as hand:
+    with open_servo(servo, config, make_plant=make_plant) as hand:
         t0 = time.perf_counter()
         for k, q in enumerate(tqdm(commands, desc="play", unit="frame", disable=not progress)):
             sent = hand.send(q)

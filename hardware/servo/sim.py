@@ -1,4 +1,5 @@
-"""A pure-software servo hand for dry runs: same interface and safety filter, no device.
+"""``--servo sim-kinematic``: a pure-software servo hand for dry runs: same interface and safety
+filter, no device, no MuJoCo (``--servo sim`` is the MuJoCo hand, :mod:`hardware.servo.plant`).
 
 Each joint tracks its command with first-order dynamics, ``dq/dt = (command − q) / τ``
 (τ = ``sim.time_constant_s`` in the config), integrated exactly between calls on the given clock.

@@ -47,7 +47,12 @@ from .timing import Ring, StageTimes, StatusLine
 
 log = logging.getLogger(__name__)
 
-STAGES = ("read", "ik", "filter", "retarget", "denoise", "safety", "send", "record", "tick")
+STAGES = ("read", "ik", "filter", "retarget", "denoise", "safety", "send", "observe", "record", "tick")
+#: A tick observer: called on the control thread after the servo write with the tick's time, the
+#: command in effect and the hand keypoints (IK, after the filter; tracker frame) of this tick's
+#: accepted frame (None otherwise). It must
+#: not block (hand the data to a worker: the video writer, force feedback).
+Observer = Callable[[float, np.ndarray, "np.ndarray | None"], None]
 #: Glove buttons that toggle the trigger denoiser (LucidGloves names).
 TRIGGER_BUTTONS = ("trigger", "a")
 
@@ -78,6 +83,8 @@ class TeleopLoop:
         header: extra header fields for the recording (tracker and servo specs...).
         status: show the one-line status on stderr.
         clock: the live clock (the trackers' ``time.monotonic``).
+        observers: :data:`Observer` callables run after every servo write; one that raises is
+            logged and dropped (the loop goes on).
     """
 
     def __init__(
@@ -93,6 +100,7 @@ class TeleopLoop:
         header: dict[str, Any] | None = None,
         status: bool = True,
         clock: Callable[[], float] = time.monotonic,
+        observers: Iterable[Observer] = (),
     ) -> None:
         if config.denoise == "online":
             raise GshoiError(
@@ -152,6 +160,8 @@ class TeleopLoop:
         self._opened = False
         self.mode = "live"
         self.last_command: np.ndarray | None = None
+        self.observers: list[Observer] = list(observers)
+        self.observer_errors = 0
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(
@@ -390,7 +400,7 @@ class TeleopLoop:
         t, frame = step.t, step.frame
         self._t_first = t if self._t_first is None else self._t_first
         self._t_last = t
-        event, target, ik_res = "none", None, None
+        event, target, ik_res, hand_kp = "none", None, None, None
         new = frame is not None and frame.seq != self._last_seq
         if new:
             self._last_seq = frame.seq
@@ -416,6 +426,7 @@ class TeleopLoop:
                         else self.filter(ik_res.keypoints, frame.timestamp)
                     )
                     T.add("filter", time.perf_counter() - a)
+                    hand_kp = kp
                     a = time.perf_counter()
                     q_leap = self.retargeter.retarget(kp, side=self.cfg.side)
                     if self.retargeter.last_info.get("held"):
@@ -454,6 +465,10 @@ class TeleopLoop:
         done = time.perf_counter()
         T.add("send", done - a)
         self.last_command = command  # in effect on the device (e.g. rounded to encoder ticks)
+        if self.observers:
+            a = time.perf_counter()
+            self._observe(t, command, hand_kp)
+            T.add("observe", time.perf_counter() - a)
         latency = math.nan
         if new and event == "valid" and frame is not None:
             if self.mode == "live":
@@ -494,6 +509,15 @@ class TeleopLoop:
         T.add("tick", time.perf_counter() - tick_t0)
         self.counts["ticks"] += 1
         return command
+
+    def _observe(self, t: float, command: np.ndarray, keypoints) -> None:
+        for obs in list(self.observers):
+            try:
+                obs(t, command, keypoints)
+            except Exception:
+                self.observer_errors += 1
+                log.exception("teleop observer %r failed; it is dropped", obs)
+                self.observers.remove(obs)
 
     # -- reporting -----------------------------------------------------------------------------------
     def status_text(self) -> str:
@@ -551,6 +575,7 @@ class TeleopLoop:
             "stop_reason": self.stop_reason,
             "filter": self.cfg.filter,
             "denoise": self.cfg.denoise,
+            "observer_errors": self.observer_errors,
         }
         if self.denoise is not None:
             out["trigger"] = self.denoise.stats()

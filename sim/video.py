@@ -1,0 +1,215 @@
+"""A video of a simulated teleop run (``gshoi teleop --servo sim --video RUN.gif``), off the control thread.
+
+The control thread only offers snapshots (:meth:`SimVideo.offer`: a rate check and a copy of
+``qpos``, microseconds) into a queue of two that drops the oldest when full; a worker thread
+owns its own ``MjData`` and MuJoCo offscreen renderer, renders each snapshot from the scene's
+camera and keeps the frames; :meth:`SimVideo.close` writes the file. Rendering never waits on
+the control thread and the control thread never waits on rendering: dropped snapshots are
+counted (``dropped``).
+
+Offscreen GL: MuJoCo picks its backend from ``MUJOCO_GL`` when first imported; the CLI sets
+``egl`` when the variable is unset (EGL works without a display). If the renderer cannot be
+created the video is given up with a logged error and the run goes on (``error`` in
+:meth:`stats`). Formats: ``.gif`` (Pillow, palette per frame) and ``.mp4`` (imageio with an
+ffmpeg plugin, when installed; :func:`check_video_path` says up front if it is not).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gshoi.errors import GshoiError, require
+
+log = logging.getLogger(__name__)
+
+VIDEO_SUFFIXES = (".gif", ".mp4")
+
+
+def _mp4_writer_available() -> bool:
+    try:
+        import imageio_ffmpeg  # noqa: F401
+
+        return True
+    except ImportError:
+        pass
+    try:
+        import av  # noqa: F401
+
+        return True
+    except ImportError:
+        return False
+
+
+def check_video_path(path: str | Path) -> Path:
+    """The video path, or a :class:`GshoiError` before the run if it cannot be written."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        raise GshoiError(f"--video {p}: use a .gif or .mp4 file name")
+    if suffix == ".mp4" and not _mp4_writer_available():
+        raise GshoiError(
+            f"--video {p}: writing MP4 needs imageio-ffmpeg or PyAV, which are not installed; "
+            "write a .gif instead (Pillow)"
+        )
+    if not p.parent.exists():
+        raise GshoiError(f"--video {p}: folder {p.parent} does not exist")
+    return p
+
+
+class SimVideo:
+    """Render snapshots of a MuJoCo model in a worker thread; write a GIF/MP4 at the end.
+
+    Args:
+        model: the compiled ``mujoco.MjModel`` (read-only here; the worker has its own data).
+        path: the output file (.gif or .mp4).
+        fps: snapshots per second of simulated/run time kept (others are skipped at once).
+        size: (width, height) in pixels.
+        camera: camera id or name (default: the free camera).
+        max_frames: stop keeping frames after this many (memory bound), with a logged note.
+    """
+
+    def __init__(
+        self,
+        model,
+        path: str | Path,
+        *,
+        fps: float = 15.0,
+        size: tuple[int, int] = (320, 240),
+        camera: int | str = -1,
+        max_frames: int = 3600,
+    ) -> None:
+        if not (fps > 0 and np.isfinite(fps)):
+            raise GshoiError(f"video fps must be positive, got {fps}")
+        w, h = (int(size[0]), int(size[1]))
+        if not (16 <= w <= 4096 and 16 <= h <= 4096):
+            raise GshoiError(f"video size must be 16…4096 pixels per side, got {size}")
+        if w > int(model.vis.global_.offwidth) or h > int(model.vis.global_.offheight):
+            model.vis.global_.offwidth, model.vis.global_.offheight = max(w, 640), max(h, 480)
+        self.model = model
+        self.path = check_video_path(path)
+        self.fps = float(fps)
+        self.size = (w, h)
+        self.camera = camera
+        self.max_frames = int(max_frames)
+        self._queue: queue.Queue = queue.Queue(maxsize=2)
+        self._frames: list = []
+        self._times: list[float] = []
+        self._next_t: float | None = None
+        self.counts = {"offered": 0, "dropped": 0, "rendered": 0}
+        self.render_s = 0.0
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="teleop-video", daemon=True)
+        self._thread.start()
+
+    # -- control thread ------------------------------------------------------------------------
+    def offer(self, t: float, snapshot) -> bool:
+        """Offer a frame at time ``t``; ``snapshot`` is qpos or a callable returning it (called only
+        when a frame is due). Never blocks; returns whether it was queued."""
+        if self.error is not None or self._stop.is_set():
+            return False
+        if self._next_t is not None and t < self._next_t:
+            return False
+        self._next_t = t + 1.0 / self.fps if self._next_t is None else max(self._next_t + 1.0 / self.fps, t)
+        qpos = np.array(snapshot() if callable(snapshot) else snapshot, dtype=np.float64)
+        self.counts["offered"] += 1
+        try:
+            self._queue.put_nowait((t, qpos))
+        except queue.Full:
+            try:  # keep the newest: drop the oldest waiting snapshot
+                self._queue.get_nowait()
+                self.counts["dropped"] += 1
+            except queue.Empty:
+                pass
+            try:
+                self._queue.put_nowait((t, qpos))
+            except queue.Full:
+                self.counts["dropped"] += 1
+                return False
+        return True
+
+    # -- worker --------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            mujoco = require("mujoco", "sim")
+            data = mujoco.MjData(self.model)
+            renderer = mujoco.Renderer(self.model, height=self.size[1], width=self.size[0])
+        except Exception as exc:  # no GL backend: give up the video, never the run
+            self.error = f"offscreen rendering unavailable: {type(exc).__name__}: {exc}"
+            log.error("--video: %s (set MUJOCO_GL=egl or osmesa); no video is written", self.error)
+            return
+        from PIL import Image
+
+        try:
+            while not (self._stop.is_set() and self._queue.empty()):
+                try:
+                    t, qpos = self._queue.get(timeout=0.05)
+                except queue.Empty:
+                    continue
+                if len(self._frames) >= self.max_frames:
+                    if len(self._frames) == self.max_frames:
+                        log.warning("--video: %d frames kept; later frames are dropped", self.max_frames)
+                        self._frames.append(None)  # marker: warned once
+                    continue
+                a = time.perf_counter()
+                data.qpos[:] = qpos
+                mujoco.mj_forward(self.model, data)
+                renderer.update_scene(data, camera=self.camera)
+                img = Image.fromarray(renderer.render())
+                self._frames.append(img if self.path.suffix.lower() == ".mp4" else img.quantize(colors=128))
+                self._times.append(t)
+                self.counts["rendered"] += 1
+                self.render_s += time.perf_counter() - a
+        except Exception as exc:
+            self.error = f"rendering failed: {type(exc).__name__}: {exc}"
+            log.exception("--video: rendering failed; the frames so far are kept")
+        finally:
+            renderer.close()
+
+    def close(self) -> dict:
+        """Render what is queued, write the file (atomically) and return :meth:`stats`."""
+        self._stop.set()
+        self._thread.join(10.0)
+        frames = [f for f in self._frames if f is not None]
+        if frames:
+            from gshoi.io import atomic_path
+
+            duration_ms = round(1000.0 / self.fps)
+            with atomic_path(self.path) as tmp:
+                if self.path.suffix.lower() == ".gif":
+                    frames[0].save(
+                        tmp,
+                        format="GIF",
+                        save_all=True,
+                        append_images=frames[1:],
+                        duration=duration_ms,
+                        loop=0,
+                    )
+                else:
+                    import imageio.v2 as imageio
+
+                    with imageio.get_writer(tmp, format="FFMPEG", fps=self.fps) as w:
+                        for f in frames:
+                            w.append_data(np.asarray(f))
+            log.info("--video: wrote %d frames to %s", len(frames), self.path)
+        elif self.error is None:
+            self.error = "no frames were rendered"
+        return self.stats()
+
+    def stats(self) -> dict:
+        n = self.counts["rendered"]
+        return {
+            "path": str(self.path),
+            **self.counts,
+            "fps": self.fps,
+            "size": list(self.size),
+            "render_ms_mean": round(1e3 * self.render_s / n, 3) if n else None,
+            "written": bool(n) and self.path.exists(),
+            "error": self.error,
+        }
