@@ -43,6 +43,7 @@ def default_cache_dir() -> Path:
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "gshoi"
 
+
 #: The LEAP hand scene (sim/leap_hand.py). Joints keep the robot YAML's names; each joint's
 #: position actuator, fingertip site and link geoms are named from it with these affixes.
 LEAP_PALM_BODY = "leap_palm"

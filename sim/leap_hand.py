@@ -23,7 +23,7 @@ parses it with :func:`hardware.robots.chain.load_robot_spec` and passes the pars
 
 :class:`LeapHandSim` is the plant the hardware layer's servo adapter drives (set targets, step
 to a time, read joint state, switch actuation off for "torque off"); it also reports the
-per-finger contact depth with the object (force feedback) and snapshots for video.
+per-finger contact force and depth with the object (force feedback) and snapshots for video.
 Names come from :mod:`sim.constants`; ids are looked up by name once, at build time.
 """
 
@@ -392,6 +392,24 @@ class LeapHandSim:
             c = self._owner[g1]
             if c >= 0 and self._is_object[g2] and con.dist < 0:
                 out[c] = max(out[c], -float(con.dist))
+        return out
+
+    def contact_forces(self) -> np.ndarray:
+        """[C] per chain: the summed normal force (N, ≥ 0) of its contacts with the object; 0 apart.
+
+        MuJoCo's contacts are stiff (penetration stays in the tens of micrometres), so force, not
+        :meth:`contact_depths`, is the signal that says how hard a finger presses."""
+        out = np.zeros(len(self.lm.chain_names))
+        d, f6 = self.data, np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            g1, g2 = int(con.geom1), int(con.geom2)
+            if self._is_object[g1]:
+                g1, g2 = g2, g1
+            c = self._owner[g1]
+            if c >= 0 and self._is_object[g2]:
+                self._mj.mj_contactForce(self.model, d, i, f6)
+                out[c] += max(float(f6[0]), 0.0)
         return out
 
     def snapshot(self) -> np.ndarray:

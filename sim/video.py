@@ -8,7 +8,9 @@ the control thread and the control thread never waits on rendering: dropped snap
 counted (``dropped``).
 
 Offscreen GL: MuJoCo picks its backend from ``MUJOCO_GL`` when first imported; the CLI sets
-``egl`` when the variable is unset (EGL works without a display). If the renderer cannot be
+``egl`` when the variable is unset (EGL works without a display), and ``LP_NUM_THREADS=1`` (Mesa's
+software rasteriser, where there is no GPU, would otherwise take every core from the control
+thread); the worker also lowers its own priority (``nice``). If the renderer cannot be
 created the video is given up with a logged error and the run goes on (``error`` in
 :meth:`stats`). Formats: ``.gif`` (Pillow, palette per frame) and ``.mp4`` (imageio with an
 ffmpeg plugin, when installed; :func:`check_video_path` says up front if it is not).
@@ -17,6 +19,7 @@ ffmpeg plugin, when installed; :func:`check_video_path` says up front if it is n
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -72,6 +75,9 @@ class SimVideo:
         size: (width, height) in pixels.
         camera: camera id or name (default: the free camera).
         max_frames: stop keeping frames after this many (memory bound), with a logged note.
+        nice: the worker thread lowers its own CPU priority by this much (Linux: per thread;
+            the software GL's threads it starts inherit it), so that on a CPU renderer the
+            control thread wins the cores.
     """
 
     def __init__(
@@ -83,6 +89,7 @@ class SimVideo:
         size: tuple[int, int] = (320, 240),
         camera: int | str = -1,
         max_frames: int = 3600,
+        nice: int = 10,
     ) -> None:
         if not (fps > 0 and np.isfinite(fps)):
             raise GshoiError(f"video fps must be positive, got {fps}")
@@ -97,6 +104,7 @@ class SimVideo:
         self.size = (w, h)
         self.camera = camera
         self.max_frames = int(max_frames)
+        self.nice = int(nice)
         self._queue: queue.Queue = queue.Queue(maxsize=2)
         self._frames: list = []
         self._times: list[float] = []
@@ -136,6 +144,11 @@ class SimVideo:
 
     # -- worker --------------------------------------------------------------------------------
     def _run(self) -> None:
+        if self.nice > 0 and hasattr(os, "setpriority"):
+            try:
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except OSError:
+                log.debug("--video: could not lower the render thread's priority")
         try:
             mujoco = require("mujoco", "sim")
             data = mujoco.MjData(self.model)

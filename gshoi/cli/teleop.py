@@ -8,7 +8,8 @@ through a pose track at ``--rate``. ``--servo sim`` injects the MuJoCo LEAP hand
 (:mod:`hardware.servo.plant`); ``--video`` renders it (:mod:`sim.video`); ``--force-feedback``
 drives a LucidGloves glove from the contact depth (:mod:`hardware.teleop.haptics`).
 ``--seconds``, SIGINT and SIGTERM end the run cleanly: the control thread stops, torque goes
-off, the recording is closed and the stats are written; a run stopped by a signal exits 3 (``gshoi: stopped: ...``), like ``gshoi dataset make``.
+off, the recording is closed and the stats are written; a run stopped by a signal exits 3
+(``gshoi: stopped: ...``), like ``gshoi dataset make``.
 """
 
 from __future__ import annotations
@@ -219,7 +220,7 @@ def _first_seconds(steps, seconds: float | None):
 def _force_feedback(tracker, servo, kind: str, mesh_spec: str, pose):
     """The force-feedback worker and its control-thread observer: sim contacts (``--servo sim``) or
     the tracked fingertips against the object's signed distance (any other servo)."""
-    from hardware.teleop.haptics import FingertipSdfDepth, ForceFeedback, ForceFeedbackConfig, sim_depths
+    from hardware.teleop.haptics import FingertipSdfDepth, ForceFeedback, ForceFeedbackConfig, sim_forces
 
     cfg = ForceFeedbackConfig()
     if kind == "sim":
@@ -227,14 +228,14 @@ def _force_feedback(tracker, servo, kind: str, mesh_spec: str, pose):
         ff = ForceFeedback(tracker.send_force_feedback, None, cfg)
 
         def observer(t, command, kp) -> None:
-            ff.publish(sim_depths(servo.contact_depths(), chains))
+            ff.publish(sim_forces(servo.contact_forces(), chains, cfg.full_force_n))
 
         return ff, observer
     from gshoi.data.object_spec import load_object_mesh
     from gshoi.mesh import MeshSDF
 
     depth = FingertipSdfDepth(MeshSDF.of(load_object_mesh(mesh_spec)), pose, cfg.pad_radius_m)
-    ff = ForceFeedback(tracker.send_force_feedback, depth, cfg)
+    ff = ForceFeedback(tracker.send_force_feedback, depth.forces(cfg.full_depth_m), cfg)
 
     def observer(t, command, kp) -> None:
         if kp is not None:
@@ -277,6 +278,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         import os
 
         os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen, no display needed (before mujoco loads)
+        os.environ.setdefault("LP_NUM_THREADS", "1")  # a software GL leaves the control thread a core
         from sim.video import check_video_path
 
         check_video_path(args.video)

@@ -105,9 +105,9 @@ class PlantServoHand(ServoHand):
         current = np.clip(torque / limit, -1.0, 1.0) * i_max  # torque as a share of the current cap
         return ServoState(q, v, current, np.ones(self.num_joints, dtype=bool))
 
-    def contact_depths(self) -> np.ndarray | None:
-        """Per robot chain, the plant's contact depth with the object (m), or None if it has none."""
-        fn = getattr(self.plant, "contact_depths", None)
+    def contact_forces(self) -> np.ndarray | None:
+        """Per robot chain, the plant's contact force with the object (N), or None if it has none."""
+        fn = getattr(self.plant, "contact_forces", None)
         return None if fn is None else np.asarray(fn(), dtype=np.float64)
 
     def _device_stats(self) -> dict:

@@ -1,17 +1,19 @@
-"""Force feedback to a LucidGloves glove from the contact depth per finger (``--force-feedback``).
+"""Force feedback to a LucidGloves glove from the contact per finger (``--force-feedback``).
 
-Per finger (glove order :data:`GLOVE_FINGERS`: thumb, index, middle, ring, pinky) a contact
-depth in metres becomes a force command 0 (free) … 1000 (fully restrained):
-``1000 · clip(depth / full_depth_m, 0, 1)`` (:func:`depth_to_force`). Two sources of depth:
+Per finger (glove order :data:`GLOVE_FINGERS`: thumb, index, middle, ring, pinky) the contact
+becomes a force command 0 (free) … 1000 (fully restrained). Two sources:
 
-* ``--servo sim``: the MuJoCo hand's contacts with the object (:func:`sim_depths`: per robot
-  chain the deepest penetration; the LEAP hand has no pinky, whose force stays 0);
+* ``--servo sim``: the MuJoCo hand's contacts with the object (:func:`sim_forces`): per robot
+  chain the summed normal contact force, ``1000 · clip(F / full_force_n, 0, 1)``. (MuJoCo's
+  contacts are stiff, so their depth stays in the tens of micrometres: force is the signal.)
+  The LEAP hand has no pinky, whose command stays 0;
 * any other servo: the tracked human hand against the object's signed distance
   (:class:`FingertipSdfDepth`, :class:`gshoi.mesh.MeshSDF`): a fingertip keypoint lies on the
-  finger's axis, ``pad_radius_m`` inside the skin, so depth = ``pad_radius_m − sdf``.
+  finger's axis, ``pad_radius_m`` inside the skin, so depth = ``pad_radius_m − sdf`` and the
+  command is ``1000 · clip(depth / full_depth_m, 0, 1)`` (:func:`depth_to_force`).
 
 Threads: the control thread only hands the newest input to :meth:`ForceFeedback.publish` (a
-copy and an event); a worker thread computes depths (the SDF query takes ~1 ms), rate-limits
+copy and an event); a worker thread computes commands (the SDF query takes ~1 ms), rate-limits
 the commands (at most ``rate_hz`` writes, each finger's value moving by at most ``max_step``
 per write, a write only when something changed or every ``keepalive_s``) and writes through the
 glove reader's own force-feedback writer (``LucidGlovesTracker.send_force_feedback``, the real
@@ -46,7 +48,8 @@ class ForceFeedbackConfig:
     """Settings of :class:`ForceFeedback` (metres, seconds, force units 0…1000).
 
     Attributes:
-        full_depth_m: contact depth that gives the full force (1000).
+        full_depth_m: human source: contact depth that gives the full force (1000).
+        full_force_n: sim source: contact force that gives the full force (1000).
         pad_radius_m: human source: fingertip keypoint to skin distance (force starts at
             ``sdf < pad_radius_m``).
         rate_hz: force-feedback writes per second at most.
@@ -56,6 +59,7 @@ class ForceFeedbackConfig:
     """
 
     full_depth_m: float = 0.01
+    full_force_n: float = 2.0
     pad_radius_m: float = 0.008
     rate_hz: float = 50.0
     max_step: float = 250.0
@@ -65,6 +69,7 @@ class ForceFeedbackConfig:
     def __post_init__(self) -> None:
         for name, lo, hi in (
             ("full_depth_m", 1e-5, 1.0),
+            ("full_force_n", 1e-4, 1e4),
             ("pad_radius_m", 0.0, 0.1),
             ("rate_hz", 1.0, 1000.0),
             ("max_step", 1.0, FORCE_MAX),
@@ -89,20 +94,21 @@ def depth_to_force(depth: np.ndarray, full_depth_m: float) -> np.ndarray:
     return FORCE_MAX * np.clip(d / full_depth_m, 0.0, 1.0)
 
 
-def sim_depths(chain_depths: np.ndarray | None, chain_names) -> np.ndarray:
-    """Robot chain depths (chain order of the robot file) → glove order [5]; a finger the robot
-    lacks (the LEAP's pinky) is 0."""
+def sim_forces(chain_forces: np.ndarray | None, chain_names, full_force_n: float) -> np.ndarray:
+    """Robot chain contact forces (N, chain order of the robot file) → force commands [5] in glove
+    order, 0…1000; a finger the robot lacks (the LEAP's pinky) is 0."""
     out = np.zeros(len(GLOVE_FINGERS))
-    if chain_depths is None:
+    if chain_forces is None:
         return out
-    for name, d in zip(chain_names, np.asarray(chain_depths, dtype=np.float64), strict=True):
-        if name in GLOVE_FINGERS:
-            out[GLOVE_FINGERS.index(name)] = d
+    for name, f in zip(chain_names, np.asarray(chain_forces, dtype=np.float64), strict=True):
+        if name in GLOVE_FINGERS and np.isfinite(f):
+            out[GLOVE_FINGERS.index(name)] = FORCE_MAX * min(max(f / full_force_n, 0.0), 1.0)
     return out
 
 
 class FingertipSdfDepth:
-    """Human hand keypoints (tracker frame) → per-finger depth into the object (glove order).
+    """Human hand keypoints (tracker frame) → per-finger depth into the object (glove order, m);
+    :meth:`forces` maps them to commands.
 
     Args:
         sdf: a :class:`gshoi.mesh.MeshSDF` of the object (object frame, metres).
@@ -125,13 +131,18 @@ class FingertipSdfDepth:
         tips = (kp[list(FINGERTIP_KEYPOINTS)] - self._t) @ self._R_inv.T  # object frame
         return np.maximum(self.pad_radius_m - self.sdf.distance(tips), 0.0)
 
+    def forces(self, full_depth_m: float) -> Callable[[np.ndarray], np.ndarray]:
+        """keypoints → force commands [5] (0…1000), for :class:`ForceFeedback`."""
+        return lambda kp: depth_to_force(self(kp), full_depth_m)
+
 
 class ForceFeedback:
     """The force-feedback worker (module docstring).
 
     Args:
         send: writes five values 0…1000 (``LucidGlovesTracker.send_force_feedback``).
-        depth_fn: the published input → depths [5] (glove order, m); None: the input is the depths.
+        force_fn: the published input → force commands [5] (glove order, 0…1000); None: the input
+            is the commands.
         config: rates and mapping.
         clock: seconds (monotonic).
     """
@@ -139,13 +150,13 @@ class ForceFeedback:
     def __init__(
         self,
         send: Callable[[np.ndarray], object],
-        depth_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+        force_fn: Callable[[np.ndarray], np.ndarray] | None = None,
         config: ForceFeedbackConfig | None = None,
         *,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._send = send
-        self._depth_fn = depth_fn
+        self._force_fn = force_fn
         self.cfg = ForceFeedbackConfig() if config is None else config
         self._clock = clock
         self._lock = threading.Lock()
@@ -155,13 +166,13 @@ class ForceFeedback:
         self._stop = threading.Event()
         self.sent = np.zeros(len(GLOVE_FINGERS))  # the command in effect on the glove
         self._last_send_t = -math.inf
-        self.counts = {"published": 0, "writes": 0, "write_errors": 0, "depth_errors": 0}
+        self.counts = {"published": 0, "writes": 0, "write_errors": 0, "input_errors": 0}
         self.max_force = 0.0
         self._thread: threading.Thread | None = None
 
     # -- control thread ----------------------------------------------------------------------
     def publish(self, value: np.ndarray) -> None:
-        """The newest input (keypoints or depths); never blocks, never raises."""
+        """The newest input (keypoints or force commands); never blocks, never raises."""
         try:
             v = np.array(value, dtype=np.float64)
         except (TypeError, ValueError):
@@ -184,14 +195,14 @@ class ForceFeedback:
         if value is None or self._clock() - t > self.cfg.stale_s:
             return np.zeros(len(GLOVE_FINGERS))
         try:
-            depth = value if self._depth_fn is None else self._depth_fn(value)
-            depth = np.asarray(depth, dtype=np.float64).reshape(len(GLOVE_FINGERS))
+            force = value if self._force_fn is None else self._force_fn(value)
+            force = np.asarray(force, dtype=np.float64).reshape(len(GLOVE_FINGERS))
         except Exception as exc:  # bad input never stops the worker
-            self.counts["depth_errors"] += 1
-            if self.counts["depth_errors"] == 1:
-                log.warning("force feedback: cannot compute contact depths (%s); sending 0", exc)
+            self.counts["input_errors"] += 1
+            if self.counts["input_errors"] == 1:
+                log.warning("force feedback: cannot compute the contact forces (%s); sending 0", exc)
             return np.zeros(len(GLOVE_FINGERS))
-        return depth_to_force(depth, self.cfg.full_depth_m)
+        return np.clip(np.where(np.isfinite(force), force, 0.0), 0.0, FORCE_MAX)
 
     def step(self) -> bool:
         """One rate-limited update; returns whether a command was written."""
