@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 
@@ -26,3 +28,10 @@ def pyserial():
     """pyserial's ``serial`` module (the ``hardware`` extra): the LucidGloves reader opens the
     emulated glove's pseudo-terminal with it (the glove emulator itself is plain Python)."""
     return pytest.importorskip("serial")
+
+
+@pytest.fixture(scope="session")
+def mujoco():
+    """The ``mujoco`` module (the ``sim`` extra): ``--servo sim``, the MuJoCo LEAP hand."""
+    os.environ.setdefault("MUJOCO_GL", "egl")  # read once, at import: offscreen, no display
+    return pytest.importorskip("mujoco")

@@ -6,12 +6,15 @@ voxel intersection volumes are tested without them.
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 
 @pytest.fixture(scope="session")
 def mujoco():
     """The ``mujoco`` module (the ``sim`` extra): scenes, stepping, contacts."""
+    os.environ.setdefault("MUJOCO_GL", "egl")  # read once, at import: offscreen, no display
     return pytest.importorskip("mujoco")
 
 

@@ -124,18 +124,19 @@ def test_torque_off_makes_the_fingers_limp(hand_model):
     sim.reset(np.zeros(16))
     sim.set_torque(False)
     sim.set_target(np.full(16, 0.5))
-    sim.advance(0.5)
+    for _ in range(10):
+        sim.advance(0.05)
     q, _, tau = sim.state()
     assert np.all(tau == 0) and np.abs(q).max() < 1e-3  # no actuation: the target does nothing
     sim.set_torque(True)
-    sim.advance(0.5)
-    assert np.abs(sim.state()[0] - 0.5).max() < 0.1
+    for _ in range(10):
+        sim.advance(0.05)
+    assert np.abs(sim.state()[0] - 0.5).max() < 0.01
+    assert sim.advance(5.0) == round(sim.config.max_lag_s / sim.timestep)  # a long gap is capped
+    assert sim.lag_s == pytest.approx(5.0 - sim.config.max_lag_s)
 
 
 def test_video_writes_a_gif_of_the_motion_without_blocking(sphere_model, tmp_path):
-    import os
-
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from PIL import Image
 
     from sim import constants as C

@@ -1,0 +1,123 @@
+"""Force feedback (hardware/teleop/haptics.py): the mapping, the rate limit, and the real
+LucidGloves protocol through the glove emulator: in range, on the touching finger, zero when far."""
+
+from __future__ import annotations
+
+import re
+import time
+
+import numpy as np
+import pytest
+from helpers import wait_until
+
+from hardware.teleop.haptics import (
+    GLOVE_FINGERS,
+    FingertipSdfDepth,
+    ForceFeedback,
+    ForceFeedbackConfig,
+    depth_to_force,
+    sim_forces,
+)
+
+#: The host → glove force-feedback line of the LucidGloves firmware (alpha encoding).
+FF_LINE = re.compile(rb"A(\d+)B(\d+)C(\d+)D(\d+)E(\d+)")
+
+
+def ff_lines(received: bytes) -> list[list[int]]:
+    """Every force-feedback line the glove received; any other line fails the test."""
+    out = []
+    for raw in received.split(b"\n")[:-1]:
+        m = FF_LINE.fullmatch(raw)
+        assert m is not None, raw
+        out.append([int(g) for g in m.groups()])
+    return out
+
+
+def test_mappings():
+    np.testing.assert_allclose(depth_to_force([0.0, 0.005, 0.01, 0.5, np.nan], 0.01), [0, 500, 1000, 1000, 0])
+    assert depth_to_force([-0.01] * 5, 0.01).tolist() == [0] * 5
+    # LEAP chains (index, middle, ring, thumb) → glove order; the robot has no pinky
+    f = sim_forces(np.array([1.0, 4.0, np.nan, 0.5]), ("index", "middle", "ring", "thumb"), 2.0)
+    assert f.tolist() == [250.0, 500.0, 1000.0, 0.0, 0.0]
+    assert sim_forces(None, (), 2.0).tolist() == [0.0] * 5
+    with pytest.raises(Exception, match="full_depth_m"):
+        ForceFeedbackConfig(full_depth_m=0.0)
+
+
+def test_rate_limit_keepalive_stale_and_release_on_close():
+    now = [0.0]
+    sent: list[list[float]] = []
+    cfg = ForceFeedbackConfig(rate_hz=50, max_step=250, keepalive_s=0.5, stale_s=0.25)
+    ff = ForceFeedback(lambda v: sent.append(list(v)), None, cfg, clock=lambda: now[0])
+    ff.publish([0, 1000, 0, 0, 0])
+    for _ in range(6):
+        ff.step()
+        ff.step()  # a second update within 1/rate writes nothing
+        now[0] += 0.02
+        ff.publish([0, 1000, 0, 0, 0])
+    assert [v[1] for v in sent] == [250, 500, 750, 1000]  # ≤ max_step per write, then unchanged
+    n = len(sent)
+    now[0] += 0.3  # no new input: stale → the finger is released, rate-limited
+    for _ in range(5):
+        ff.step()
+        now[0] += 0.02
+    assert [v[1] for v in sent[n:]] == [750, 500, 250, 0]
+    ff.publish([np.nan, -5, 2000, 0, 0])  # bad numbers: NaN → 0, clamped into 0…1000
+    ff.step()
+    assert sent[-1] == [0, 0, 250, 0, 0]
+    ff.close()
+    assert sent[-1] == [0.0] * 5  # closing releases every finger at once
+
+
+def test_glove_receives_real_force_feedback_on_the_touching_finger(pyserial):
+    import trimesh
+
+    from gshoi.mesh import MeshSDF
+    from hardware.emulators.glove import GloveEmulator, constant_script
+    from hardware.trackers.factory import open_tracker
+
+    r = 0.006
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=r)
+    with GloveEmulator(constant_script([0.2, 0.3, 0.3, 0.3, 0.3]), rate=100) as glove:
+        tracker = open_tracker(glove.spec)
+        tracker.connect()
+        try:
+            assert wait_until(lambda: tracker.status("right").frame is not None, 5.0)
+            kp = np.asarray(tracker.status("right").frame.keypoints, dtype=np.float64)
+            centre = kp[8].copy()  # the ball sits on the index fingertip keypoint
+            pose = np.eye(4)
+            pose[:3, 3] = centre
+            cfg = ForceFeedbackConfig()
+            depth = FingertipSdfDepth(MeshSDF(ball.vertices, ball.faces), pose, cfg.pad_radius_m)
+            # independent expectation: the analytic sphere
+            dist = np.linalg.norm(kp[[4, 8, 12, 16, 20]] - centre, axis=1) - r
+            expected = 1000 * np.clip((cfg.pad_radius_m - dist) / cfg.full_depth_m, 0, 1)
+            assert expected[1] == 1000 and expected.sum() < 1000 + 1e-9  # only the index touches
+            ff = ForceFeedback(tracker.send_force_feedback, depth.forces(cfg.full_depth_m), cfg).start()
+            try:
+
+                def publish_until(keypoints, goal, timeout=5.0) -> bool:
+                    end = time.monotonic() + timeout
+                    while time.monotonic() < end:
+                        ff.publish(keypoints)
+                        got = glove.force_feedback[-1] if glove.force_feedback else None
+                        if got is not None and np.allclose(got, goal, atol=15):
+                            return True
+                        time.sleep(0.01)
+                    return False
+
+                assert publish_until(kp, expected), (glove.force_feedback[-3:], expected)
+                far = kp + np.array([1.0, 0.0, 0.0])  # the hand 1 m away: nothing touches
+                assert publish_until(far, np.zeros(5)), glove.force_feedback[-3:]
+            finally:
+                stats = ff.close()
+            assert wait_until(lambda: glove.force_feedback and glove.force_feedback[-1] == [0] * 5, 2.0)
+        finally:
+            tracker.close()
+    lines = ff_lines(glove.received)
+    assert len(lines) == stats["writes"] >= 6 and stats["write_errors"] == 0
+    arr = np.array(lines)
+    assert arr.min() >= 0 and arr.max() <= 1000
+    assert np.abs(np.diff(arr, axis=0)).max() <= cfg.max_step  # rate-limited, closing aside
+    assert arr[:, 1].max() >= 985 and arr[:, [0, 2, 3, 4]].max() <= 15  # the index finger only
+    assert len(GLOVE_FINGERS) == arr.shape[1]
