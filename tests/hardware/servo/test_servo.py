@@ -505,7 +505,9 @@ def test_sim_hand_first_order_tracking(leap):
 
 
 def test_open_servo_specs(leap, tmp_path):
-    assert isinstance(open_servo("sim", LEAP_YAML), SimServoHand)
+    assert isinstance(open_servo("sim-kinematic", LEAP_YAML), SimServoHand)
+    with pytest.raises(GshoiError, match="make_plant"):  # the MuJoCo hand is injected by the CLI
+        open_servo("sim", LEAP_YAML)
     h = open_servo("dynamixel:/dev/ttyX@1000000", leap)
     assert isinstance(h, DynamixelServoHand) and (h.port, h.baudrate) == ("/dev/ttyX", 1_000_000)
     assert open_servo("dynamixel", leap).port == "/dev/ttyUSB0"
@@ -557,13 +559,15 @@ def small_track(tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("servo", ["sim", "dynamixel"])
+@pytest.mark.parametrize("servo", ["sim-kinematic", "sim", "dynamixel"])
 def test_cli_play_streams_a_track_and_writes_stats(small_track, tmp_path, capsys, servo, request):
     if servo == "dynamixel":
         request.getfixturevalue("dxl")  # skips without dynamixel-sdk
+    if servo == "sim":
+        request.getfixturevalue("mujoco")  # the MuJoCo LEAP hand
     out = tmp_path / "stats.json"
     with DynamixelBusEmulator(range(16), time_constant_s=0.01) as emu:
-        spec = "sim" if servo == "sim" else f"dynamixel:{emu.port}"
+        spec = f"dynamixel:{emu.port}" if servo == "dynamixel" else servo
         argv = ["servo", "play", "--servo", spec, "--config", str(LEAP_YAML), "--track", str(small_track)]
         args = _parser().parse_args([*argv, "--rate", "100", "--out", str(out)])
         assert args.func(args) == 0
@@ -574,6 +578,9 @@ def test_cli_play_streams_a_track_and_writes_stats(small_track, tmp_path, capsys
         for key in ("clipped", "step_capped", "nonfinite_rejected", "comm_errors", "retries", "achieved_hz"):
             assert key in stats
         assert 20 <= stats["achieved_hz"] <= 110
+        if servo == "sim":  # the MuJoCo LEAP hand followed the track
+            assert stats["servo_stats"]["plant"] == "LeapHandSim" and stats["servo_stats"]["sim_steps"] > 0
+            assert stats["tracking_error_rad"]["max"] < 1.0
         if servo == "dynamixel":
             assert len(emu.goal_history(1)) == 21 and emu.get(1, "torque_enable") == 0
             assert stats["tracking_error_rad"]["max"] < 1.0
