@@ -78,6 +78,8 @@ class SimVideo:
         nice: the worker thread lowers its own CPU priority by this much (Linux: per thread;
             the software GL's threads it starts inherit it), so that on a CPU renderer the
             control thread wins the cores.
+        block: :meth:`offer` waits for room instead of dropping (stepped replays, which have no
+            deadline: every due frame is rendered). Never for a live run.
     """
 
     def __init__(
@@ -90,6 +92,7 @@ class SimVideo:
         camera: int | str = -1,
         max_frames: int = 3600,
         nice: int = 10,
+        block: bool = False,
     ) -> None:
         if not (fps > 0 and np.isfinite(fps)):
             raise GshoiError(f"video fps must be positive, got {fps}")
@@ -105,6 +108,7 @@ class SimVideo:
         self.camera = camera
         self.max_frames = int(max_frames)
         self.nice = int(nice)
+        self.block = bool(block)
         self._queue: queue.Queue = queue.Queue(maxsize=2)
         self._frames: list = []
         self._times: list[float] = []
@@ -119,14 +123,23 @@ class SimVideo:
     # -- control thread ------------------------------------------------------------------------
     def offer(self, t: float, snapshot) -> bool:
         """Offer a frame at time ``t``; ``snapshot`` is qpos or a callable returning it (called only
-        when a frame is due). Never blocks; returns whether it was queued."""
+        when a frame is due). Never blocks unless ``block``; returns whether it was queued."""
         if self.error is not None or self._stop.is_set():
             return False
-        if self._next_t is not None and t < self._next_t:
+        if self._next_t is not None and t < self._next_t - 1e-9:  # (float steps of 1/fps)
             return False
         self._next_t = t + 1.0 / self.fps if self._next_t is None else max(self._next_t + 1.0 / self.fps, t)
         qpos = np.array(snapshot() if callable(snapshot) else snapshot, dtype=np.float64)
         self.counts["offered"] += 1
+        if self.block:
+            while self._thread.is_alive():
+                try:
+                    self._queue.put((t, qpos), timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
+            self.counts["dropped"] += 1  # the worker gave up (its error says why)
+            return False
         try:
             self._queue.put_nowait((t, qpos))
         except queue.Full:

@@ -325,7 +325,12 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         from sim.video import SimVideo
 
         video = SimVideo(
-            plant.model, args.video, fps=args.video_fps, size=args.video_size, camera=SC.LEAP_CAMERA
+            plant.model,
+            args.video,
+            fps=args.video_fps,
+            size=args.video_size,
+            camera=SC.LEAP_CAMERA,
+            block=isinstance(tracker, ReplayTracker),  # a stepped replay has no deadline: keep every frame
         )
         observers.append(lambda t, command, kp: video.offer(t, plant.snapshot))
     if args.force_feedback:

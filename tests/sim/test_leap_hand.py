@@ -171,3 +171,18 @@ def test_video_path_checks(tmp_path):
     for bad in (tmp_path / "a.avi", tmp_path / "missing" / "a.gif"):
         with pytest.raises(GshoiError):
             check_video_path(bad)
+
+
+def test_blocking_video_keeps_every_due_frame(hand_model, tmp_path):
+    """Stepped replays (no deadline) offer with block=True: nothing is dropped."""
+    from sim.video import SimVideo
+
+    sim = _sim(hand_model)
+    sim.reset(np.zeros(16))
+    video = SimVideo(hand_model.model, tmp_path / "r.gif", fps=100, size=(32, 24), block=True)
+    for k in range(12):
+        video.offer(0.01 * k, sim.snapshot)
+    stats = video.close()
+    if stats["error"] and "unavailable" in stats["error"]:
+        pytest.skip(f"no offscreen GL here: {stats['error']}")
+    assert stats["offered"] == stats["rendered"] == 12 and stats["dropped"] == 0

@@ -102,3 +102,22 @@ def test_glove_to_sim_with_object_force_feedback_and_video(pyserial, mujoco, tmp
     if v["error"] and "unavailable" in v["error"]:
         pytest.skip(f"no offscreen GL here: {v['error']}")
     assert v["written"] and v["rendered"] >= 2 and video.stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--servo", "none", "--video", "x.gif"], "--servo sim"),
+        (["--servo", "sim", "--video", "x.avi"], ".gif or .mp4"),
+        (["--servo", "none", "--force-feedback", "--object", "shape:sphere"], "LucidGloves"),
+        (["--servo", "none", "--object", "shape:nonesuch"], "unknown shape"),
+        (["--servo", "none", "--object", "shape:box", "--object", "mug-0001"], "second object mesh"),
+        (["--servo", "sim", "--object-pose", "1,2,nan,0,0,0"], "six numbers"),
+    ],
+)
+def test_teleop_refuses_bad_sim_video_and_force_feedback_flags(argv, message, tmp_path, monkeypatch, capsys):
+    from gshoi.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    rc = main(["teleop", "--tracker", "synthetic:0", "--seconds", "0.1", "--quiet", *argv])
+    assert rc != 0 and message in capsys.readouterr().err
