@@ -232,9 +232,9 @@ def _force_feedback(tracker, servo, kind: str, mesh_spec: str, pose):
 
         return ff, observer
     from gshoi.data.object_spec import load_object_mesh
-    from gshoi.mesh import MeshSDF
+    from hardware.teleop.haptics import GridSdf
 
-    depth = FingertipSdfDepth(MeshSDF.of(load_object_mesh(mesh_spec)), pose, cfg.pad_radius_m)
+    depth = FingertipSdfDepth(GridSdf.of(load_object_mesh(mesh_spec)), pose, cfg.pad_radius_m)
     ff = ForceFeedback(tracker.send_force_feedback, depth.forces(cfg.full_depth_m), cfg)
 
     def observer(t, command, kp) -> None:

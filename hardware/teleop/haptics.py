@@ -8,7 +8,8 @@ becomes a force command 0 (free) … 1000 (fully restrained). Two sources:
   contacts are stiff, so their depth stays in the tens of micrometres: force is the signal.)
   The LEAP hand has no pinky, whose command stays 0;
 * any other servo: the tracked human hand against the object's signed distance
-  (:class:`FingertipSdfDepth`, :class:`gshoi.mesh.MeshSDF`): a fingertip keypoint lies on the
+  (:class:`FingertipSdfDepth`; :class:`gshoi.mesh.MeshSDF` sampled on a grid, :class:`GridSdf`,
+  since an exact query costs ~20 ms): a fingertip keypoint lies on the
   finger's axis, ``pad_radius_m`` inside the skin, so depth = ``pad_radius_m − sdf`` and the
   command is ``1000 · clip(depth / full_depth_m, 0, 1)`` (:func:`depth_to_force`).
 
@@ -106,12 +107,67 @@ def sim_forces(chain_forces: np.ndarray | None, chain_names, full_force_n: float
     return out
 
 
+class GridSdf:
+    """:class:`gshoi.mesh.MeshSDF` sampled once on a regular grid, then trilinear lookups.
+
+    An exact query builds libigl's tree every call (~20 ms for 5 points on a 5k-face mesh), too
+    slow for 50 Hz on a shared machine; sampled at ``cell`` (3 mm) over the object's bounding box
+    grown by ``margin`` (2 cm), a lookup takes microseconds and is off by ~h²/(8R) (0.03 mm on
+    the 38 mm sphere). Outside the grid the distance is +inf (far: no force), so ``margin`` must
+    exceed the force's onset distance (``pad_radius_m``).
+    """
+
+    def __init__(self, sdf, lo, hi, cell: float = 0.003, max_points: int = 200_000) -> None:
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        n = np.maximum(np.ceil((hi - lo) / cell).astype(int) + 1, 2)
+        while int(np.prod(n)) > max_points:  # a big object: coarser cells
+            cell *= 1.25
+            n = np.maximum(np.ceil((hi - lo) / cell).astype(int) + 1, 2)
+        self.lo, self.cell, self.shape = lo, float(cell), tuple(int(x) for x in n)
+        axes = [lo[i] + cell * np.arange(n[i]) for i in range(3)]
+        pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        self.values = np.asarray(sdf.distance(pts), dtype=np.float64).reshape(self.shape)
+
+    @classmethod
+    def of(cls, mesh, margin: float = 0.02, cell: float = 0.003) -> GridSdf:
+        """From a mesh (anything with ``vertices``, ``faces`` and ``bounds``)."""
+        from gshoi.mesh import MeshSDF
+
+        b = np.asarray(mesh.bounds, dtype=np.float64)
+        return cls(MeshSDF.of(mesh), b[0] - margin, b[1] + margin, cell)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """points [..., 3] (object frame) → signed distance [P] (m; +inf outside the grid)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        u = (p - self.lo) / self.cell
+        n = np.array(self.shape)
+        inside = np.all((u >= 0) & (u <= n - 1), axis=1) & np.isfinite(u).all(axis=1)
+        out = np.full(len(p), np.inf)
+        if not inside.any():
+            return out
+        u = u[inside]
+        i0 = np.minimum(np.floor(u).astype(int), n - 2)
+        f = u - i0
+        v = self.values
+        acc = np.zeros(len(u))
+        for dx in (0, 1):
+            wx = f[:, 0] if dx else 1 - f[:, 0]
+            for dy in (0, 1):
+                wy = f[:, 1] if dy else 1 - f[:, 1]
+                for dz in (0, 1):
+                    wz = f[:, 2] if dz else 1 - f[:, 2]
+                    acc += wx * wy * wz * v[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
+        out[inside] = acc
+        return out
+
+
 class FingertipSdfDepth:
     """Human hand keypoints (tracker frame) → per-finger depth into the object (glove order, m);
     :meth:`forces` maps them to commands.
 
     Args:
-        sdf: a :class:`gshoi.mesh.MeshSDF` of the object (object frame, metres).
+        sdf: the object's signed distance (object frame, metres): a :class:`GridSdf` (fast) or a
+            :class:`gshoi.mesh.MeshSDF` (exact); anything with ``distance(points)``.
         object_pose: [4, 4] the object's pose in the tracker frame (None: identity).
         pad_radius_m: fingertip keypoint to skin distance.
     """

@@ -121,3 +121,68 @@ def test_glove_receives_real_force_feedback_on_the_touching_finger(pyserial):
     assert np.abs(np.diff(arr, axis=0)).max() <= cfg.max_step  # rate-limited, closing aside
     assert arr[:, 1].max() >= 985 and arr[:, [0, 2, 3, 4]].max() <= 15  # the index finger only
     assert len(GLOVE_FINGERS) == arr.shape[1]
+
+
+def test_grid_sdf_agrees_with_the_exact_sdf_near_the_surface():
+    import trimesh
+
+    from gshoi.mesh import MeshSDF
+    from hardware.teleop.haptics import GridSdf
+
+    r = 0.03
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=r)
+    grid = GridSdf.of(ball, margin=0.02, cell=0.003)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(300, 3))
+    pts = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(r - 0.01, r + 0.015, (300, 1))
+    exact = MeshSDF(ball.vertices, ball.faces).distance(pts)
+    np.testing.assert_allclose(grid.distance(pts), exact, atol=3e-4)
+    np.testing.assert_allclose(exact, np.linalg.norm(pts, axis=1) - r, atol=3e-4)  # both vs the analytic ball
+    assert np.all(np.isinf(grid.distance(np.array([[0.2, 0, 0], [np.nan, 0, 0]]))))  # outside: far
+
+
+def test_teleop_cli_drives_the_glove_from_the_tracked_hand_and_an_object_mesh(pyserial, tmp_path):
+    """glove emulator → gshoi teleop --servo none --force-feedback --object BALL.obj: the signed
+    distance of the tracked fingertips (no simulation) restrains the finger at the object."""
+    import json
+
+    import trimesh
+
+    from gshoi.cli.main import main
+    from hardware.emulators.glove import GloveEmulator, constant_script
+    from hardware.trackers.factory import open_tracker
+
+    ball = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=3, radius=0.006).export(ball)
+    with GloveEmulator(constant_script([0.2, 0.3, 0.3, 0.3, 0.3]), rate=100) as glove:
+        probe = open_tracker(glove.spec)
+        probe.connect()
+        try:
+            assert wait_until(lambda: probe.status("right").frame is not None, 5.0)
+            tip = np.asarray(probe.status("right").frame.keypoints, dtype=np.float64)[8]
+        finally:
+            probe.close()
+        glove.received = b""
+        stats_path = tmp_path / "s.json"
+        pose = ",".join(f"{x:.6f}" for x in tip) + ",0,0,0"
+        rc = main(
+            [
+                "teleop",
+                "--tracker",
+                glove.spec,
+                "--servo",
+                "none",
+                "--object",
+                str(ball),
+                "--object-pose",
+                pose,
+            ]
+            + ["--force-feedback", "--seconds", "2.5", "--quiet", "--stats", str(stats_path)]
+        )
+        assert rc == 0
+        received = bytes(glove.received)
+    lines = np.array(ff_lines(received))
+    stats = json.loads(stats_path.read_text())["force_feedback"]
+    assert len(lines) == stats["writes"] and stats["input_errors"] == 0
+    assert lines[:, 1].max() == 1000 and lines[:, [0, 2, 3, 4]].max() == 0  # the index finger only
+    assert lines[-1].tolist() == [0] * 5
