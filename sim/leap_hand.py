@@ -298,6 +298,7 @@ class LeapHandSim:
     the servo interface's; this class only simulates). Joint arrays use ``joint_order`` (the
     servo config's joint names; default the model's), mapped to MuJoCo ids by name once.
     Not thread-safe: one thread steps it; :meth:`snapshot` copies what a renderer needs.
+    Torque off is the model's actuation flag, so build one plant per compiled model.
     """
 
     def __init__(
