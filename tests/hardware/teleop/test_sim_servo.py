@@ -121,3 +121,47 @@ def test_teleop_refuses_bad_sim_video_and_force_feedback_flags(argv, message, tm
     monkeypatch.chdir(tmp_path)
     rc = main(["teleop", "--tracker", "synthetic:0", "--seconds", "0.1", "--quiet", *argv])
     assert rc != 0 and message in capsys.readouterr().err
+
+
+def test_glove_to_mujoco_hand_with_faults_never_commands_the_plant_unsafely(pyserial, mujoco):
+    """The safety property over a whole run with garbage and tracking loss mid-run: every target
+    the simulated hand received was inside the limits and within the step cap of the previous."""
+    import time
+
+    from helpers import wait_until
+
+    from gshoi.cli.teleop import make_sim_plant
+    from hardware.emulators.glove import GloveEmulator, sine_script
+    from hardware.servo.plant import PlantServoHand
+    from hardware.teleop.config import TeleopConfig
+    from hardware.teleop.loop import TeleopLoop
+    from hardware.trackers.factory import open_tracker
+
+    plant = make_sim_plant(HAND)
+    received = []
+    set_target = plant.set_target
+    plant.set_target = lambda q: (received.append(np.array(q, dtype=np.float64)), set_target(q))
+    with GloveEmulator(sine_script(0.8), rate=100, garbage_every=7) as glove:
+        loop = TeleopLoop(
+            open_tracker(glove.spec),
+            PlantServoHand(HAND, plant),
+            TeleopConfig(reengage_s=0.1, ramp_s=0.3),
+            status=False,
+        )
+        with loop:
+            assert wait_until(lambda: loop.supervisor is not None and loop.supervisor.state == "track", 10.0)
+            glove.inject([b"A99999B1C1D1E1\n", b"\xff\xfe\n", b"A1B2\n"] * 5)
+            time.sleep(0.3)
+            glove.pause()  # tracking lost for 0.4 s: hold, then re-engage
+            time.sleep(0.4)
+            glove.resume()
+            time.sleep(1.0)
+        stats = loop.stats()
+    q = np.array(received)
+    assert len(q) > 100 and np.isfinite(q).all()
+    assert np.all(q >= HAND.lower - 1e-12) and np.all(q <= HAND.upper + 1e-12)
+    assert np.abs(np.diff(q, axis=0)).max() <= HAND.max_step_rad + 1e-9
+    assert (
+        stats["holds"] >= 1 and stats["tracker"]["malformed"] + stats["tracker"].get("out_of_range", 0) >= 1
+    )
+    assert not plant.torque and np.ptp(q[-50:], axis=0).max() > 0.1  # moving again, torque off at the end
