@@ -9,11 +9,14 @@ plant's actuation on every exit path, and the signal handlers are the base class
 
 Time: the plant is stepped on the given clock, lazily: each send or read first simulates the
 time since the previous call under the command then in effect (so the previous command acted
-until now), in whole plant steps; the remainder carries over.
+until now), in whole plant steps; the remainder carries over. A plant whose state turns
+non-finite (``finite()`` false) is restarted at the command in effect and counted
+(``sim_diverged``): a simulated fault never stops the run or feeds NaN to a reader.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from typing import Protocol
@@ -24,6 +27,8 @@ from gshoi.errors import GshoiError
 
 from .base import ServoHand, ServoState
 from .config import ServoConfig
+
+log = logging.getLogger(__name__)
 
 
 class Plant(Protocol):
@@ -69,6 +74,7 @@ class PlantServoHand(ServoHand):
         self._q0 = np.clip(q0, config.lower, config.upper)
         self._t = 0.0
         self._carry = 0.0
+        self.diverged = 0  # simulation restarts after a non-finite state
 
     def _advance(self) -> None:
         now = self._clock()
@@ -76,6 +82,17 @@ class PlantServoHand(ServoHand):
         self._t = now
         n = self.plant.advance(dt) if dt >= self.plant.timestep else 0
         self._carry = min(max(dt - n * self.plant.timestep, 0.0), self.plant.timestep)
+        finite = getattr(self.plant, "finite", None)
+        if n and finite is not None and not finite():
+            # A diverged simulation (NaN state) never heals by itself: restart it at rest at the
+            # command in effect, keep the torque state, and count it (the run goes on).
+            self.diverged += 1
+            if self.diverged == 1:
+                log.error("the simulated hand diverged (non-finite state); restarting it at the command")
+            torque = bool(getattr(self.plant, "torque", self.torque_enabled))
+            self.plant.reset(self._command)
+            self.plant.set_target(self._command)
+            self.plant.set_torque(torque)
 
     def _connect(self) -> None:
         self.plant.reset(self._q0)
@@ -120,4 +137,5 @@ class PlantServoHand(ServoHand):
             "sim_steps": int(getattr(p, "steps", 0)),
             "sim_time_s": round(float(getattr(p, "time", 0.0)), 4),
             "sim_lag_s": round(float(getattr(p, "lag_s", 0.0)), 4),
+            "sim_diverged": self.diverged,
         }

@@ -165,3 +165,20 @@ def test_glove_to_mujoco_hand_with_faults_never_commands_the_plant_unsafely(pyse
         stats["holds"] >= 1 and stats["tracker"]["malformed"] + stats["tracker"].get("out_of_range", 0) >= 1
     )
     assert not plant.torque and np.ptp(q[-50:], axis=0).max() > 0.1  # moving again, torque off at the end
+
+
+def test_a_diverged_simulation_is_restarted_at_the_command(sim_hand):
+    hand, now = sim_hand
+    with hand:
+        goal = np.full(16, 0.3)
+        for _ in range(30):
+            now[0] += 1 / 120
+            hand.send(goal)
+        hand.plant.data.qvel[:] = np.nan  # what a blown-up step leaves behind
+        now[0] += 0.05
+        state = hand.read()
+        assert np.isfinite(state.position).all() and hand.stats()["sim_diverged"] == 1
+        np.testing.assert_allclose(state.position, hand.command, atol=1e-9)  # restarted at the command
+        assert hand.plant.torque
+        now[0] += 0.5
+        assert np.abs(hand.read().position - goal).max() < 5e-3 and hand.stats()["sim_diverged"] == 1
