@@ -167,7 +167,8 @@ def test_glove_to_mujoco_hand_with_faults_never_commands_the_plant_unsafely(pyse
     assert not plant.torque and np.ptp(q[-50:], axis=0).max() > 0.1  # moving again, torque off at the end
 
 
-def test_a_diverged_simulation_is_restarted_at_the_command(sim_hand):
+def test_a_diverged_simulation_is_restarted_at_the_command(sim_hand, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its instability warning to ./MUJOCO_LOG.TXT
     hand, now = sim_hand
     with hand:
         goal = np.full(16, 0.3)
