@@ -217,12 +217,27 @@ def _first_seconds(steps, seconds: float | None):
         yield step
 
 
-def _force_feedback(tracker, servo, kind: str, mesh_spec: str, pose):
+def force_feedback_config(config_path: str | None):
+    """:class:`hardware.teleop.haptics.ForceFeedbackConfig` from the ``force_feedback:`` section of
+    ``--config`` (with the loop's settings under ``teleop:``), else the defaults."""
+    from gshoi.config import dataclass_from_dict, read_yaml
+    from hardware.teleop.haptics import ForceFeedbackConfig
+
+    if not config_path:
+        return ForceFeedbackConfig()
+    data = read_yaml(config_path, "teleop config")
+    section = data.get("force_feedback") if isinstance(data, dict) else None
+    if section is None:
+        return ForceFeedbackConfig()
+    return dataclass_from_dict(ForceFeedbackConfig, section, f"{config_path}: force_feedback")
+
+
+def _force_feedback(tracker, servo, kind: str, mesh_spec: str, pose, config_path: str | None):
     """The force-feedback worker and its control-thread observer: sim contacts (``--servo sim``) or
     the tracked fingertips against the object's signed distance (any other servo)."""
-    from hardware.teleop.haptics import FingertipSdfDepth, ForceFeedback, ForceFeedbackConfig, sim_forces
+    from hardware.teleop.haptics import FingertipSdfDepth, ForceFeedback, sim_forces
 
-    cfg = ForceFeedbackConfig()
+    cfg = force_feedback_config(config_path)
     if kind == "sim":
         chains = servo.plant.lm.chain_names
         ff = ForceFeedback(tracker.send_force_feedback, None, cfg)
@@ -334,7 +349,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         )
         observers.append(lambda t, command, kp: video.offer(t, plant.snapshot))
     if args.force_feedback:
-        ff, observer = _force_feedback(tracker, servo, kind, mesh_spec, pose)
+        ff, observer = _force_feedback(tracker, servo, kind, mesh_spec, pose, args.config)
         observers.append(observer)
     loop = TeleopLoop(
         tracker,

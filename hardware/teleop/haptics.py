@@ -44,6 +44,10 @@ FINGERTIP_KEYPOINTS = (4, 8, 12, 16, 20)
 FORCE_MAX = 1000.0
 
 
+class ForceFeedbackConfigError(GshoiError, ValueError):
+    """A force-feedback setting is out of range (a ValueError too, so the YAML loader names the file)."""
+
+
 @dataclass
 class ForceFeedbackConfig:
     """Settings of :class:`ForceFeedback` (metres, seconds, force units 0…1000).
@@ -84,7 +88,9 @@ class ForceFeedbackConfig:
                 or not math.isfinite(v)
                 or not lo <= v <= hi
             ):
-                raise GshoiError(f"force feedback: {name} must be a number in [{lo:g}, {hi:g}], got {v!r}")
+                raise ForceFeedbackConfigError(
+                    f"force feedback: {name} must be a number in [{lo:g}, {hi:g}], got {v!r}"
+                )
             setattr(self, name, float(v))
 
 

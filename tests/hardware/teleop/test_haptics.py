@@ -186,3 +186,22 @@ def test_teleop_cli_drives_the_glove_from_the_tracked_hand_and_an_object_mesh(py
     assert len(lines) == stats["writes"] and stats["input_errors"] == 0
     assert lines[:, 1].max() == 1000 and lines[:, [0, 2, 3, 4]].max() == 0  # the index finger only
     assert lines[-1].tolist() == [0] * 5
+
+
+def test_force_feedback_settings_come_from_the_config_section(tmp_path):
+    from gshoi.cli.teleop import force_feedback_config
+    from gshoi.errors import GshoiError
+    from hardware.teleop.config import TeleopConfig
+
+    path = tmp_path / "teleop.yaml"
+    path.write_text("teleop:\n  rate_hz: 90\nforce_feedback:\n  rate_hz: 25\n  max_step: 100\n")
+    cfg = force_feedback_config(str(path))
+    assert (cfg.rate_hz, cfg.max_step, cfg.full_force_n) == (25.0, 100.0, 2.0)
+    assert TeleopConfig.from_yaml(path).rate_hz == 90.0  # the loop reads its own section
+    assert force_feedback_config(None) == ForceFeedbackConfig()
+    path.write_text("force_feedback:\n  rate_hz: 0\n")
+    with pytest.raises(GshoiError, match="rate_hz"):
+        force_feedback_config(str(path))
+    path.write_text("force_feedback:\n  nonesuch: 1\n")
+    with pytest.raises(GshoiError, match="nonesuch"):
+        force_feedback_config(str(path))
