@@ -199,6 +199,55 @@ def keypoint_jacobian(kp, t, axes, chain, J):
 
 
 @_jit
+def normal_equations(kp, y, w, J, chain, euler, lo, hi, wl, wp, cols, H, g):
+    """H = JᵀJ (upper triangle), g = −Jᵀr of a frame's keypoint, limit and prior terms.
+
+    kp [21, 3] FK keypoints, y [21, 3] targets, w [21] weights (0 = missing), J [21, 3, 15]
+    from :func:`keypoint_jacobian`, euler [15, 3] with limits lo, hi [15, 3] and weights wl
+    (limits), wp (flat-hand prior); cols [15] int64 scratch. H [51, 51] and g [51] are
+    overwritten. Shared by :func:`solve_frame` and the window fit (``_fit_numba``).
+    """
+    H[:] = 0.0
+    g[:] = 0.0
+    for i in range(21):
+        wi = w[i]
+        if wi <= 0.0:
+            continue
+        for c in range(6):
+            cols[c] = c
+        for s in range(3):
+            k = chain[i, s]
+            for a in range(3):
+                cols[6 + 3 * s + a] = 6 + 3 * (k - 1) + a if k > 0 else -1
+        for d in range(3):
+            r = kp[i, d] - y[i, d]
+            for u in range(15):
+                cu = cols[u]
+                ju = J[i, d, u]
+                if cu < 0 or ju == 0.0:
+                    continue
+                g[cu] -= wi * ju * r
+                wju = wi * ju
+                for v in range(u, 15):  # upper triangle: local columns increase with cols
+                    cv = cols[v]
+                    if cv < 0:
+                        continue
+                    H[cu, cv] += wju * J[i, d, v]
+    for j in range(15):
+        for a in range(3):
+            c = 6 + 3 * j + a
+            e = euler[j, a]
+            if e < lo[j, a]:
+                H[c, c] += wl * wl
+                g[c] += wl * wl * (lo[j, a] - e)
+            elif e > hi[j, a]:
+                H[c, c] += wl * wl
+                g[c] -= wl * wl * (e - hi[j, a])
+            H[c, c] += wp * wp
+            g[c] -= wp * wp * e
+
+
+@_jit
 def _frame_cost(kp, R, trans, euler, y, w, pR, pt, pe, ws, wl, wp, lo, hi, tmp3, tmp33):
     """The frame's objective (see ``stream_ik``); tmp3 [3], tmp33 [3, 3] are scratch."""
     c = 0.0
@@ -375,49 +424,13 @@ def solve_frame(
             joint_axes(M, Q, euler, axes)
             keypoint_jacobian(kp, t, axes, chain, J)
             need_jac = False
-        # Normal equations H = JᵀJ, g = −Jᵀr.
-        H[:] = 0.0
-        g[:] = 0.0
-        for i in range(21):
-            wi = w[i]
-            if wi <= 0.0:
-                continue
-            for c in range(6):
-                cols[c] = c
-            for s in range(3):
-                k = chain[i, s]
-                for a in range(3):
-                    cols[6 + 3 * s + a] = 6 + 3 * (k - 1) + a if k > 0 else -1
-            for d in range(3):
-                r = kp[i, d] - y[i, d]
-                for u in range(15):
-                    cu = cols[u]
-                    ju = J[i, d, u]
-                    if cu < 0 or ju == 0.0:
-                        continue
-                    g[cu] -= wi * ju * r
-                    wju = wi * ju
-                    for v in range(u, 15):  # upper triangle: local columns increase with cols
-                        cv = cols[v]
-                        if cv < 0:
-                            continue
-                        H[cu, cv] += wju * J[i, d, v]
-        for j in range(15):
-            for a in range(3):
-                c = 6 + 3 * j + a
-                e = euler[j, a]
-                if e < lo[j, a]:
-                    H[c, c] += wl * wl
-                    g[c] += wl * wl * (lo[j, a] - e)
-                elif e > hi[j, a]:
-                    H[c, c] += wl * wl
-                    g[c] -= wl * wl * (e - hi[j, a])
-                H[c, c] += wp * wp
-                g[c] -= wp * wp * e
-                if ws > 0.0:
-                    H[c, c] += ws * ws
-                    g[c] -= ws * ws * (e - pe[j, a])
+        normal_equations(kp, y, w, J, chain, euler, lo, hi, wl, wp, cols, H, g)
         if ws > 0.0:
+            for j in range(15):
+                for a in range(3):
+                    c = 6 + 3 * j + a
+                    H[c, c] += ws * ws
+                    g[c] -= ws * ws * (euler[j, a] - pe[j, a])
             _rel_rotation(R, pR, tmp33, tmp3)
             for d in range(3):
                 H[d, d] += ws * ws

@@ -1,17 +1,23 @@
 """Fit hand poses to keypoints (paper Eq. 3, tracker IK) and calibrate bone lengths.
 
 ``fit_pose`` solves, per track, a damped Gauss-Newton (Levenberg-Marquardt) problem over
-every frame's global orientation, translation and 15 × 3 bone-local Euler angles:
+every frame's global orientation θ (axis-angle), translation t and 15 × 3 bone-local Euler
+angles e (x_f = [θ_f, t_f, e_f], 51 numbers):
 
-    Σ_f Σ_k c_fk ‖FK(θ_f)_k − y_fk‖²                 keypoint error (confidence c)
+    Σ_f Σ_k c_fk ‖FK(x_f)_k − y_fk‖²                 keypoint error (confidence c)
   + w_lim² Σ_f ‖relu(lo − e_f) + relu(e_f − hi)‖²   joint limits
-  + w_smooth² Σ_f ‖x_f − x_{f−1}‖²                  temporal smoothness
+  + Σ_f Σ_i W_i² ((Δᵖ x)_f,i)²                       temporal smoothness (:class:`Smoothness`)
   + w_prior² Σ_f ‖e_f‖²                             a faint pull to the flat hand
 
-Frames couple only through the smoothness term, so the normal equations are block
-tridiagonal and are solved exactly with a batched block-Thomas recursion: the cost is
-linear in the number of frames. Jacobians come from forward-mode autodiff (one JVP per
-parameter, batched), so any :class:`~gshoi.hand.base.HandModel` works.
+Δᵖ is the p-th difference over frames (p = 1: velocity, p = 2: acceleration). Frames couple
+only through the smoothness term, which ties each parameter to itself up to p frames away,
+so the normal equations are block banded and are solved exactly by a block-banded Cholesky
+factorisation: the cost is linear in the number of frames.
+
+Jacobians: for :class:`~gshoi.hand.openhand.OpenHand` they are analytic, computed in
+compiled code by the streaming IK's kernels (:mod:`gshoi.hand._fit_numba`); for any other
+:class:`~gshoi.hand.base.HandModel` (and as the tests' reference) they come from
+forward-mode autodiff, one JVP per parameter (``jacobian="jvp"``), about 15× slower.
 
 The global pose is initialised by a Kabsch fit of the palm keypoints, which move rigidly
 with the wrist, so the solver never starts on the wrong side of the hand.
@@ -20,22 +26,28 @@ with the wrist, so the solver never starts on the wrong side of the hand.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from gshoi import geometry as geo
-from gshoi.errors import ShapeError
+from gshoi.errors import GshoiError, ShapeError
 from gshoi.hand.base import HandModel
-from gshoi.hand.topology import KEYPOINT_PARENTS, NUM_KEYPOINTS
+from gshoi.hand.topology import KEYPOINT_PARENTS, NUM_KEYPOINTS, PALM_KEYPOINTS
 
 log = logging.getLogger(__name__)
 
-#: Keypoints (MediaPipe order) fixed to the palm: wrist, thumb CMC and the four MCPs.
-PALM_KEYPOINTS = (0, 1, 5, 9, 13, 17)
+__all__ = ["PALM_KEYPOINTS", "FitResult", "Smoothness", "calibrate_shape", "fit_pose", "kabsch"]
+
 _NP = 3 + 3 + 45  # parameters per frame: global orient, trans, Euler angles
+JACOBIANS = ("auto", "analytic", "jvp")
+
+#: (cost [N], JᵀJ [N, 51, 51] or None, −Jᵀr [N, 51] or None) of the frame-local terms at x [N, 51]
+Linearizer = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None, np.ndarray | None]]
 
 
 @dataclass
@@ -48,6 +60,48 @@ class FitResult:
     euler: Tensor  # [B, F, 15, 3]
     keypoint_error: Tensor  # [B, F] mean keypoint distance (m), confidence-weighted
     iterations: int
+
+
+@dataclass(frozen=True)
+class Smoothness:
+    """Temporal smoothness of :func:`fit_pose`, with one weight per parameter group.
+
+    The term is Σ_f Σ_i W_i² ((Δᵖ x)_f,i)², p = ``order``. With ``metric`` (the default) each
+    parameter is weighed by the keypoint motion it causes: W_i² = w_g² S_i, with w_g the
+    group's weight (``trans``, ``rot`` for the global orientation, ``fingers``) and S_i the
+    squared norm of its Jacobian column summed over the 21 keypoints at the flat rest pose
+    (rotations averaged over each joint's three axes, so S = ⅔ Σ_k ‖p_k − p_joint‖² over the
+    keypoints the joint moves). For translation S = 21, so ``trans = w`` makes an
+    acceleration (order 2, m/frame²) of the whole hand cost w² times what a keypoint
+    residual of the same size at every keypoint costs: the weights are dimensionless and
+    comparable across groups. ``metric=False`` uses W_i = w_g on the raw parameters (m, rad).
+
+    :meth:`legacy` is the original single-weight term (first differences of all raw
+    parameters), kept for the ablation.
+    """
+
+    trans: float = 0.0
+    rot: float = 0.0
+    fingers: float = 0.0
+    order: int = 2
+    metric: bool = True
+
+    def __post_init__(self) -> None:
+        if self.order not in (1, 2):
+            raise GshoiError(f"smoothness order must be 1 or 2, got {self.order}")
+        for name in ("trans", "rot", "fingers"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise GshoiError(f"smoothness weight {name} must be a finite number >= 0, got {v}")
+
+    @classmethod
+    def legacy(cls, weight: float) -> Smoothness:
+        """The original term: ``weight``² Σ_f ‖x_f − x_{f−1}‖² over all raw parameters (m per rad)."""
+        return cls(weight, weight, weight, order=1, metric=False)
+
+    @property
+    def active(self) -> bool:
+        return max(self.trans, self.rot, self.fingers) > 0
 
 
 def kabsch(src: Tensor, dst: Tensor, w: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -71,30 +125,122 @@ def _unpack(x: Tensor, hand: HandModel) -> tuple[Tensor, Tensor]:
     return hand.euler_to_pose(euler, x[:, :3]), x[:, 3:6]
 
 
-def _block_thomas(D: Tensor, g: Tensor, c: float) -> Tensor:
-    """Solve block-tridiagonal systems. D: [B, F, n, n] diagonal blocks, off-diagonal −c·I;
-    g: [B, F, n] → x: [B, F, n]."""
-    _B, F, _n, _ = D.shape
-    if F == 1 or c == 0.0:
-        return torch.linalg.solve(D, g.unsqueeze(-1)).squeeze(-1)
-    Dp = [D[:, 0]]
-    gp = [g[:, 0]]
-    for f in range(1, F):
-        # L = (−cI) Dp⁻¹ ; D'_f = D_f − L (−cI) = D_f − c² Dp⁻¹ ; g'_f = g_f + c Dp⁻¹ g'
-        inv = torch.linalg.inv(Dp[-1])
-        Dp.append(D[:, f] - c * c * inv)
-        gp.append(g[:, f] + c * (inv @ gp[-1].unsqueeze(-1)).squeeze(-1))
-    x = [torch.linalg.solve(Dp[-1], gp[-1].unsqueeze(-1)).squeeze(-1)]
-    for f in range(F - 2, -1, -1):
-        rhs = gp[f] + c * x[0]
-        x.insert(0, torch.linalg.solve(Dp[f], rhs.unsqueeze(-1)).squeeze(-1))
-    return torch.stack(x, 1)
-
-
 def _jacobian(fn, x: Tensor, basis: Tensor) -> Tensor:
     """Per-row Jacobians of a row-wise function: x [N, n] → [N, R, n], one JVP per column."""
     J = torch.func.vmap(lambda v: torch.func.jvp(fn, (x,), (v.expand_as(x),))[1])(basis)
     return J.permute(1, 2, 0)
+
+
+def jvp_linearizer(
+    hand: HandModel, y: Tensor, conf: Tensor, shape: Tensor, limit_weight: float, prior_weight: float
+) -> Linearizer:
+    """Frame-local terms by autodiff (any hand model; the reference for the analytic one).
+
+    y: [B, F, 21, 3] targets (zeros where missing), conf: [B, F, 21], shape: [B, S]; the
+    residuals are evaluated in y's dtype.
+    """
+    B, F = y.shape[:2]
+    dt = y.dtype
+    sw = conf.reshape(B * F, NUM_KEYPOINTS, 1).sqrt()
+    yt = y.reshape(B * F, NUM_KEYPOINTS, 3)
+    shape_n = shape.unsqueeze(1).expand(B, F, -1).reshape(B * F, -1)
+    lim = hand.limits.to(y).reshape(45, 2)
+    eye = torch.eye(_NP, dtype=dt)
+
+    def residual(xv: Tensor) -> Tensor:  # [N, 51] → [N, 63 + 45 + 45]
+        pose, trans = _unpack(xv, hand)
+        kp = hand.forward(pose, trans, shape_n).keypoints
+        r_kp = (sw * (kp - yt)).reshape(-1, 63)
+        e = xv[:, 6:]
+        r_lim = limit_weight * (torch.relu(lim[:, 0] - e) + torch.relu(e - lim[:, 1]))
+        return torch.cat([r_kp, r_lim, prior_weight * e], -1)
+
+    def lin(x: np.ndarray, want_jac: bool):
+        xt = torch.as_tensor(x, dtype=dt)
+        r = residual(xt)
+        cost = (r.double() ** 2).sum(-1).numpy()
+        if not want_jac:
+            return cost, None, None
+        J = _jacobian(residual, xt, eye).double()  # [N, R, 51]
+        H = (J.transpose(1, 2) @ J).numpy()
+        g = -(J.transpose(1, 2) @ r.double().unsqueeze(-1)).squeeze(-1).numpy()
+        return cost, H, g
+
+    return lin
+
+
+def analytic_linearizer(
+    hand, y: Tensor, conf: Tensor, shape: Tensor, limit_weight: float, prior_weight: float
+) -> Linearizer:
+    """Frame-local terms with the analytic Jacobian (OpenHand; float64, compiled).
+
+    y: [B, F, 21, 3] targets (zeros where missing), conf: [B, F, 21], shape: [B, S].
+    """
+    from gshoi.hand import _fit_numba as kern
+    from gshoi.hand.stream_ik import hand_constants
+
+    B, F = y.shape[:2]
+    consts = [hand_constants(hand, shape[b]) for b in range(B)]
+    c = consts[0]
+    p0 = np.stack([k.p0 for k in consts])
+    off = np.stack([k.off for k in consts])
+    tip_off = np.stack([k.tip_off for k in consts])
+    yn = np.ascontiguousarray(y.detach().cpu().double().numpy().reshape(B * F, NUM_KEYPOINTS, 3))
+    wn = np.ascontiguousarray(conf.detach().cpu().double().numpy().reshape(B * F, NUM_KEYPOINTS))
+    track = np.repeat(np.arange(B, dtype=np.int64), F)
+    wl, wp = float(limit_weight), float(prior_weight)
+
+    def lin(x: np.ndarray, want_jac: bool):
+        N = x.shape[0]
+        cost = np.empty(N)
+        kp = np.empty((N, NUM_KEYPOINTS, 3))
+        H = np.empty((N, _NP, _NP)) if want_jac else np.empty((1, _NP, _NP))
+        g = np.empty((N, _NP)) if want_jac else np.empty((1, _NP))
+        kern.linearize(
+            np.ascontiguousarray(x, dtype=np.float64), yn, wn, track, wl, wp, c.lo, c.hi,
+            c.parent, c.rel, c.A0, p0, off, c.tip_joint, tip_off, c.kp_src, c.chain,
+            want_jac, H, g, cost, kp,
+        )  # fmt: skip
+        return (cost, H, g) if want_jac else (cost, None, None)
+
+    return lin
+
+
+def _resolve_jacobian(hand: HandModel, jacobian: str) -> str:
+    if jacobian not in JACOBIANS:
+        raise GshoiError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
+    from gshoi.hand.openhand import OpenHand
+
+    is_open = isinstance(hand, OpenHand)
+    if jacobian == "analytic" and not is_open:
+        raise GshoiError(f"the analytic Jacobian needs an OpenHand, got {type(hand).__name__}; use 'jvp'")
+    if jacobian == "auto":
+        return "analytic" if is_open else "jvp"
+    return jacobian
+
+
+def make_linearizer(kind: str, hand, y, conf, shape, limit_weight, prior_weight) -> Linearizer:
+    """The frame-local linearizer of a Jacobian kind ("analytic" or "jvp"); arguments as above."""
+    fn = analytic_linearizer if kind == "analytic" else jvp_linearizer
+    return fn(hand, y, conf, shape, limit_weight, prior_weight)
+
+
+def smoothness_weights(hand: HandModel, shape: Tensor, smooth: Smoothness, kind: str) -> np.ndarray:
+    """Squared per-parameter smoothness weights W² [B, 51] for shapes [B, S] (see :class:`Smoothness`)."""
+    B = shape.shape[0]
+    w = np.concatenate([np.full(3, smooth.rot), np.full(3, smooth.trans), np.full(45, smooth.fingers)])
+    W2 = np.tile(w**2, (B, 1))
+    if not smooth.metric:
+        return W2
+    y = torch.zeros(B, 1, NUM_KEYPOINTS, 3, dtype=torch.float64)
+    conf = torch.ones(B, 1, NUM_KEYPOINTS, dtype=torch.float64)
+    lin = make_linearizer(kind, hand, y, conf, shape.double(), 0.0, 0.0)
+    _, H, _ = lin(np.zeros((B, _NP)), True)
+    S = np.diagonal(H, axis1=-2, axis2=-1).copy()  # [B, 51]
+    rot = S[:, :3].mean(-1, keepdims=True)
+    fing = S[:, 6:].reshape(B, 15, 3).mean(-1, keepdims=True)
+    S = np.concatenate([np.repeat(rot, 3, 1), S[:, 3:6], np.repeat(fing, 3, -1).reshape(B, 45)], 1)
+    return W2 * S
 
 
 @contextmanager
@@ -130,11 +276,13 @@ def fit_pose(
     init_pose: Tensor | None = None,
     init_trans: Tensor | None = None,
     smooth_weight: float = 0.0,
+    smooth: Smoothness | None = None,
     limit_weight: float = 0.05,
     prior_weight: float = 1e-4,
     iterations: int = 60,
     tol: float = 1e-7,
     rtol: float = 1e-5,
+    jacobian: str = "auto",
 ) -> FitResult:
     """Fit poses (and translations) of ``hand`` to target keypoints.
 
@@ -145,21 +293,27 @@ def fit_pose(
         shape: [B, S] or [S] fixed shape (default zeros; see :func:`calibrate_shape`).
         init_pose, init_trans: [B, F, 16, 3], [B, F, 3] warm start (e.g. the previous
             solution); default: Kabsch on the palm plus a flat hand.
-        smooth_weight: weight of the frame-to-frame difference of all parameters
-            (m per rad; 0 fits frames independently).
+        smooth_weight: the legacy smoothness, :meth:`Smoothness.legacy` (frame-to-frame
+            difference of all raw parameters, m per rad; 0 fits frames independently).
+        smooth: per-group smoothness (:class:`Smoothness`); not together with ``smooth_weight``.
         limit_weight, prior_weight: weights of the joint-limit and flat-hand terms.
         iterations, tol, rtol: Levenberg-Marquardt budget; it stops when the largest step is
             below ``tol`` or no track's cost changes by more than ``rtol`` (relative).
+        jacobian: "analytic" (OpenHand only), "jvp" (autodiff, any hand) or "auto".
     """
+    if smooth is not None and smooth_weight:
+        raise GshoiError("pass either smooth_weight (legacy) or smooth, not both")
+    smooth = smooth if smooth is not None else Smoothness.legacy(float(smooth_weight))
+    kind = _resolve_jacobian(hand, jacobian)
     work = keypoints.shape[0] * (keypoints.shape[1] if keypoints.dim() == 4 else 1)
     with _few_threads(work if keypoints.device.type == "cpu" else SMALL_PROBLEM + 1):
-        return _fit_pose(hand, keypoints, confidence, shape, init_pose, init_trans, smooth_weight,
-                         limit_weight, prior_weight, iterations, tol, rtol)  # fmt: skip
+        return _fit_pose(hand, keypoints, confidence, shape, init_pose, init_trans, smooth,
+                         limit_weight, prior_weight, iterations, tol, rtol, kind)  # fmt: skip
 
 
 def _fit_pose(
-    hand, keypoints, confidence, shape, init_pose, init_trans, smooth_weight, limit_weight, prior_weight,
-    iterations, tol, rtol,
+    hand, keypoints, confidence, shape, init_pose, init_trans, smooth, limit_weight, prior_weight,
+    iterations, tol, rtol, kind,
 ) -> FitResult:  # fmt: skip
     squeeze = keypoints.dim() == 3
     if squeeze:
@@ -169,96 +323,110 @@ def _fit_pose(
         init_trans = None if init_trans is None else init_trans.unsqueeze(0)
     if keypoints.dim() != 4 or keypoints.shape[-2:] != (NUM_KEYPOINTS, 3):
         raise ShapeError(f"keypoints must be [B, F, 21, 3] or [F, 21, 3], got {tuple(keypoints.shape)}")
+    device = keypoints.device
+    keypoints = keypoints.cpu()  # the solver runs on the CPU
     B, F = keypoints.shape[:2]
-    dev, dt = keypoints.device, keypoints.dtype
+    dt = keypoints.dtype
     missing = ~torch.isfinite(keypoints).all(-1)  # [B, F, 21]
-    conf = (
-        torch.ones(B, F, NUM_KEYPOINTS, device=dev, dtype=dt)
-        if confidence is None
-        else confidence.to(keypoints)
-    )
+    conf = torch.ones(B, F, NUM_KEYPOINTS, dtype=dt) if confidence is None else confidence.to(keypoints)
     conf = torch.where(missing, torch.zeros_like(conf), conf.clamp(0.0, 1.0))
     y = torch.where(missing.unsqueeze(-1), torch.zeros_like(keypoints), keypoints)
     if shape is None:
-        shape = torch.zeros(B, hand.shape_dim, device=dev, dtype=dt)
+        shape = torch.zeros(B, hand.shape_dim, dtype=dt)
     shape = shape.to(keypoints).reshape(-1, hand.shape_dim).expand(B, -1)
-    shape_n = shape.unsqueeze(1).expand(B, F, -1).reshape(B * F, -1)
+    init_pose = None if init_pose is None else init_pose.cpu()
+    init_trans = None if init_trans is None else init_trans.cpu()
+    x0 = _initial_params(hand, y, conf, shape, init_pose, init_trans)  # [B, F, 51]
 
-    x = _initial_params(hand, y, conf, shape, init_pose, init_trans).reshape(B * F, _NP)
-    lim = hand.limits.to(keypoints).reshape(45, 2)
-    sw = conf.reshape(B * F, NUM_KEYPOINTS, 1).sqrt()
-    yt = y.reshape(B * F, NUM_KEYPOINTS, 3)
-
-    def residual(xv: Tensor) -> Tensor:  # [N, 51] → [N, 63 + 45 + 45]
-        pose, trans = _unpack(xv, hand)
-        kp = hand.forward(pose, trans, shape_n).keypoints
-        r_kp = (sw * (kp - yt)).reshape(-1, 63)
-        e = xv[:, 6:]
-        r_lim = limit_weight * (torch.relu(lim[:, 0] - e) + torch.relu(e - lim[:, 1]))
-        return torch.cat([r_kp, r_lim, prior_weight * e], -1)
-
-    eye_t = torch.eye(_NP, device=dev, dtype=dt)
-    mu = torch.full((B, 1, 1, 1), 1e-3, device=dev, dtype=dt)
-    c2 = smooth_weight**2
-
-    def total_cost(r: Tensor, xs: Tensor) -> Tensor:  # [B]
-        cost = (r.reshape(B, F, -1) ** 2).sum((-1, -2))
-        if F > 1 and smooth_weight > 0:
-            xb = xs.reshape(B, F, _NP)
-            cost = cost + c2 * ((xb[:, 1:] - xb[:, :-1]) ** 2).sum((-1, -2))
-        return cost
-
-    r = residual(x)
-    cost = total_cost(r, x)
-    it = 0
-    for it in range(1, iterations + 1):  # noqa: B007 (it is reported)
-        J = _jacobian(residual, x, eye_t)  # [N, R, 51]
-        JtJ = (J.transpose(1, 2) @ J).reshape(B, F, _NP, _NP)
-        g = -(J.transpose(1, 2) @ r.unsqueeze(-1)).squeeze(-1).reshape(B, F, _NP)
-        xb = x.reshape(B, F, _NP)
-        deg = torch.full((F,), 2.0, device=dev, dtype=dt)
-        if F > 1:
-            deg[0] = deg[-1] = 1.0
-            lap = torch.zeros_like(xb)
-            lap[:, 1:] += xb[:, 1:] - xb[:, :-1]
-            lap[:, :-1] += xb[:, :-1] - xb[:, 1:]
-            g = g - c2 * lap
-        else:
-            deg.zero_()
-        D = JtJ + (c2 * deg).view(1, F, 1, 1) * eye_t
-        diag = torch.diagonal(JtJ, dim1=-2, dim2=-1).clamp_min(1e-9)
-        D = D + mu * torch.diag_embed(diag)
-        step = _block_thomas(D, g, c2 if F > 1 else 0.0)
-        x_new = x + step.reshape(B * F, _NP)
-        r_new = residual(x_new)
-        cost_new = total_cost(r_new, x_new)
-        ok = cost_new < cost  # [B]
-        # Converged: every track either took a step that lowered its cost by < rtol
-        # (relative), or already fits to numerical precision.
-        gain = (cost - cost_new) / cost.clamp_min(1e-30)
-        stalled = bool(((ok & (gain <= rtol)) | (cost <= 1e-16)).all())
-        okn = ok.repeat_interleave(F)
-        x = torch.where(okn.unsqueeze(-1), x_new, x)
-        r = torch.where(okn.unsqueeze(-1), r_new, r)
-        cost = torch.where(ok, cost_new, cost)
-        mu = torch.where(ok.view(B, 1, 1, 1), mu * 0.3, mu * 10.0).clamp(1e-9, 1e9)
-        if float(step.abs().max()) < tol or stalled:
-            break
+    lin = make_linearizer(kind, hand, y, conf, shape, limit_weight, prior_weight)
+    W2 = smoothness_weights(hand, shape, smooth, kind) if smooth.active else np.zeros((B, _NP))
+    x, it = levenberg_marquardt(lin, x0.double().numpy(), W2, smooth.order, iterations, tol, rtol)
+    x = torch.as_tensor(x.reshape(B * F, _NP), dtype=dt)
     pose, trans = _unpack(x, hand)
+    shape_n = shape.unsqueeze(1).expand(B, F, -1).reshape(B * F, -1)
     kp = hand.forward(pose, trans, shape_n).keypoints.reshape(B, F, NUM_KEYPOINTS, 3)
     dist = (kp - y).norm(dim=-1)
     err = (dist * conf).sum(-1) / conf.sum(-1).clamp_min(1e-12)
     res = FitResult(
-        pose=pose.reshape(B, F, 16, 3),
-        trans=trans.reshape(B, F, 3),
-        shape=shape.clone(),
-        euler=x[:, 6:].reshape(B, F, 15, 3),
-        keypoint_error=err,
+        pose=pose.reshape(B, F, 16, 3).to(device),
+        trans=trans.reshape(B, F, 3).to(device),
+        shape=shape.clone().to(device),
+        euler=x[:, 6:].reshape(B, F, 15, 3).to(device),
+        keypoint_error=err.to(device),
         iterations=it,
     )
     if squeeze:
         res = FitResult(res.pose[0], res.trans[0], res.shape[0], res.euler[0], res.keypoint_error[0], it)
     return res
+
+
+def difference_bands(F: int, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The p-th difference operator Dᵖ [F − p, F] and the bands [F, p + 1] of DᵖᵀDᵖ
+    (entry (f, d) = (DᵖᵀDᵖ)[f, f − d]); no differences (p = 0) when F ≤ p."""
+    p = order if F > order else 0
+    Dp = np.eye(F)
+    for _ in range(p):
+        Dp = Dp[1:] - Dp[:-1]
+    M = Dp.T @ Dp
+    bands = np.zeros((F, p + 1))
+    for f in range(F):
+        for d in range(min(p, f) + 1):
+            bands[f, d] = M[f, f - d]
+    return Dp, bands
+
+
+def levenberg_marquardt(
+    lin: Linearizer, x0: np.ndarray, W2: np.ndarray, order: int, iterations: int, tol: float, rtol: float
+) -> tuple[np.ndarray, int]:
+    """Minimise the frame-local terms of ``lin`` plus the smoothness Σ W² (Δᵖx)², per track.
+
+    x0: [B, F, 51] start, W2: [B, 51] squared smoothness weights → (x [B, F, 51], iterations).
+    Marquardt damping μ·diag(JᵀJ), per track; a step is kept only if it lowers that track's
+    cost. Stops after ``iterations`` trials, when the largest step is below ``tol``, or when
+    every track either took a step that lowered its cost by ≤ ``rtol`` (relative) or fits to
+    numerical precision.
+    """
+    from gshoi.hand._fit_numba import band_solve
+
+    B, F, n = x0.shape
+    Dp, bands = difference_bands(F, order)
+    smooth = bands.shape[1] > 1 and bool((W2 > 0).any())
+    W2 = np.ascontiguousarray(W2 if smooth else np.zeros_like(W2))
+
+    def smooth_terms(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # cost [B], gradient/2 [B, F, n]
+        if not smooth:
+            return np.zeros(B), np.zeros_like(x)
+        dx = np.einsum("gf,bfi->bgi", Dp, x) * W2[:, None]
+        return (dx * np.einsum("gf,bfi->bgi", Dp, x)).sum((1, 2)), np.einsum("gf,bgi->bfi", Dp, dx)
+
+    def evaluate(x: np.ndarray):
+        c, H, g = lin(x.reshape(B * F, n), True)
+        sc, sg = smooth_terms(x)
+        return c.reshape(B, F).sum(1) + sc, H.reshape(B, F, n, n), g.reshape(B, F, n) - sg
+
+    x = x0.copy()
+    cost, H, g = evaluate(x)
+    mu = np.full(B, 1e-3)
+    step = np.zeros_like(x)
+    it = 0
+    for it in range(1, iterations + 1):  # noqa: B007 (it is reported)
+        diag = np.clip(np.diagonal(H, axis1=-2, axis2=-1), 1e-9, None)  # [B, F, n]
+        solved = np.ones(B, dtype=bool)
+        for b in range(B):
+            D = H[b].copy()
+            D[:, np.arange(n), np.arange(n)] += mu[b] * diag[b]
+            solved[b] = band_solve(D, W2[b], bands, np.ascontiguousarray(g[b]), step[b])
+        step[~solved] = 0.0
+        x_new = x + step
+        cost_new, H_new, g_new = evaluate(x_new)
+        ok = (cost_new < cost) & solved
+        gain = (cost - cost_new) / np.maximum(cost, 1e-30)
+        stalled = bool(((ok & (gain <= rtol)) | (cost <= 1e-16)).all())
+        x[ok], H[ok], g[ok], cost[ok] = x_new[ok], H_new[ok], g_new[ok], cost_new[ok]
+        mu = np.clip(np.where(ok, mu * 0.3, mu * 10.0), 1e-9, 1e9)
+        if (solved.all() and float(np.abs(step).max()) < tol) or stalled:
+            break
+    return x, it
 
 
 def _initial_params(

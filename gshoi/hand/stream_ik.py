@@ -21,7 +21,7 @@ manifold (``R ← exp(δ) R``), so there is no singularity at π.
 
 Each frame runs a few Levenberg-Marquardt trials (fit_pose's damping and stopping rules).
 The global pose is re-initialised by a Kabsch fit of the palm keypoints
-(:data:`gshoi.hand.fit.PALM_KEYPOINTS`, which move rigidly with the wrist) when the track is
+(:data:`gshoi.hand.topology.PALM_KEYPOINTS`, which move rigidly with the wrist) when the track is
 lost (the first frame, after :meth:`StreamingIK.reset`, after ``lost_after`` frames without
 enough keypoints) or when the warm-started solution's error jumps (above ``reinit_error``
 and ``jump_ratio`` × the track's running mean error); then the candidate with the lower
@@ -44,7 +44,6 @@ import numpy as np
 import torch
 
 from gshoi.errors import GshoiError, ShapeError, require
-from gshoi.hand.fit import PALM_KEYPOINTS
 from gshoi.hand.openhand import OpenHand
 from gshoi.hand.topology import (
     FINGER_JOINTS,
@@ -54,6 +53,7 @@ from gshoi.hand.topology import (
     KEYPOINTS_FROM_MANO21,
     MANO_PARENTS,
     NUM_KEYPOINTS,
+    PALM_KEYPOINTS,
 )
 
 #: Result statuses: solved warm; solved after a Kabsch re-initialisation; not solved (the

@@ -24,6 +24,9 @@ import numpy as np
 
 NUM_JOINTS = 16
 NUM_KEYPOINTS = 21
+#: Keypoints (MediaPipe order) fixed to the palm: wrist, thumb CMC and the four MCPs; they
+#: move rigidly with the wrist, so a Kabsch fit of them gives the global pose.
+PALM_KEYPOINTS = (0, 1, 5, 9, 13, 17)
 NUM_BONES = 20
 EULER_CONVENTION = "XYZ"
 
