@@ -10,7 +10,7 @@ they do):
 3. decode the denoised features into joints (surface points plus predicted offsets,
    averaged over anchors);
 4. fit the hand pose to the denoised joints (:func:`gshoi.hand.fit.fit_pose`), warm-started
-   from the input pose, with a small temporal-smoothness term;
+   from the input pose, with per-group temporal smoothness (``DenoiseConfig.fit_smoothness``);
 5. geometry-aware de-penetration (:mod:`gshoi.gdp`), ``gdp="fast"`` by default.
 """
 
@@ -204,12 +204,21 @@ class Denoiser:
         res = fit_pose(
             hand, joints.float(), shape=shape,
             init_pose=track.pose.float(), init_trans=torch.as_tensor(track.trans).float(),
-            smooth_weight=self.config.smooth_weight, iterations=self.config.fit_iterations,
+            smooth=self.smoothness(), iterations=self.config.fit_iterations,
         )  # fmt: skip
         return PoseTrack.from_pose(
             hand, res.pose.detach(), res.trans.detach(), shape,
             object_id=track.object_id, fps=track.fps, hand_model=track.hand_model,
         )  # fmt: skip
+
+    def smoothness(self):
+        """The pose fit's :class:`~gshoi.hand.fit.Smoothness` from the config (metric or legacy)."""
+        from gshoi.hand.fit import Smoothness
+
+        c = self.config
+        if c.fit_smoothness == "legacy":
+            return Smoothness.legacy(c.smooth_weight)
+        return Smoothness(c.smooth_trans, c.smooth_rot, c.smooth_fingers, order=c.smooth_order)
 
     def depenetrate(self, track: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
         """Step 5 (GDP) with the configured method; returns the track unchanged for ``gdp="off"``."""

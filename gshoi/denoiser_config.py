@@ -6,10 +6,11 @@ from dataclasses import dataclass
 
 from gshoi.errors import GshoiError
 
-__all__ = ["GDP_METHODS", "SAMPLERS", "DenoiseConfig"]
+__all__ = ["FIT_SMOOTHNESS", "GDP_METHODS", "SAMPLERS", "DenoiseConfig"]
 
 GDP_METHODS = ("off", "paper", "fast")
 SAMPLERS = ("ddim", "ddpm")
+FIT_SMOOTHNESS = ("metric", "legacy")
 
 
 @dataclass
@@ -24,7 +25,16 @@ class DenoiseConfig:
     stride: int = 5
     gdp: str = "fast"
     fit_iterations: int = 30
-    smooth_weight: float = 0.3
+    # Pose-fit smoothness (gshoi.hand.fit.Smoothness). "metric": per-group, dimensionless
+    # weights on the keypoint motion each parameter causes, over the p-th frame difference
+    # (smooth_order); "legacy": the original single weight smooth_weight on the raw
+    # parameters' first differences (the ablation). Chosen on train sequences (docs/denoise.md).
+    fit_smoothness: str = "metric"
+    smooth_trans: float = 3.0
+    smooth_rot: float = 3.0
+    smooth_fingers: float = 1.0
+    smooth_order: int = 2
+    smooth_weight: float = 0.3  # legacy only
     diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
     refine: int = 0  # J2GS: rebuild the surface points at the decoded joints and decode again
     threads: int | None = 1  # torch CPU threads during a call (restored after); None: leave as is
@@ -33,6 +43,12 @@ class DenoiseConfig:
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise GshoiError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.fit_smoothness not in FIT_SMOOTHNESS:
+            raise GshoiError(f"fit_smoothness must be one of {FIT_SMOOTHNESS}, got {self.fit_smoothness!r}")
+        if self.smooth_order not in (1, 2):
+            raise GshoiError(f"smooth_order must be 1 or 2, got {self.smooth_order}")
+        if min(self.smooth_trans, self.smooth_rot, self.smooth_fingers, self.smooth_weight) < 0:
+            raise GshoiError("smoothness weights must be >= 0")
         if self.gdp not in GDP_METHODS:
             raise GshoiError(f"gdp must be one of {GDP_METHODS}, got {self.gdp!r}")
         if not 0 <= self.t0 < 1000:

@@ -14,7 +14,7 @@ log = logging.getLogger(__name__)
 
 def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     """Options shared by ``gshoi denoise`` and ``gshoi demo``."""
-    from gshoi.denoiser_config import GDP_METHODS, SAMPLERS, DenoiseConfig
+    from gshoi.denoiser_config import FIT_SMOOTHNESS, GDP_METHODS, SAMPLERS, DenoiseConfig
 
     d = DenoiseConfig()
     p.add_argument("--checkpoint", help="checkpoint directory (default: the shipped one for --repr)")
@@ -26,6 +26,10 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gdp", default=d.gdp, choices=GDP_METHODS, help="geometry-aware de-penetration")
     p.add_argument("--no-diffusion", action="store_true", help="skip the diffusion stage (GDP alone)")
     p.add_argument("--refine", type=int, default=d.refine, help="J2GS decode refinements")
+    p.add_argument(
+        "--fit-smoothness", default=d.fit_smoothness, choices=FIT_SMOOTHNESS,
+        help="pose-fit smoothness: per-group metric weights, or the legacy raw-parameter weight",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
@@ -42,6 +46,7 @@ def make_denoiser(args: argparse.Namespace):
         seed=args.seed,
         diffusion=not args.no_diffusion,
         refine=args.refine,
+        fit_smoothness=args.fit_smoothness,
     )
     if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
         raise MissingFileError(f"--checkpoint {args.checkpoint}: no such directory")
