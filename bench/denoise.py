@@ -1,13 +1,16 @@
 """Latency of the denoiser on one 10-frame window (2 CPU cores); prints ONE JSON object.
 
 Breakdown: representation (anchor selection + J2GS depth maps + unprojection), diffusion
-(per network step and total), decoding, pose fit and GDP, for the few-step DDIM sampler and
-the full DDPM chain from t0. The window is the first 10 frames of the bundled demo
+(per network step and total), decoding, pose fit (and its share of the total) and GDP, for
+the few-step DDIM sampler and the full DDPM chain from t0. ``fit_alone``: the pose fit of
+the window on its own, with the autodiff (JVP, the old) and the analytic Jacobian, and with
+the legacy and the metric smoothness, timed in this process (ratios are what to compare). The window is the first 10 frames of the bundled demo
 sequence (gshoi/assets/demo) when it exists, else a grasp hovering over a synthetic box.
 The checkpoint is the shipped one (``--checkpoint`` to change); without one, a randomly
 initialised network of the default size is timed (latency does not depend on the weights).
 
-    .venv/bin/python bench/denoise.py [--checkpoint DIR] [--repr j2gs|anchor] [--repeats 3] [--threads 1]
+    .venv/bin/python bench/denoise.py [--checkpoint DIR] [--repr j2gs|anchor] [--repeats 3] [--threads 1] \
+        [--out docs/results/bench_denoise.json]
 """
 
 from __future__ import annotations
@@ -72,6 +75,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--ddim-steps", type=int, default=10)
     p.add_argument("--t0", type=int, default=None, help="default: DenoiseConfig().t0")
+    p.add_argument("--out", help="also write the JSON here")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     from gshoi.denoiser import DenoiseConfig, Denoiser, shipped_checkpoint
@@ -111,10 +115,40 @@ def main() -> None:
         n_steps = a.ddim_steps if name == "ddim" else t0 + 1
         med["diffusion_per_step_s"] = med["diffusion_s"] / n_steps
         med["network_steps"] = n_steps
+        med["fit_share"] = med["fit_s"] / med["total_s"]
         result["samplers"][name] = med
-    result["goal_end_to_end_s"] = 2.0
-    result["ddim_meets_goal"] = result["samplers"]["ddim"]["total_s"] <= 2.0
-    print(json.dumps(with_versions(result), indent=1, default=float))
+    result["fit_alone"] = _fit_alone(base, track, gaussians, a.repeats)
+    result["goal_end_to_end_s"] = 1.0
+    result["ddim_meets_goal"] = result["samplers"]["ddim"]["total_s"] <= 1.0
+    text = json.dumps(with_versions(result), indent=1, default=float)
+    if a.out:
+        Path(a.out).write_text(text + "\n")
+    print(text)
+
+
+def _fit_alone(den, track, gaussians, repeats: int) -> dict:
+    """Median seconds of the window's pose fit: JVP vs analytic Jacobian, legacy vs metric smoothness."""
+    from gshoi.hand.fit import Smoothness, fit_pose
+
+    joints, _ = den.denoise_joints(torch.as_tensor(track.keypoints), gaussians)
+    hand = den._hand_for(track)
+    kw = dict(
+        shape=torch.as_tensor(track.shape).float(), init_pose=track.pose.float(),
+        init_trans=torch.as_tensor(track.trans).float(), iterations=den.config.fit_iterations,
+    )  # fmt: skip
+    out: dict = {"frames": len(track), "iterations_cap": den.config.fit_iterations}
+    for sname, smooth in (("legacy", Smoothness.legacy(den.config.smooth_weight)), ("metric", den.smoothness())):
+        for jac in ("jvp", "analytic"):
+            fit_pose(hand, joints, smooth=smooth, jacobian=jac, **kw)  # warm-up
+            times, its = [], 0
+            for _ in range(repeats):
+                t = time.perf_counter()
+                its = fit_pose(hand, joints, smooth=smooth, jacobian=jac, **kw).iterations
+                times.append(time.perf_counter() - t)
+            out[f"{sname}_{jac}_s"] = statistics.median(times)
+            out[f"{sname}_{jac}_iterations"] = its
+        out[f"{sname}_speedup_analytic_vs_jvp"] = out[f"{sname}_jvp_s"] / out[f"{sname}_analytic_s"]
+    return out
 
 
 if __name__ == "__main__":
