@@ -30,9 +30,9 @@ class DenoiseConfig:
     # (smooth_order); "legacy": the original single weight smooth_weight on the raw
     # parameters' first differences (the ablation). Chosen on train sequences (docs/denoise.md).
     fit_smoothness: str = "metric"
-    smooth_trans: float = 3.0
-    smooth_rot: float = 3.0
-    smooth_fingers: float = 1.0
+    smooth_trans: float = 30.0
+    smooth_rot: float = 10.0
+    smooth_fingers: float = 10.0
     smooth_order: int = 2
     smooth_weight: float = 0.3  # legacy only
     diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
