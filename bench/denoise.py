@@ -4,8 +4,8 @@ Breakdown: representation (anchor selection + J2GS depth maps + unprojection), d
 (per network step and total), decoding, pose fit (and its share of the total) and GDP, for
 the few-step DDIM sampler and the full DDPM chain from t0. ``fit_alone``: the pose fit of
 the window on its own, with the autodiff (JVP, the old) and the analytic Jacobian, and with
-the legacy and the metric smoothness, timed in this process (ratios are what to compare). The window is the first 10 frames of the bundled demo
-sequence (gshoi/assets/demo) when it exists, else a grasp hovering over a synthetic box.
+the legacy and the metric smoothness, timed in this process (ratios are what to compare).
+The window is the first 10 frames of the bundled demo sequence (gshoi/assets/demo) when it exists, else a grasp hovering over a synthetic box.
 The checkpoint is the shipped one (``--checkpoint`` to change); without one, a randomly
 initialised network of the default size is timed (latency does not depend on the weights).
 
@@ -137,7 +137,10 @@ def _fit_alone(den, track, gaussians, repeats: int) -> dict:
         init_trans=torch.as_tensor(track.trans).float(), iterations=den.config.fit_iterations,
     )  # fmt: skip
     out: dict = {"frames": len(track), "iterations_cap": den.config.fit_iterations}
-    for sname, smooth in (("legacy", Smoothness.legacy(den.config.smooth_weight)), ("metric", den.smoothness())):
+    for sname, smooth in (
+        ("legacy", Smoothness.legacy(den.config.smooth_weight)),
+        ("metric", den.smoothness()),
+    ):
         for jac in ("jvp", "analytic"):
             fit_pose(hand, joints, smooth=smooth, jacobian=jac, **kw)  # warm-up
             times, its = [], 0

@@ -195,8 +195,11 @@ class Denoiser:
         times["decode_s"] = time.perf_counter() - t
         return (acc / cnt).float(), times
 
-    def fit(self, joints: Tensor, track: PoseTrack) -> PoseTrack:
-        """Fit the track's hand to joints [F, 21, 3], warm-started from the track (step 4)."""
+    def fit(self, joints: Tensor, track: PoseTrack, smooth=None) -> PoseTrack:
+        """Fit the track's hand to joints [F, 21, 3], warm-started from the track (step 4).
+
+        ``smooth``: a :class:`~gshoi.hand.fit.Smoothness` instead of the config's (for searches).
+        """
         from gshoi.hand.fit import fit_pose
 
         hand = self._hand_for(track)
@@ -204,7 +207,7 @@ class Denoiser:
         res = fit_pose(
             hand, joints.float(), shape=shape,
             init_pose=track.pose.float(), init_trans=torch.as_tensor(track.trans).float(),
-            smooth=self.smoothness(), iterations=self.config.fit_iterations,
+            smooth=self.smoothness() if smooth is None else smooth, iterations=self.config.fit_iterations,
         )  # fmt: skip
         return PoseTrack.from_pose(
             hand, res.pose.detach(), res.trans.detach(), shape,
