@@ -5,7 +5,8 @@ Breakdown: representation (anchor selection + J2GS depth maps + unprojection), d
 the few-step DDIM sampler and the full DDPM chain from t0. ``fit_alone``: the pose fit of
 the window on its own, with the autodiff (JVP, the old) and the analytic Jacobian, and with
 the legacy and the metric smoothness, timed in this process (ratios are what to compare).
-The window is the first 10 frames of the bundled demo sequence (gshoi/assets/demo) when it exists, else a grasp hovering over a synthetic box.
+The window is the first 10 frames of the bundled demo sequence (gshoi/assets/demo) when it
+exists, else a grasp hovering over a synthetic box.
 The checkpoint is the shipped one (``--checkpoint`` to change); without one, a randomly
 initialised network of the default size is timed (latency does not depend on the weights).
 
