@@ -17,7 +17,8 @@ factorisation: the cost is linear in the number of frames.
 Jacobians: for :class:`~gshoi.hand.openhand.OpenHand` they are analytic, computed in
 compiled code by the streaming IK's kernels (:mod:`gshoi.hand._fit_numba`); for any other
 :class:`~gshoi.hand.base.HandModel` (and as the tests' reference) they come from
-forward-mode autodiff, one JVP per parameter (``jacobian="jvp"``), about 15× slower.
+forward-mode autodiff, one JVP per parameter (``jacobian="jvp"``), about 30× slower on a
+10-frame window (``bench/denoise.py``, ``fit_alone``).
 
 The global pose is initialised by a Kabsch fit of the palm keypoints, which move rigidly
 with the wrist, so the solver never starts on the wrong side of the hand.
