@@ -5,7 +5,8 @@ tracker frame, at the tracker's rate (120–295 Hz for a Leap), with a bounded c
 :func:`gshoi.hand.fit.fit_pose` solves whole tracks (with the same analytic Jacobian, but
 per-call set-up and a Python solver loop: 15–30 frames/s when called per frame);
 :class:`StreamingIK` solves the same objective for one frame, warm-started from the previous
-frame's solution, in compiled code (numba) with an analytic Jacobian: tens of microseconds per frame (docs/hand.md has the measured figures).
+frame's solution, in compiled code (numba) with an analytic Jacobian: tens of microseconds
+per frame (docs/hand.md has the measured figures).
 
 Objective of a frame (fit_pose's, for one frame, plus a pull to the previous solution):
 
