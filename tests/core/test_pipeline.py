@@ -73,6 +73,31 @@ def test_full_pipeline_with_gdp(scene):
     np.testing.assert_allclose(again.keypoints, out.keypoints, atol=1e-6)  # seeded
 
 
+def test_fit_smoothness_metric_or_legacy(scene):
+    """The default fit smooths a whole-hand (translation) jitter that the legacy weight leaves."""
+    from gshoi.hand.fit import Smoothness
+
+    _, _, track, ckpt = scene
+    den = Denoiser(ckpt, config=DenoiseConfig(fit_iterations=10))
+    legacy = den.with_config(fit_smoothness="legacy")
+    assert den.smoothness() == Smoothness(30.0, 10.0, 10.0, order=2)
+    assert legacy.smoothness() == Smoothness.legacy(0.3)
+    gen = torch.Generator().manual_seed(0)
+    kp = torch.as_tensor(track.keypoints).float()
+    jittery = kp + 0.01 * torch.randn(len(track), 1, 3, generator=gen)  # the hand jumps ~1 cm a frame
+
+    def jitter(t: PoseTrack) -> float:
+        tr = np.asarray(t.trans)
+        return float(np.linalg.norm(tr[2:] - 2 * tr[1:-1] + tr[:-2], axis=-1).mean())
+
+    j_legacy = jitter(legacy.fit(jittery, track))
+    assert j_legacy > 0.5 * 0.01 * np.sqrt(3 * 6)  # about the input's (σ √6 per axis)
+    assert jitter(den.fit(jittery, track)) < 0.1 * j_legacy
+    for bad in ({"fit_smoothness": "none"}, {"smooth_order": 3}, {"smooth_trans": -1.0}):
+        with pytest.raises(GshoiError):
+            DenoiseConfig(**bad)
+
+
 def test_bad_inputs(scene, tmp_path):
     _, g, track, ckpt = scene
     den = Denoiser(ckpt, config=DenoiseConfig(steps=1, gdp="off", fit_iterations=2))
