@@ -41,7 +41,7 @@ _TILE = 8  # pixel tiles are at most 8×8
 # Column layout of SurfelGrid.data.
 _OP, _R3, _M2, _RHO = 14, 15, 16, 17
 _SQRT2 = math.sqrt(2.0)
-_NFR = 17  # camera-space frame: c(3) u(3) v(3) n(3) pcn pcu pcv 1/su 1/sv
+_NFR = 18  # camera-space frame: c(3) u(3) v(3) n(3) pcn pcu pcv 1/su 1/sv, then r_max (per camera)
 
 _jit = nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 _jit_inline = nb.njit(cache=True, error_model="numpy", inline="always", fastmath={"contract"})
@@ -60,7 +60,7 @@ def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
     zc, nzc, dn0, au, av = fc[0], fc[1], fc[2], fc[3], fc[4]
     u0, u1, v0, v1, n0, n1 = fc[5], fc[6], fc[7], fc[8], fc[9], fc[10]
     isu, isv, op, xc, yc, sfx, sfy = fc[11], fc[12], fc[13], fc[14], fc[15], fc[16], fc[17]
-    nearf, farf = fc[18], fc[19]
+    nearf, farf, zlo, zhi, eps = fc[18], fc[19], fc[20], fc[21], kc[18]
     fin = 0
     for k in range(TP):
         dx = pix[tl, 0, k] - xc
@@ -95,20 +95,32 @@ def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
         p = p * p
         p = p * p
         a = min(op * p, AMAX)
-        Tp = st8[tl, 0, k]
-        live = Tp >= TSTOP
+        # Stop rule (fast_depth docstring): before and after this surfel, a pixel stops once
+        # T < T_STOP, or T < ½ and T·max(zhi − D, D − zlo) < ε (D = Σwz/Σw, multiplied out).
+        Tp = st8[tl, 0, k]  # < 0 once stopped (|T| kept), 0 on padding pixels
+        sw0 = st8[tl, 1, k]
+        swz0 = st8[tl, 2, k]
+        dz0 = max(zhi * sw0 - swz0, swz0 - zlo * sw0)
+        stop0 = (Tp < TSTOP) | ((Tp < HALF) & (Tp * dz0 < eps * sw0))
+        started = Tp > ZERO
+        live = started & ~stop0
         ok = (a >= AMIN) & live
         if check_z:
             ok = ok & (zi >= nearf) & (zi <= farf)
         a = a if ok else ZERO
         w = a * Tp  # 0 where not composited (zi is finite)
-        st8[tl, 1, k] += w
-        st8[tl, 2, k] += w * zi
+        sw = sw0 + w
+        swz = swz0 + w * zi
+        st8[tl, 1, k] = sw
+        st8[tl, 2, k] = swz
         Tn = Tp * (ONE - a)
-        st8[tl, 0, k] = Tn
         mo = st8[tl, 3, k]  # load first: a conditional load would stop vectorisation
         st8[tl, 3, k] = zi if ((Tn < HALF) & (Tp >= HALF)) else mo  # crossing ⇒ composited
-        fin += 1 if (live & (Tn < TSTOP)) else 0
+        dz1 = max(zhi * sw - swz, swz - zlo * sw)
+        stop1 = (Tn < TSTOP) | ((Tn < HALF) & (Tn * dz1 < eps * sw))
+        newly = started & (stop0 | stop1)  # later surfels have zlo ≥ this one's: they stop too
+        st8[tl, 0, k] = -Tn if newly else Tn
+        fin += 1 if newly else 0
     return fin
 
 
@@ -173,6 +185,7 @@ def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nt
     fc[14], fc[15] = c0 * ic2, c1 * ic2  # centre ray slopes
     fc[16], fc[17] = fx * _SQRT2, fy * _SQRT2
     fc[18], fc[19] = near, far
+    fc[20] = max(near, c2 - fr[17])  # no later surfel contributes a z below this (fr[17] = r_max)
     r = data[pos, _R3]
     zin = (c2 - r > near) & (c2 + r < far)  # every contributing z lies in [near, far]
 
@@ -277,6 +290,11 @@ def _render_camera(
         return 0
     active = W * H
     ncomp = 0
+    # Depth bounds of the stop rule: every contributing z lies in [near, far] and within r_max
+    # of a centre, and every centre lies in the bounding sphere.
+    zc = R[2, 0] * sph_c[0] + R[2, 1] * sph_c[1] + R[2, 2] * sph_c[2] + t[2]
+    fr[17] = r_max
+    fc[21] = min(far, zc + sph_r + r_max)
     if not cull:  # one slab holding every surfel in front of the near plane, full image
         n = 0
         for q in range(M):
@@ -305,7 +323,6 @@ def _render_camera(
     cn[3] = math.sqrt(sl[0] * sl[0] + sl[3] * sl[3] + 1.0)
     mx_, my_ = m_max / fx, m_max / fy  # 2D margin as a slope
     e0, e1, e2, e3 = sl[0] - mx_, sl[1] + mx_, sl[2] - my_, sl[3] + my_
-    zc = R[2, 0] * sph_c[0] + R[2, 1] * sph_c[1] + R[2, 2] * sph_c[2] + t[2]
     a = max(near, zc - sph_r)
     z_end = min(far + r_max, zc + sph_r)
     width = max(sl[1] - sl[0], sl[3] - sl[2]) + 2.0 * max(mx_, my_)
@@ -463,20 +480,24 @@ def render_all(
                     s = st8[tl, 1, k]
                     out_depth[c, j * W + i] = st8[tl, 2, k] / s if s > 0.0 else 0.0
                     out_median[c, j * W + i] = st8[tl, 3, k]
-                    out_alpha[c, j * W + i] = 1.0 - st8[tl, 0, k]
+                    out_alpha[c, j * W + i] = 1.0 - abs(st8[tl, 0, k])
 
 
-def constants(dtype, max_ray_norm: float = 1.0, max_opacity: float = 1.0) -> np.ndarray:
+def constants(
+    dtype, max_ray_norm: float = 1.0, max_opacity: float = 1.0, depth_tol: float = 0.0
+) -> np.ndarray:
     """Compositing constants in ``dtype`` (float32 or float64), the kc argument of :func:`render_all`.
 
     max_ray_norm: the largest |d| (camera z = 1) of any pixel ray. The parallel-ray test is
     skipped on tiles where |n·d|/|d| > 1e-6 at the corners, which proves |n·d| ≥ 1e-8·|d| inside
     only while |d| varies by less than 100× over the image (any field of view below ~178°).
     max_opacity: the largest opacity; ρ is clamped where α < 1/255 is certain (2·ln(255·o) + 0.1).
+    depth_tol: ε of the stop rule (metres); ≤ 0 keeps only T < 1e-4 (kc[18] = −1 never fires).
     """
     kc = np.zeros(24, dtype=dtype)
     kc[23] = 1.0 if max_ray_norm < 100.0 else 0.0
     clamp = max(_RHO_CLAMP, 2.0 * math.log(255.0 * max(max_opacity, 1e-30)) + 0.1)
     kc[:10] = [0.0, 1.0, 0.5, 2.0, np.inf, ALPHA_MIN, ALPHA_MAX, T_STOP, clamp, -1.0 / 32.0]
     kc[10:18] = [1.0 / math.factorial(k) for k in range(9, 1, -1)]  # Taylor coefficients 1/9! … 1/2!
+    kc[18] = depth_tol if depth_tol > 0.0 else -1.0
     return kc

@@ -3,17 +3,19 @@
 Per chunk of cameras: an exact culling mask over every (camera, surfel) pair, a stable sort of
 the candidates by centre depth into a fixed-size padded list [C, K], then the whole
 composite as dense [C, K, P] tensor ops (exclusive cumulative product of 1 − α along K gives
-each surfel's transmittance, so early stop is "composite only while T ≥ 1e-4"). No Python loop
+each surfel's transmittance; the stop rule of :mod:`gshoi.render.fast_depth` is evaluated on
+the unstopped running sums and a pixel composites only before its first stop). No Python loop
 runs per camera; on CUDA with the default budget a J2GS batch is a single chunk.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from gshoi.geometry import quaternion_to_matrix
-from gshoi.render.culling import ALPHA_MAX, ALPHA_MIN, T_STOP, surfel_bounds
+from gshoi.render.culling import ALPHA_MAX, ALPHA_MIN, T_STOP, bounding_sphere, surfel_bounds
 
 _PAR_EPS2 = 1e-16
 
@@ -69,8 +71,12 @@ def render_torch(
     *,
     cull: bool = True,
     budget: int | None = None,
+    depth_tol: float = 0.0,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """→ (depth_expected, depth_median, alpha) each [C, H, W], and candidates per camera [C]."""
+    """→ (depth_expected, depth_median, alpha) each [C, H, W], and candidates per camera [C].
+
+    depth_tol: ε of the stop rule (metres); ≤ 0 stops on T < 1e-4 only.
+    """
     dev, dt = means.device, means.dtype
     C, N, P = viewmats.shape[0], means.shape[0], W * H
     out = [torch.zeros(C, P, device=dev, dtype=dt) for _ in range(3)]
@@ -88,6 +94,17 @@ def render_torch(
     pix_y = jj.repeat_interleave(W)
     sl = torch.stack([(0.5 - cx) / fx, (W - 0.5 - cx) / fx, (0.5 - cy) / fy, (H - 0.5 - cy) / fy], 1)
     Rc, tc = viewmats[:, :3, :3], viewmats[:, :3, 3]
+    # Depth bounds of the stop rule, as the numba kernel computes them (bounding sphere of the
+    # centres that can ever be visible, largest 3D footprint radius).
+    vis = r3d >= 0.0
+    if bool(vis.any()):
+        sc, sr = bounding_sphere(means[vis].detach().to("cpu", torch.float64).numpy())
+        r_max = float(r3d.max())
+    else:
+        sc, sr, r_max = np.zeros(3), 0.0, 0.0
+    zc = Rc[:, 2, :] @ torch.as_tensor(sc, dtype=dt, device=dev) + tc[:, 2]  # [C] sphere centre z
+    zhi = torch.minimum(far, zc + (sr + r_max))  # [C]
+    eps = depth_tol if depth_tol > 0.0 else -1.0
 
     # Pass 1: candidate masks and counts, in chunks that keep [c, N] within the budget.
     step = max(1, budget // max(N, 1))
@@ -123,14 +140,18 @@ def render_torch(
             _composite_chunk(
                 means, rot, scales, opacities, idx, valid, Rc[s:e], tc[s:e], fx[s:e], fy[s:e],
                 cx[s:e], cy[s:e], near[s:e], far[s:e], pix_x, pix_y, [o[s:e] for o in out],
+                zhi[s:e], r_max, eps,
             )  # fmt: skip
     return *(o.reshape(C, H, W) for o in out), counts
 
 
 def _composite_chunk(
-    means, rot, scales, opac, idx, valid, R, t, fx, fy, cx, cy, near, far, pix_x, pix_y, outs
+    means, rot, scales, opac, idx, valid, R, t, fx, fy, cx, cy, near, far, pix_x, pix_y, outs, zhi, r_max, eps
 ):
-    """Dense front-to-back composite of candidates idx: [c, K] into outs (3 × [c, P] views)."""
+    """Dense front-to-back composite of candidates idx: [c, K] into outs (3 × [c, P] views).
+
+    zhi: [c] upper bound of any contributing z; r_max, eps: float (stop rule, fast_depth docstring).
+    """
     mu = means[idx]  # [c, K, 3]
     pc = torch.einsum("cij,ckj->cki", R, mu) + t[:, None, :]
     rc = torch.einsum("cij,ckjl->ckil", R, rot[idx])  # [c, K, 3, 3] camera-space columns
@@ -164,7 +185,17 @@ def _composite_chunk(
     a = torch.where(keep, a, torch.zeros_like(a))
     T_after = torch.cumprod(1.0 - a, dim=1)
     T_before = torch.cat([torch.ones_like(T_after[:, :1]), T_after[:, :-1]], dim=1)
-    comp = keep & (T_before >= T_STOP)
+    # Stop rule on the unstopped running sums: a pixel stops before its first surfel k with
+    # T < T_STOP, or T < ½ and T·max(zhi − D, D − zlo_k) < ε, D = Σwz/Σw of the surfels before k.
+    w_all = a * T_before
+    zero = torch.zeros_like(w_all[:, :1])
+    sw_b = torch.cat([zero, torch.cumsum(w_all, 1)[:, :-1]], 1)
+    swz_b = torch.cat([zero, torch.cumsum(w_all * torch.where(keep, z, torch.zeros_like(z)), 1)[:, :-1]], 1)
+    zlo = torch.maximum(cz - r_max, near[:, None, None])  # [c, K, 1]
+    zh = zhi[:, None, None]
+    dz = torch.maximum(zh * sw_b - swz_b, swz_b - zlo * sw_b)
+    stop = (T_before < T_STOP) | ((T_before < 0.5) & (T_before * dz < eps * sw_b))
+    comp = keep & (torch.cumsum(stop.to(torch.int32), 1) == 0)
     w = torch.where(comp, a * T_before, torch.zeros_like(a))
     sw = w.sum(1)
     swz = (w * torch.where(comp, z, torch.zeros_like(z))).sum(1)

@@ -24,8 +24,10 @@ from torch import Tensor
 __all__ = [
     "ALPHA_MAX",
     "ALPHA_MIN",
+    "DEPTH_TOL",
     "T_STOP",
     "SurfelGrid",
+    "bounding_sphere",
     "build_grid",
     "frustum_slopes",
     "surfel_bounds",
@@ -35,6 +37,10 @@ __all__ = [
 ALPHA_MIN = 1.0 / 255.0  # surfels with α below this are skipped
 ALPHA_MAX = 0.99  # α is clamped to this
 T_STOP = 1e-4  # a pixel stops once its transmittance drops below this
+#: ε (metres) of the fast renderer's early stop: a pixel also stops once no later surfel can
+#: move its expected depth by more than this (see gshoi.render.fast_depth). Half the 0.1 mm
+#: agreement budget, so rounding and the reference's own T < 1e-4 cut keep the rest.
+DEPTH_TOL = 5e-5
 _REL_SAFETY = 1e-6  # relative widening of ρmax against rounding in either renderer
 _ABS_SAFETY = 1e-6
 _MAX_CELLS = 1 << 21  # upper bound on the number of grid cells
@@ -96,6 +102,14 @@ class SurfelGrid:
     m_max: float  # max m2d over all surfels (pixels)
     sphere_c: np.ndarray  # [3] bounding sphere of all centres
     sphere_r: float
+
+
+def bounding_sphere(mu: np.ndarray) -> tuple[np.ndarray, float]:
+    """Sphere holding every point of mu [M, 3] (M ≥ 1): centre of the bounding box, widened radius."""
+    lo, hi = mu.min(axis=0), mu.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = float(np.sqrt(((mu - centre) ** 2).sum(axis=1)).max())
+    return centre, radius * (1.0 + 1e-9) + 1e-12
 
 
 def _quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
@@ -181,9 +195,7 @@ def build_grid(
 
     cols = [mu, rot, 1.0 / sc, op[:, None], r[:, None], m[:, None], rh[:, None]]
     data = np.concatenate(cols, axis=1)[order]
-    lo, hi = mu.min(axis=0), mu.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    radius = float(np.sqrt(((mu - centre) ** 2).sum(axis=1)).max())
+    centre, radius = bounding_sphere(mu)
     return SurfelGrid(
         data=np.ascontiguousarray(data),
         centres=np.ascontiguousarray(
@@ -197,7 +209,7 @@ def build_grid(
         r_max=float(r.max()),
         m_max=float(m.max()),
         sphere_c=centre,
-        sphere_r=radius * (1.0 + 1e-9) + 1e-12,
+        sphere_r=radius,
     )
 
 

@@ -18,12 +18,26 @@ Semantics (identical to the reference rasteriser, so the two can be compared):
 * depth_expected = Σwz / Σw (0 if nothing); depth_median = z where T first drops below 0.5
   (0 if never); alpha = 1 − T_final.
 
+Early stop (``depth_tol`` = ε, default :data:`gshoi.render.culling.DEPTH_TOL` = 0.05 mm).
+The expected depth is normalised by the accumulated alpha, D = Σwz / Σw with Σw = 1 − T.
+If the surfels still to come add weight w' ≤ T at depths z', D moves to
+(Σwz + w'z̄')/(Σw + w'), i.e. by w'(z̄' − D)/(Σw + w') ≤ T·max|z' − D| (the factor
+w'/(Σw + w') grows with w' and equals T at w' = T, since Σw + T = 1). Every later z' lies in
+[zlo, zhi]: zlo = max(near, z_k − r_max) for the next surfel k (centres come in order and a
+hit lies within r_max, the largest 3D footprint radius, of its centre), zhi = min(far, far
+side of the centres' bounding sphere + r_max). So a pixel stops before surfel k once
+T < 1e-4, or T < ½ and T·max(zhi − D, D − zlo) < ε: from there on no surfel could move D by
+more than ε (so where alpha > 0.5 the expected depth is within ε of the render without this
+rule). T < ½ keeps the median depth exact. alpha is then 1 − T at the stop, up to
+T_stop ≤ ε / (zhi − D) below the unstopped alpha. ``depth_tol=0`` gives the T < 1e-4 rule
+alone, which is what the reference rasteriser does.
+
 How the numba backend is fast (see :mod:`gshoi.render._depth_numba`): surfels are indexed once
 per object (uniform grids per class of footprint radius, cached across calls with the same
 values); each camera marches slabs of depth front to back, gathers only the surfels that can
 reach one of its pixels (exact bounds, :mod:`gshoi.render.culling`), sorts them, composites
 them over 8×8 pixel tiles with a vectorised loop, and stops once every pixel's transmittance
-is below 1e-4. One parallel launch covers all cameras; arithmetic is float64.
+has stopped (rule above). One parallel launch covers all cameras; arithmetic is float64.
 """
 
 from __future__ import annotations
@@ -39,6 +53,7 @@ import torch
 from torch import Tensor
 
 from gshoi.errors import GshoiError, ShapeError, require
+from gshoi.render.culling import DEPTH_TOL
 
 __all__ = ["DepthOutput", "joint_cameras", "render_depth"]
 
@@ -160,6 +175,7 @@ def _render_numba(
     dtype=np.float64,
     stage: int = 0,
     slab_limits=None,
+    depth_tol: float = 0.0,
 ):
     """numba backend → ([depth, median, alpha] each [C, H, W] numpy of ``dtype``, stats [C, 7] int64).
 
@@ -178,7 +194,7 @@ def _render_numba(
     stats = np.zeros((C, 7), dtype=np.int64)
     n_chunks = max(1, min(C, 16 * _numba_threads()))
     max_o = float(grid.data[:, 14].max()) if len(grid.data) else 1.0
-    kc = _depth_numba.constants(dtype, _max_ray_norm(K, W, H), max_o)
+    kc = _depth_numba.constants(dtype, _max_ray_norm(K, W, H), max_o, depth_tol)
     limits = (
         np.full(C, -1, dtype=np.int64) if slab_limits is None else np.asarray(slab_limits, dtype=np.int64)
     )
@@ -200,6 +216,7 @@ def render_depth(
     *,
     backend: str = "auto",
     cull: bool = True,
+    depth_tol: float = DEPTH_TOL,
 ) -> DepthOutput:
     """Splat surfels into every camera: expected depth, median depth and alpha, each [C, H, W].
 
@@ -209,10 +226,13 @@ def render_depth(
     culling and per-surfel pixel footprints (every surfel in front of the near plane is tested
     at every pixel): slow, for checking that culling changes nothing. Outputs have the dtype
     and device of ``means``; no gradients flow (use the reference rasteriser for those).
+    depth_tol: ε of the early stop (metres, module docstring); 0 keeps only T < 1e-4.
     The first numba call in a fresh environment compiles the kernel (~25 s; cached on disk).
     """
     if backend not in _BACKENDS:
         raise GshoiError(f"render_depth: backend must be one of {_BACKENDS}, got {backend!r}")
+    if not depth_tol >= 0.0:
+        raise GshoiError(f"render_depth: depth_tol must be ≥ 0 (metres), got {depth_tol}")
     _check_inputs(means, quats, scales, opacities, cameras)
     dev, dt = means.device, means.dtype
     if not dt.is_floating_point:
@@ -221,7 +241,9 @@ def render_depth(
         backend = "torch" if dev.type == "cuda" else "numba"
     C, W, H = cameras.viewmats.shape[0], int(cameras.width), int(cameras.height)
     if backend == "numba":
-        (de, dm, al), _ = _render_numba(means, quats, scales, opacities, cameras, cull=cull)
+        (de, dm, al), _ = _render_numba(
+            means, quats, scales, opacities, cameras, cull=cull, depth_tol=float(depth_tol)
+        )
         conv = [torch.from_numpy(a).to(device=dev, dtype=dt) for a in (de, dm, al)]
         return DepthOutput(*conv)
     from gshoi.render._depth_torch import render_torch
@@ -232,7 +254,7 @@ def render_depth(
     de, dm, al, _ = render_torch(
         cast(means), cast(quats), cast(scales), cast(opacities),
         cast(cameras.viewmats), cast(cameras.Ks), cast(cameras.near), cast(cameras.far),
-        W, H, cull=cull,
+        W, H, cull=cull, depth_tol=float(depth_tol),
     )  # fmt: skip
     assert de.shape == (C, H, W)
     return DepthOutput(de, dm, al)

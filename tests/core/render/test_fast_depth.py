@@ -14,6 +14,8 @@ from scipy.spatial.transform import Rotation
 from gshoi.errors import GshoiError, ShapeError
 from gshoi.geometry import look_at, matrix_to_quaternion
 from gshoi.render.camera import Cameras
+from gshoi.render.culling import DEPTH_TOL as STOP_TOL
+from gshoi.render.culling import surfel_bounds_np
 from gshoi.render.fast_depth import DepthOutput, joint_cameras, render_depth
 from gshoi.render.reference import rasterize
 
@@ -147,9 +149,23 @@ SCENES = [("cloud", cloud_scene), ("sphere", sphere_scene), ("plane", plane_scen
 
 
 # ---------------------------------------------------------------- independent brute force
-def brute_force(means, quats, scales, opac, cams: Cameras) -> dict[str, np.ndarray]:
-    """Per-pixel loop straight from the semantics (numpy float64, scipy rotations, 3×3 solves)."""
+def brute_force(means, quats, scales, opac, cams: Cameras, eps: float = 0.0) -> dict[str, np.ndarray]:
+    """Per-pixel loop straight from the semantics (numpy float64, scipy rotations, 3×3 solves).
+
+    eps > 0 adds the early stop of fast_depth: before each surfel, stop once T < ½ and
+    T·max(zhi − D, D − zlo) < eps (zlo = max(near, centre z − r_max); zhi = min(far, far side of
+    the bounding sphere of the visible centres + r_max)).
+    """
     m, s, o = (np.asarray(x, dtype=np.float64) for x in (means, scales, opac))
+    _, r3d, _ = surfel_bounds_np(s, o)
+    vis = r3d >= 0
+    r_max = float(r3d.max()) if vis.any() else 0.0
+    if vis.any():
+        lo, hi = m[vis].min(0), m[vis].max(0)
+        sph_c = 0.5 * (lo + hi)
+        sph_r = float(np.linalg.norm(m[vis] - sph_c, axis=1).max()) * (1 + 1e-9) + 1e-12
+    else:
+        sph_c, sph_r = np.zeros(3), 0.0
     q = np.asarray(quats, dtype=np.float64)
     rot = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix() if len(q) else np.zeros((0, 3, 3))
     C, H, W = len(cams), cams.height, cams.width
@@ -161,11 +177,15 @@ def brute_force(means, quats, scales, opac, cams: Cameras) -> dict[str, np.ndarr
         rc = np.einsum("ij,njk->nik", V[:3, :3], rot)
         order = np.lexsort((np.arange(len(m)), pc[:, 2]))  # centre z, ties by index
         order = order[pc[order, 2] > near]
+        zhi = min(far, float(V[2, :3] @ sph_c + V[2, 3]) + sph_r + r_max)
         for j in range(H):
             for i in range(W):
                 d = np.array([(i + 0.5 - K[0, 2]) / K[0, 0], (j + 0.5 - K[1, 2]) / K[1, 1], 1.0])
                 T, sw, swz, med = 1.0, 0.0, 0.0, 0.0
                 for k in order:
+                    zlo = max(near, pc[k, 2] - r_max)
+                    if eps > 0 and T < 0.5 and T * max(zhi * sw - swz, swz - zlo * sw) < eps * sw:
+                        break
                     tu, tv, n = rc[k][:, 0], rc[k][:, 1], rc[k][:, 2]
                     # hit = λ d = p + a tu + b tv  ⇔  [d, −tu, −tv] (λ, a, b) = p
                     dn = float(n @ d)
@@ -201,20 +221,30 @@ def _as_np(x) -> dict[str, np.ndarray]:
     return {k: getattr(x, k).detach().double().numpy() for k in ("depth_expected", "depth_median", "alpha")}
 
 
-def assert_agree(got, want, *, what: str, min_opaque: float = 0.0):
-    """alpha within 1e-4 everywhere; both depths within 0.1 mm where the expected alpha > 0.5."""
+def assert_agree(got, want, *, what: str, min_opaque: float = 0.0, stopped: float = 0.0):
+    """alpha within 1e-4 everywhere; both depths within 0.1 mm where the expected alpha > 0.5.
+
+    stopped = ε > 0: ``got`` used the early stop and ``want`` did not. Then the expected depth
+    must be within ε (+ rounding) where alpha > 0.5, the median as before, and alpha may only
+    fall short (never above ``want``) on pixels that stopped with alpha > 0.5.
+    """
     g, w = _as_np(got), _as_np(want)
-    da = np.abs(g["alpha"] - w["alpha"])
-    assert da.max() <= ALPHA_TOL, (
-        f"{what}: alpha differs by {da.max():.3g} at {np.unravel_index(da.argmax(), da.shape)}"
-    )
+    da = g["alpha"] - w["alpha"]
+    if stopped > 0:
+        assert da.max() <= ALPHA_TOL, f"{what}: alpha above the unstopped render by {da.max():.3g}"
+        short = da < -ALPHA_TOL
+        assert (g["alpha"][short] > 0.5).all(), f"{what}: a pixel stopped early with alpha ≤ 0.5"
+    else:
+        worst = np.unravel_index(np.abs(da).argmax(), da.shape)
+        assert np.abs(da).max() <= ALPHA_TOL, f"{what}: alpha differs by {np.abs(da).max():.3g} at {worst}"
     mask = w["alpha"] > 0.5
     assert mask.mean() >= min_opaque, (
         f"{what}: only {mask.mean():.2f} of pixels opaque; the scene tests little"
     )
     for k in ("depth_expected", "depth_median"):
+        tol = stopped + 1e-9 if (stopped > 0 and k == "depth_expected") else DEPTH_TOL
         dd = np.abs(g[k] - w[k])[mask]
-        assert dd.size == 0 or dd.max() <= DEPTH_TOL, f"{what}: {k} differs by {dd.max() * 1e3:.4f} mm"
+        assert dd.size == 0 or dd.max() <= tol, f"{what}: {k} differs by {dd.max() * 1e3:.4f} mm"
     for k, v in g.items():
         assert np.isfinite(v).all(), f"{what}: {k} has NaN/Inf"
 
@@ -230,11 +260,13 @@ def test_agrees_with_reference_rasteriser(name, scene, seed):
     args = scene(seed)
     ref = _ref(*args)
     for backend in ("numba", "torch"):
-        out = render_depth(*args, backend=backend)
+        out = render_depth(*args, backend=backend, depth_tol=0.0)
         assert isinstance(out, DepthOutput) and out.alpha.dtype == F64
         assert_agree(
             out, ref, what=f"{name}/{seed}/{backend} vs reference", min_opaque=0.05 if name != "edge" else 0
         )
+        stop = render_depth(*args, backend=backend)  # the default early stop
+        assert_agree(stop, ref, what=f"{name}/{seed}/{backend} stopped vs reference", stopped=STOP_TOL)
     # the scenes are not trivial: some pixels opaque, some not fully
     a = ref.alpha.numpy()
     assert (a > 0.5).any() and (a < 0.99).any()
@@ -245,9 +277,16 @@ def test_agrees_with_brute_force_loop(name, scene):
     means, quats, scales, opac, cams = scene(2)
     cams = cams[: 4 if name != "edge" else 3]
     want = brute_force(means, quats, scales, opac, cams)
-    assert_agree(render_depth(means, quats, scales, opac, cams, backend="numba"), want, what=f"{name} numba")
-    assert_agree(render_depth(means, quats, scales, opac, cams, backend="torch"), want, what=f"{name} torch")
+    for backend in ("numba", "torch"):
+        got = render_depth(means, quats, scales, opac, cams, backend=backend, depth_tol=0.0)
+        assert_agree(got, want, what=f"{name} {backend}")
     assert_agree(_ref(means, quats, scales, opac, cams), want, what=f"{name} reference")
+    # the early stop: the same rule in the per-pixel loop gives the same pixels
+    want_stop = brute_force(means, quats, scales, opac, cams, eps=STOP_TOL)
+    for backend in ("numba", "torch"):
+        got = render_depth(means, quats, scales, opac, cams, backend=backend)
+        assert_agree(got, want_stop, what=f"{name} {backend} with the stop rule")
+        assert_agree(got, want, what=f"{name} {backend} stopped vs unstopped", stopped=STOP_TOL)
 
 
 @pytest.mark.parametrize("name,scene", SCENES)
@@ -278,13 +317,13 @@ def test_image_sizes_and_tiles(W, H):
     cams = _cams(cams.centers, means[:6], 25.0, W, H, cams.near, cams.far)
     out = render_depth(means, quats, scales, opac, cams, backend="numba")
     assert out.alpha.shape == (6, H, W)
-    assert_agree(out, _ref(means, quats, scales, opac, cams), what=f"{W}x{H}")
+    assert_agree(out, _ref(means, quats, scales, opac, cams), what=f"{W}x{H}", stopped=STOP_TOL)
 
 
 def test_float32_inputs():
     means, quats, scales, opac, cams = sphere_scene(6, C=10)
     f32 = [t.float() for t in (means, quats, scales, opac)]
-    out = render_depth(*f32, cams.to(dtype=torch.float32))
+    out = render_depth(*f32, cams.to(dtype=torch.float32), depth_tol=0.0)
     assert out.depth_expected.dtype == torch.float32
     ref = _as_np(_ref(means, quats, scales, opac, cams))
     got = _as_np(out)
@@ -364,7 +403,7 @@ def test_degenerate_geometry_is_nan_free():
     ref = _ref(means, quats, scales, opac, cams)
     for backend in ("numba", "torch"):
         out = render_depth(means, quats, scales, opac, cams, backend=backend)
-        assert_agree(out, ref, what=backend)
+        assert_agree(out, ref, what=backend, stopped=STOP_TOL)
     assert (ref.alpha > 0).any()
 
 
@@ -406,3 +445,70 @@ def test_input_validation():
         render_depth(means * float("nan"), quats, scales, opac, cams)
     with pytest.raises(GshoiError, match="positive"):
         render_depth(means, quats, -scales, opac, cams)
+
+
+@pytest.mark.parametrize("eps", [2e-5, 5e-4, 5e-3])
+def test_early_stop_moves_expected_depth_by_at_most_its_tolerance(eps):
+    """Stopped vs unstopped (depth_tol=0) on many J2GS-like cameras: |ΔD| ≤ ε where alpha > 0.5,
+    the median unchanged, the rule actually firing (and using a good part of its budget), and
+    both backends stopping at the same surfels."""
+    means, quats, scales, opac, cams = sphere_scene(12, n=3000, C=120, W=16, H=16, inside=10)
+    full = _as_np(render_depth(means, quats, scales, opac, cams, depth_tol=0.0))
+    mask = full["alpha"] > 0.5
+    outs = {}
+    for backend in ("numba", "torch"):
+        got = outs[backend] = _as_np(
+            render_depth(means, quats, scales, opac, cams, backend=backend, depth_tol=eps)
+        )
+        dd = np.abs(got["depth_expected"] - full["depth_expected"])[mask]
+        assert dd.max() <= eps * (1 + 1e-9), f"{backend}: expected depth moved {dd.max() * 1e3:.4f} mm > ε"
+        assert dd.max() >= 0.05 * eps, f"{backend}: the bound is never approached ({dd.max():.3g} m)"
+        assert np.abs(got["depth_median"] - full["depth_median"]).max() <= 1e-12
+        short = full["alpha"] - got["alpha"]
+        assert (short > 1e-6).mean() > 0.1, "the stop rule hardly fires"
+        assert short.min() >= -1e-12 and (got["alpha"][short > 1e-12] > 0.5).all()
+    for k in full:
+        assert np.abs(outs["numba"][k] - outs["torch"][k]).max() <= 1e-9, k
+
+
+def test_early_stop_two_planes_analytic():
+    """A front plane 30 mm before an opaque back plane, camera looking straight at them.
+
+    With zhi = far side of the centres' bounding sphere + r_max, the rule drops the back plane
+    where T_front·(zhi − z_front) < ε (D = z_front exactly: every front hit is at z_front) and
+    must keep it where that product is ≫ ε; the unstopped depth is the analytic mix of the two.
+    """
+    rng = np.random.default_rng(13)
+    g = np.linspace(-0.02, 0.02, 41)
+    xy = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    n = len(xy)
+    z_front, z_back = 0.05, 0.08
+    means = torch.from_numpy(np.concatenate(
+        [np.concatenate([xy, np.full((n, 1), z_front)], 1), np.concatenate([xy, np.full((n, 1), z_back)], 1)]
+    ))  # fmt: skip
+    quats = _quats_from_normals(np.tile([0.0, 0.0, -1.0], (2 * n, 1)), rng)
+    scales = torch.full((2 * n, 2), 2e-3, dtype=F64)
+    cams = _cams([[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]], 2.0, 8, 8, 1e-3, 1.0)
+    _, r3d, _ = surfel_bounds_np(scales.numpy(), np.array([0.9]))
+    zhi = 0.065 + float(np.linalg.norm([0.02, 0.02, 0.015])) + float(r3d[0])
+    for o_front, drops in ((0.29, True), (0.08, False)):
+        o = torch.from_numpy(np.concatenate([np.full(n, o_front), np.full(n, 0.9)]))
+        front = render_depth(means, quats, scales, o * (means[:, 2] < 0.06), cams, depth_tol=0.0)
+        T1 = 1.0 - front.alpha.numpy()  # transmittance behind the front plane
+        bound = T1 * (zhi - z_front)
+        if drops:  # the scene is what the case needs: T_STOP not reached, the bound below ε
+            assert (T1 > 2e-4).all() and (bound < 0.9 * STOP_TOL).all(), (T1.min(), bound.max())
+        else:
+            assert (bound > 100 * STOP_TOL).all()
+        full = _as_np(render_depth(means, quats, scales, o, cams, depth_tol=0.0))
+        T2 = (1 - full["alpha"]) / T1  # behind the back plane
+        mix = ((1 - T1) * z_front + T1 * (1 - T2) * z_back) / (1 - T1 + T1 * (1 - T2))
+        assert np.abs(full["depth_expected"] - mix).max() < 1e-9
+        stop = _as_np(render_depth(means, quats, scales, o, cams))
+        dd = np.abs(stop["depth_expected"] - full["depth_expected"])
+        assert dd.max() <= STOP_TOL
+        if drops:
+            assert np.abs(stop["depth_expected"] - z_front).max() < 1e-12
+            assert np.abs(dd - (mix - z_front)).max() < 1e-9  # exactly the back plane's share is lost
+        else:
+            assert (stop["depth_expected"] > z_front + 1e-3).all()  # the back plane is in
