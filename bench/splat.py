@@ -1,11 +1,14 @@
-"""Benchmark of the 2DGS renderers; prints ONE JSON object.
+"""Benchmark of the 2DGS renderers; prints ONE JSON object (and writes it to --out).
 
-Fast depth renderer (gshoi.render.fast_depth) on 5,250 J2GS-like cameras (8×8, 16×16, 32×32)
-against a 20k-surfel mug, its speed-up over the reference rasteriser (timed on a subset of the
-cameras and scaled), the first (JIT) call, a breakdown of where the time goes, reference RGB
-renders of 30k surfels at 256² and 512², and an object fit of 5k surfels.
+Fast depth renderer (gshoi.render.fast_depth) on 5,250 J2GS-like cameras (8×8, 16×16) against
+a 20k-surfel mug and against fitted objects (the shipped demo fit, and with --fit a 5k-surfel
+fit of the mug): the default early stop, the same kernel with depth_tol=0, and the kernel
+before issue 17 (bench/_old_render.py, loaded from git) timed interleaved in one process, so
+the ratios hold on a shared machine; the speed-up over the reference rasteriser (timed on a
+subset of the cameras and scaled), agreement figures, the first (JIT) call, a breakdown of
+where the time goes, and optionally reference RGB renders of 30k surfels at 256² and 512².
 
-    .venv/bin/python bench/splat.py [--cameras 5250] [--ref-cameras 64] [--skip-fit] [--seed 0]
+    .venv/bin/python bench/splat.py [--cameras 5250] [--ref-cameras 64] [--fit] [--rgb] [--out FILE]
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/_old_render.py
 
 from gshoi.geometry import look_at
 from gshoi.versions import with_versions
@@ -108,25 +112,62 @@ def _time(fn, repeat: int = 3) -> tuple[float, float]:
     return wall, cpu
 
 
-def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int) -> dict:
-    """Fast renderer on C cameras at size² px: time, stage breakdown, counts, reference speed-up."""
+def _agreement(got, want, mask) -> dict:
+    """Max differences of two depth renders; depths only where ``mask`` (alpha > 0.5)."""
+    any_ = bool(mask.any())
+    return {
+        "alpha_max_abs": float((got.alpha - want.alpha).abs().max()),
+        "depth_expected_max_abs_mm_where_alpha_gt_0.5": float(
+            (got.depth_expected - want.depth_expected)[mask].abs().max() * 1e3
+        ) if any_ else None,
+        "depth_median_max_abs_mm_where_alpha_gt_0.5": float(
+            (got.depth_median - want.depth_median)[mask].abs().max() * 1e3
+        ) if any_ else None,
+    }  # fmt: skip
+
+
+def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int, old=None) -> dict:
+    """Fast renderer on C cameras at size² px: time (stopped, unstopped, old kernel), stage
+    breakdown, counts, reference speed-up and agreement."""
     from gshoi.render import fast_depth as fd
     from gshoi.render.reference import rasterize
 
     cams = make_cameras(obj, C, size, seed=seed)
     args = (obj["means"], obj["quats"], obj["scales"], obj["opacities"], cams)
     out = fd.render_depth(*args)  # warm (JIT/cache load happened in the caller)
-    wall, cpu = _time(lambda: fd.render_depth(*args), repeat)
-    (_, _, al), st = fd._render_numba(*args, cull=True)
+    full = fd.render_depth(*args, depth_tol=0.0)
+    variants = {
+        "stopped": lambda: fd.render_depth(*args),
+        "unstopped": lambda: fd.render_depth(*args, depth_tol=0.0),
+    }
+    if old is not None:
+        old.render_depth(*args)  # warm
+        variants["old_kernel"] = lambda: old.render_depth(*args)
+    times = {k: (math.inf, math.inf) for k in variants}
+    for _ in range(repeat):  # interleaved, so that load changes hit every variant alike
+        for k, fn in variants.items():
+            w, c = _time(fn, 1)
+            times[k] = (min(times[k][0], w), min(times[k][1], c))
+    wall, cpu = times["stopped"]
+    _, st = fd._render_numba(*args, cull=True, depth_tol=fd.DEPTH_TOL)
     lim = st[:, 0].copy()
     stage = {}
     for k, name in ((1, "gather"), (2, "gather_sort")):
-        stage[name] = _time(lambda k=k: fd._render_numba(*args, cull=True, stage=k, slab_limits=lim), repeat)
+        stage[name] = _time(
+            lambda k=k: fd._render_numba(*args, cull=True, stage=k, slab_limits=lim, depth_tol=fd.DEPTH_TOL),
+            repeat,
+        )
+    _, st0 = fd._render_numba(*args, cull=True, depth_tol=0.0)
     P = size * size
+    m_full = full.alpha > 0.5
     res = {
         "s": wall,
         "cpu_s": cpu,
         "per_camera_us": wall / C * 1e6,
+        "s_unstopped_depth_tol_0": times["unstopped"][0],
+        "s_old_kernel": times["old_kernel"][0] if old is not None else None,
+        "speedup_vs_old_kernel": times["old_kernel"][0] / wall if old is not None else None,
+        "speedup_vs_unstopped": times["unstopped"][0] / wall,
         "breakdown_wall_s": {
             "grid_index_build_once": None,
             "cull_gather": stage["gather"][0],
@@ -137,20 +178,26 @@ def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int)
             "depth_slabs": float(st[:, 0].mean()),
             "candidates": float(st[:, 1].mean()),
             "composited_surfels": float(st[:, 2].mean()),
+            "composited_surfels_unstopped": float(st0[:, 2].mean()),
             "cells_scanned": float(st[:, 5].mean()),
             "surfels_tested": float(st[:, 6].mean()),
         },
         "pixel_evaluations_per_pixel": float(st[:, 3].mean() / P),
+        "pixel_evaluations_per_pixel_unstopped": float(st0[:, 3].mean() / P),
         "opaque_pixel_fraction": float((out.alpha > 0.5).float().mean()),
-        "finished_pixel_fraction": float((al > 1 - 1e-4).mean()),
+        "finished_pixel_fraction_T_below_1e-4_unstopped": float((full.alpha > 1 - 1e-4).float().mean()),
+        "agreement_stopped_vs_unstopped_all_cameras": _agreement(out, full, m_full),
     }
+    if old is not None:
+        res["agreement_unstopped_vs_old_kernel_all_cameras"] = _agreement(
+            full, old.render_depth(*args), m_full
+        )
     # Reference rasteriser on a subset of the same cameras, scaled to all of them.
     sub = cams[torch.arange(min(ref_cameras, C))]
     colors = torch.ones(len(obj["means"]), 3)
     ref_args = (obj["means"], obj["quats"], obj["scales"], obj["opacities"], colors, sub)
     t_ref, _ = _time(lambda: rasterize(*ref_args), 1)
     ref = rasterize(*ref_args)
-    fast_sub = fd.render_depth(*args[:4], sub)
     m = ref.alpha > 0.5
     res["reference"] = {
         "cameras_timed": len(sub),
@@ -159,15 +206,8 @@ def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int)
         "note": f"reference rasterize timed on the first {len(sub)} cameras and scaled linearly to {C}",
     }
     res["speedup_vs_reference"] = t_ref * C / len(sub) / wall
-    res["agreement_on_subset"] = {
-        "alpha_max_abs": float((fast_sub.alpha - ref.alpha).abs().max()),
-        "depth_expected_max_abs_mm_where_alpha_gt_0.5": float(
-            (fast_sub.depth_expected - ref.depth_expected)[m].abs().max() * 1e3
-        ) if bool(m.any()) else None,
-        "depth_median_max_abs_mm_where_alpha_gt_0.5": float(
-            (fast_sub.depth_median - ref.depth_median)[m].abs().max() * 1e3
-        ) if bool(m.any()) else None,
-    }  # fmt: skip
+    res["agreement_on_subset"] = _agreement(fd.render_depth(*args[:4], sub), ref, m)
+    res["agreement_on_subset_unstopped"] = _agreement(fd.render_depth(*args[:4], sub, depth_tol=0.0), ref, m)
     return res
 
 
@@ -218,9 +258,16 @@ def main() -> None:
     ap.add_argument("--surfels", type=int, default=20000)
     ap.add_argument("--ref-cameras", type=int, default=64, help="cameras the reference is timed on")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--sizes", default="8,16,32")
-    ap.add_argument("--skip-fit", action="store_true", help="leave object_fit_5k_s null (it takes minutes)")
-    ap.add_argument("--skip-rgb", action="store_true")
+    ap.add_argument("--sizes", default="8,16")
+    ap.add_argument(
+        "--fit", action="store_true", help="also fit 5k surfels to the mug and time on it (minutes)"
+    )
+    ap.add_argument("--rgb", action="store_true", help="also time reference RGB renders of 30k surfels")
+    ap.add_argument(
+        "--old-rev", default=None, help="git revision of the old kernel (default: before issue 17)"
+    )
+    ap.add_argument("--no-old", action="store_true", help="skip the old-kernel comparison (needs git)")
+    ap.add_argument("--out", default=None, help="also write the JSON here")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -276,25 +323,53 @@ def main() -> None:
     result["grid_index_build_s"] = t_grid
     result["grid_index_note"] = "built once per object and cached across calls with equal surfel values"
 
-    for size in (int(s) for s in args.sizes.split(",")):
-        r = bench_fast(obj, args.cameras, size, args.ref_cameras, args.repeat, args.seed)
+    old = None
+    if not args.no_old:
+        from _old_render import BASELINE_REV, load_old_render
+
+        rev = args.old_rev or BASELINE_REV
+        t0 = time.perf_counter()
+        old = load_old_render(rev)
+        old.render_depth(obj["means"], obj["quats"], obj["scales"], obj["opacities"], cams)
+        result["old_kernel"] = {"rev": rev, "first_call_s": time.perf_counter() - t0}
+    result["depth_tol_m"] = fd.DEPTH_TOL
+    sizes = [int(s) for s in args.sizes.split(",")]
+    targets = {8: 0.030, 16: 0.100}
+    for size in sizes:
+        r = bench_fast(obj, args.cameras, size, args.ref_cameras, args.repeat, args.seed, old)
         r["breakdown_wall_s"]["grid_index_build_once"] = t_grid
         result[f"fast_depth_{size}x{size}"] = r
         result[f"fast_depth_{size}x{size}_s"] = r["s"]
     result["torch_backend_cpu_16x16"] = bench_torch_backend(obj, args.cameras, 16, 128, args.seed)
-    result["target_16x16_s"] = 0.15
-    result["target_16x16_met"] = result.get("fast_depth_16x16_s", math.inf) <= 0.15
+    # A real fit: the shipped demo object's Gaussians (bottle, fitted by gshoi object fit).
+    from gshoi.gaussians.ply import read_ply
 
-    if args.skip_rgb:
+    demo = read_ply(Path(__file__).resolve().parents[1] / "gshoi" / "assets" / "demo" / "gaussians.ply")
+    dobj = {"means": demo.means, "quats": demo.quats, "scales": demo.scales, "opacities": demo.opacities}
+    result["fitted_demo_object"] = {"source": "gshoi/assets/demo/gaussians.ply", "surfels": len(demo.means)}
+    for size in sizes:
+        r = bench_fast(dobj, args.cameras, size, args.ref_cameras, args.repeat, args.seed, old)
+        result[f"fast_depth_{size}x{size}_on_fitted_demo"] = r
+        result[f"fast_depth_{size}x{size}_on_fitted_demo_s"] = r["s"]
+    result["targets_s"] = {f"{k}x{k}": v for k, v in targets.items()}
+    result["targets_met"] = {
+        f"{k}x{k}{suffix}": result[f"fast_depth_{k}x{k}{suffix}_s"] <= v
+        for k, v in targets.items()
+        if k in sizes
+        for suffix in ("", "_on_fitted_demo")
+    }
+    result["load_average_at_end"] = os.getloadavg()
+
+    if not args.rgb:
         result["rgb_256_30k_s"] = result["rgb_512_30k_s"] = None
     else:
         for size in (256, 512):
             r = bench_rgb(mesh, size, args.seed)
             result[f"rgb_{size}_30k_s"] = r.pop("s")
             result[f"rgb_{size}_30k"] = r
-    if args.skip_fit:
+    if not args.fit:
         result["object_fit_5k_s"] = None
-        result["object_fit_5k"] = {"reason": "skipped (--skip-fit)"}
+        result["object_fit_5k"] = {"reason": "skipped (no --fit)"}
     else:
         r = bench_fit(mesh, args.seed)
         result["object_fit_5k_s"] = r["s"]
@@ -308,15 +383,19 @@ def main() -> None:
             }
             # The fast renderer on a real fit (5k surfels), 16×16, same camera recipe.
             fobj = {"means": g.means, "quats": g.quats, "scales": g.scales, "opacities": g.opacities}
-            fr = bench_fast(fobj, args.cameras, 16, args.ref_cameras, args.repeat, args.seed)
+            fr = bench_fast(fobj, args.cameras, 16, args.ref_cameras, args.repeat, args.seed, old)
             result["fast_depth_16x16_on_fitted_5k_s"] = fr["s"]
             result["fast_depth_16x16_on_fitted_5k"] = {
                 k: fr[k] for k in ("per_camera", "pixel_evaluations_per_pixel", "opaque_pixel_fraction",
-                                   "speedup_vs_reference", "agreement_on_subset")
+                                   "speedup_vs_reference", "speedup_vs_old_kernel", "agreement_on_subset",
+                                   "agreement_stopped_vs_unstopped_all_cameras")
             }  # fmt: skip
         else:
             result["object_fit_5k"] = {"reason": r.get("reason")}
-    print(json.dumps(with_versions(result), indent=1, default=float))
+    text = json.dumps(with_versions(result), indent=1, default=float)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    print(text)
 
 
 if __name__ == "__main__":
