@@ -36,7 +36,10 @@ from gshoi.render.culling import ALPHA_MAX, ALPHA_MIN, T_STOP
 
 _PAR_EPS2 = 1e-16  # (|n·d| / |d|)² below this: the ray is parallel to the surfel plane
 _RHO_CLAMP = 11.2  # > 2·ln 255: any larger ρ gives α < 1/255 for opacity ≤ 1, so ρ is clamped here
-_TILE = 8  # pixel tiles are at most 8×8
+_TILE = 8  # pixel tiles are 8×8 (padded: pixels outside the image never composite)
+_TP = _TILE * _TILE
+_ROWS = 7  # per-pixel rows of the tile table: x, y, parallel threshold, T, Σw, Σwz, median
+_TSTRIDE = _ROWS * _TP
 
 # Column layout of SurfelGrid.data.
 _OP, _R3, _M2, _RHO = 14, 15, 16, 17
@@ -48,11 +51,14 @@ _jit_inline = nb.njit(cache=True, error_model="numpy", inline="always", fastmath
 
 
 @_jit_inline
-def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
-    """Composite one surfel (its constants in fc) over the TP pixels of tile tl; returns pixels finished.
+def _tile_loop(tb, tl, kc, fc, check_par, check_z):
+    """Composite one surfel (its constants in fc) over the 64 pixels of tile tl; returns pixels finished.
 
-    Branch-free so that LLVM vectorises it. check_par / check_z = False drop the parallel-ray
-    and near/far tests where the caller proved they cannot trigger (always passed as literals).
+    tb: flat tile table, tile tl's rows (_ROWS of them, 64 pixels each) from tl·_TSTRIDE: ray slopes
+    x, y, parallel threshold, then T, Σw, Σwz, median. Branch-free, with the compile-time row
+    length, so that LLVM proves the rows disjoint and vectorises the loop. check_par / check_z
+    = False drop the parallel-ray and near/far tests where the caller proved they cannot
+    trigger (always passed as literals).
     """
     ZERO, ONE, HALF, INF = kc[0], kc[1], kc[2], kc[4]
     AMIN, AMAX, TSTOP, RCLAMP, NEG32 = kc[5], kc[6], kc[7], kc[8], kc[9]
@@ -61,13 +67,15 @@ def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
     u0, u1, v0, v1, n0, n1 = fc[5], fc[6], fc[7], fc[8], fc[9], fc[10]
     isu, isv, op, xc, yc, sfx, sfy = fc[11], fc[12], fc[13], fc[14], fc[15], fc[16], fc[17]
     nearf, farf, zlo, zhi, eps = fc[18], fc[19], fc[20], fc[21], kc[18]
-    fin = 0
-    for k in range(TP):
-        dx = pix[tl, 0, k] - xc
-        dy = pix[tl, 1, k] - yc
+    b = tl * _TSTRIDE
+    rx, ry, rp, rT, rW, rZ, rM = b, b + _TP, b + 2 * _TP, b + 3 * _TP, b + 4 * _TP, b + 5 * _TP, b + 6 * _TP
+    fin = np.int32(0)  # int32, not int64: an i64 counter beside float32 lanes stops vectorisation
+    for k in range(_TP):
+        dx = tb[rx + k] - xc
+        dy = tb[ry + k] - yc
         dnd = dx * n0 + dy * n1
         dn = dn0 + dnd  # n·d of this pixel's ray
-        par = (dn * dn < pix[tl, 2, k]) if check_par else False
+        par = (dn * dn < tb[rp + k]) if check_par else False
         inv = ONE / (ONE if par else dn)
         td = nzc * dnd * inv  # hit z − centre z
         th = zc + td  # hit z
@@ -97,13 +105,13 @@ def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
         a = min(op * p, AMAX)
         # Stop rule (fast_depth docstring): before and after this surfel, a pixel stops once
         # T < T_STOP, or T < ½ and T·max(zhi − D, D − zlo) < ε (D = Σwz/Σw, multiplied out).
-        Tp = st8[tl, 0, k]  # < 0 once stopped (|T| kept), 0 on padding pixels
-        sw0 = st8[tl, 1, k]
-        swz0 = st8[tl, 2, k]
+        Tp = tb[rT + k]  # < 0 once stopped (|T| kept), 0 on padding pixels
+        sw0 = tb[rW + k]
+        swz0 = tb[rZ + k]
         dz0 = max(zhi * sw0 - swz0, swz0 - zlo * sw0)
         stop0 = (Tp < TSTOP) | ((Tp < HALF) & (Tp * dz0 < eps * sw0))
         started = Tp > ZERO
-        live = started & ~stop0
+        live = started & (not stop0)
         ok = (a >= AMIN) & live
         if check_z:
             ok = ok & (zi >= nearf) & (zi <= farf)
@@ -111,26 +119,26 @@ def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
         w = a * Tp  # 0 where not composited (zi is finite)
         sw = sw0 + w
         swz = swz0 + w * zi
-        st8[tl, 1, k] = sw
-        st8[tl, 2, k] = swz
+        tb[rW + k] = sw
+        tb[rZ + k] = swz
         Tn = Tp * (ONE - a)
-        mo = st8[tl, 3, k]  # load first: a conditional load would stop vectorisation
-        st8[tl, 3, k] = zi if ((Tn < HALF) & (Tp >= HALF)) else mo  # crossing ⇒ composited
+        mo = tb[rM + k]  # load first: a conditional load would stop vectorisation
+        tb[rM + k] = zi if ((Tn < HALF) & (Tp >= HALF)) else mo  # crossing ⇒ composited
         dz1 = max(zhi * sw - swz, swz - zlo * sw)
         stop1 = (Tn < TSTOP) | ((Tn < HALF) & (Tn * dz1 < eps * sw))
         newly = started & (stop0 | stop1)  # later surfels have zlo ≥ this one's: they stop too
-        st8[tl, 0, k] = -Tn if newly else Tn
-        fin += 1 if newly else 0
+        tb[rT + k] = -Tn if newly else Tn
+        fin = np.int32(fin + (np.int32(1) if newly else np.int32(0)))
     return fin
 
 
 @_jit
-def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, pix, st8, tile_act,
+def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, tb, tile_act,
                gx, gy, gn, guv, kc, fc, cull, fr, st):  # fmt: skip
     """Composite surfel ``pos`` over the tiles it can reach; returns the number of pixels it finished.
 
-    pix: [ntiles, 3, TP] per pixel ray slopes x, y and parallel threshold; st8: [ntiles, 4, TP]
-    state T, Σw, Σwz, median (padding pixels have T = 0 and never composite). pix, st8, kc, fc
+    tb: [ntiles·_TSTRIDE] tile table (see :func:`_tile_loop`; padding pixels have T = 0 and never
+    composite). tb, kc, fc
     share the compositing float type (float32 or float64); kc holds its constants.
     gx [ntx+1], gy [nty+1], gn: tile-edge ray slopes and |d| there; guv: scratch for (u, v, n·d/|d|).
     """
@@ -189,7 +197,6 @@ def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nt
     r = data[pos, _R3]
     zin = (c2 - r > near) & (c2 + r < far)  # every contributing z lies in [near, far]
 
-    TP = TW * TH
     finished = 0
     for tj in range(tj0, tj1 + 1):
         for ti in range(ti0, ti1 + 1):
@@ -223,17 +230,17 @@ def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nt
                 _u, _v, d3 = _uv(fr, gx[0], gy[nty], gn[nty * (ntx + 1)])
             nopar = kc[23] > 0.5 and (min(d0, d1, d2, d3) > _DN_MIN or max(d0, d1, d2, d3) < -_DN_MIN)
             if nopar and zin:
-                fin = _tile_loop(pix, st8, tl, TP, kc, fc, False, False)
+                fin = _tile_loop(tb, tl, kc, fc, False, False)
             else:
-                fin = _tile_loop(pix, st8, tl, TP, kc, fc, True, True)
-            st[3] += TP
+                fin = _tile_loop(tb, tl, kc, fc, True, True)
+            st[3] += _TP
             tile_act[tl] -= fin
             finished += fin
     return finished
 
 
 @_jit
-def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn):
+def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, tb, tile_act, gx, gy, gn):
     """Fill the tile-major per-pixel ray table and tile-edge grid, and reset the compositing state."""
     ntx = (W + TW - 1) // TW
     nty = (H + TH - 1) // TH
@@ -248,14 +255,15 @@ def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn):
                     j = tj * TH + lj
                     xr = (i + 0.5 - cx) / fx
                     yr = (j + 0.5 - cy) / fy
-                    pix[tl, 0, k] = xr
-                    pix[tl, 1, k] = yr
-                    pix[tl, 2, k] = _PAR_EPS2 * (xr * xr + yr * yr + 1.0)
+                    b = tl * _TSTRIDE + k
+                    tb[b] = xr
+                    tb[b + _TP] = yr
+                    tb[b + 2 * _TP] = _PAR_EPS2 * (xr * xr + yr * yr + 1.0)
                     inside = i < W and j < H
-                    st8[tl, 0, k] = 1.0 if inside else 0.0  # padding pixels never composite
-                    st8[tl, 1, k] = 0.0
-                    st8[tl, 2, k] = 0.0
-                    st8[tl, 3, k] = 0.0
+                    tb[b + 3 * _TP] = 1.0 if inside else 0.0  # padding pixels never composite
+                    tb[b + 4 * _TP] = 0.0
+                    tb[b + 5 * _TP] = 0.0
+                    tb[b + 6 * _TP] = 0.0
                     nact += 1 if inside else 0
             tile_act[tl] = nact
     for gi in range(ntx + 1):  # tile edges (pixel-edge lines, clamped to the image)
@@ -270,10 +278,10 @@ def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn):
 @_jit
 def _render_camera(
     data, cen, orig, cell_start, cls_f, cls_i, r_typ, r_max, m_max, sph_c, sph_r,
-    V, K, near, far, W, H, cull, TW, TH, pix, st8, tile_act, gx, gy, gn, guv, kc, fc,
+    V, K, near, far, W, H, cull, TW, TH, tb, tile_act, gx, gy, gn, guv, kc, fc,
     bz, bo, bp, bz2, bo2, bp2, fr, st, stage, slab_limit,
 ):  # fmt: skip
-    """Render one camera into the tile-major state st8; returns the number of surfels composited.
+    """Render one camera into the tile table tb; returns the number of surfels composited.
 
     st (stats, int64): slabs, candidates, composited, pixel evaluations, (unused), cells scanned,
     surfels tested. stage 1 / 2 stop after gathering / sorting (profiling); slab_limit ≥ 0 caps
@@ -284,7 +292,7 @@ def _render_camera(
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     ntx = (W + TW - 1) // TW
     nty = (H + TH - 1) // TH
-    _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn)
+    _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, tb, tile_act, gx, gy, gn)
     M = data.shape[0]
     if M == 0:
         return 0
@@ -305,7 +313,7 @@ def _render_camera(
         _sort(bz, bo, bp, n, bz2, bo2, bp2)
         for k in range(n):
             active -= _composite(
-                data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, pix, st8, tile_act,
+                data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, tb, tile_act,
                 gx, gy, gn, guv, kc, fc, False, fr, st,
             )  # fmt: skip
             ncomp += 1
@@ -404,6 +412,7 @@ def _render_camera(
                             n += 1 if code == 1 else 0
                             bz2[nq], bp2[nq] = z, q
                             nq += 1 if code == 2 else 0
+        st[4] += nq
         for k in range(nq):  # the exact test for the doubtful ones
             q = bp2[k]
             if _exact_reach(data, cen, q, R, t, fr, sl, cn):
@@ -416,7 +425,7 @@ def _render_camera(
         if n > 0 and stage == 0:
             for k in range(n):
                 active -= _composite(
-                    data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, pix, st8, tile_act,
+                    data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, tb, tile_act,
                     gx, gy, gn, guv, kc, fc, True, fr, st,
                 )  # fmt: skip
                 ncomp += 1
@@ -445,13 +454,11 @@ def render_all(
         c_hi = min(C, c_lo + per)
         if c_lo >= c_hi:
             continue
-        TW, TH = min(W, _TILE), min(H, _TILE)
-        TP = TW * TH
+        TW, TH = _TILE, _TILE
         ntx = (W + TW - 1) // TW
         nty = (H + TH - 1) // TH
         nt = ntx * nty
-        pix = np.empty((nt, 3, TP), dtype=kc.dtype)
-        st8 = np.empty((nt, 4, TP), dtype=kc.dtype)
+        tb = np.empty(nt * _TSTRIDE, dtype=kc.dtype)
         tile_act = np.empty(nt, dtype=np.int64)
         gx = np.empty(ntx + 1)
         gy = np.empty(nty + 1)
@@ -470,17 +477,18 @@ def render_all(
             st = out_stats[c]
             st[2] = _render_camera(
                 data, cen, orig, cell_start, cls_f, cls_i, r_typ, r_max, m_max, sph_c, sph_r,
-                viewmats[c], Ks[c], near[c], far[c], W, H, cull, TW, TH, pix, st8, tile_act,
+                viewmats[c], Ks[c], near[c], far[c], W, H, cull, TW, TH, tb, tile_act,
                 gx, gy, gn, guv, kc, fc, bz, bo, bp, bz2, bo2, bp2, fr, st, stage, slab_limits[c],
             )  # fmt: skip
             for j in range(H):
                 for i in range(W):
                     tl = (j // TH) * ntx + i // TW
                     k = (j % TH) * TW + i % TW
-                    s = st8[tl, 1, k]
-                    out_depth[c, j * W + i] = st8[tl, 2, k] / s if s > 0.0 else 0.0
-                    out_median[c, j * W + i] = st8[tl, 3, k]
-                    out_alpha[c, j * W + i] = 1.0 - abs(st8[tl, 0, k])
+                    b = tl * _TSTRIDE + k
+                    s = tb[b + 4 * _TP]
+                    out_depth[c, j * W + i] = tb[b + 5 * _TP] / s if s > 0.0 else 0.0
+                    out_median[c, j * W + i] = tb[b + 6 * _TP]
+                    out_alpha[c, j * W + i] = 1.0 - abs(tb[b + 3 * _TP])
 
 
 def constants(
