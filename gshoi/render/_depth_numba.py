@@ -5,13 +5,16 @@ camera-space centre depth front to back. For each slab it gathers, from the per-
 grids of :class:`gshoi.render.culling.SurfelGrid`, the surfels whose centre z lies in the slab and that
 can reach a pixel (exact bounds, see below), sorts them by (centre z, index), and composites
 each over the 8×8 pixel tiles it can reach, with a branch-free pixel loop that LLVM
-vectorises. The camera stops once every pixel's transmittance is below 1e-4, so surfels behind
-an opaque front are never gathered. Slabs partition centre depth, so the overall order is the
-reference order.
+vectorises (one flat tile table with compile-time row offsets, indexed through a per-tile
+view, so addresses are affine and rows provably disjoint; an int32 counter, so float32 runs
+8 lanes wide). The camera stops once every pixel has stopped (T < 1e-4 or the depth-bound
+rule of :mod:`gshoi.render.fast_depth`), so surfels behind an opaque front are never
+gathered. Slabs partition centre depth, so the overall order is the reference order.
 
 The reach tests (exact, conservative culling) live in :mod:`gshoi.render._depth_reach`.
-Arithmetic is float64; the only fast-math flag is "contract" (fused multiply-add), and
-exp(−ρ/2) is a polynomial (relative error < 3e-10) so that the pixel loop vectorises.
+Geometry is float64; compositing runs in the type of kc (float32 or float64). The only
+fast-math flag is "contract" (fused multiply-add), and exp(−ρ/2) is a polynomial (relative
+error < 3e-10) so that the pixel loop vectorises.
 """
 
 from __future__ import annotations
@@ -67,15 +70,16 @@ def _tile_loop(tb, tl, kc, fc, check_par, check_z):
     u0, u1, v0, v1, n0, n1 = fc[5], fc[6], fc[7], fc[8], fc[9], fc[10]
     isu, isv, op, xc, yc, sfx, sfy = fc[11], fc[12], fc[13], fc[14], fc[15], fc[16], fc[17]
     nearf, farf, zlo, zhi, eps = fc[18], fc[19], fc[20], fc[21], kc[18]
-    b = tl * _TSTRIDE
-    rx, ry, rp, rT, rW, rZ, rM = b, b + _TP, b + 2 * _TP, b + 3 * _TP, b + 4 * _TP, b + 5 * _TP, b + 6 * _TP
+    # A view of this tile, indexed by constants + k ≥ 0: no negative-index wraparound, affine addresses.
+    tt = tb[tl * _TSTRIDE : (tl + 1) * _TSTRIDE]
+    rx, ry, rp, rT, rW, rZ, rM = 0, _TP, 2 * _TP, 3 * _TP, 4 * _TP, 5 * _TP, 6 * _TP
     fin = np.int32(0)  # int32, not int64: an i64 counter beside float32 lanes stops vectorisation
     for k in range(_TP):
-        dx = tb[rx + k] - xc
-        dy = tb[ry + k] - yc
+        dx = tt[rx + k] - xc
+        dy = tt[ry + k] - yc
         dnd = dx * n0 + dy * n1
         dn = dn0 + dnd  # n·d of this pixel's ray
-        par = (dn * dn < tb[rp + k]) if check_par else False
+        par = (dn * dn < tt[rp + k]) if check_par else False
         inv = ONE / (ONE if par else dn)
         td = nzc * dnd * inv  # hit z − centre z
         th = zc + td  # hit z
@@ -105,9 +109,9 @@ def _tile_loop(tb, tl, kc, fc, check_par, check_z):
         a = min(op * p, AMAX)
         # Stop rule (fast_depth docstring): before and after this surfel, a pixel stops once
         # T < T_STOP, or T < ½ and T·max(zhi − D, D − zlo) < ε (D = Σwz/Σw, multiplied out).
-        Tp = tb[rT + k]  # < 0 once stopped (|T| kept), 0 on padding pixels
-        sw0 = tb[rW + k]
-        swz0 = tb[rZ + k]
+        Tp = tt[rT + k]  # < 0 once stopped (|T| kept), 0 on padding pixels
+        sw0 = tt[rW + k]
+        swz0 = tt[rZ + k]
         dz0 = max(zhi * sw0 - swz0, swz0 - zlo * sw0)
         stop0 = (Tp < TSTOP) | ((Tp < HALF) & (Tp * dz0 < eps * sw0))
         started = Tp > ZERO
@@ -119,15 +123,15 @@ def _tile_loop(tb, tl, kc, fc, check_par, check_z):
         w = a * Tp  # 0 where not composited (zi is finite)
         sw = sw0 + w
         swz = swz0 + w * zi
-        tb[rW + k] = sw
-        tb[rZ + k] = swz
+        tt[rW + k] = sw
+        tt[rZ + k] = swz
         Tn = Tp * (ONE - a)
-        mo = tb[rM + k]  # load first: a conditional load would stop vectorisation
-        tb[rM + k] = zi if ((Tn < HALF) & (Tp >= HALF)) else mo  # crossing ⇒ composited
+        mo = tt[rM + k]  # load first: a conditional load would stop vectorisation
+        tt[rM + k] = zi if ((Tn < HALF) & (Tp >= HALF)) else mo  # crossing ⇒ composited
         dz1 = max(zhi * sw - swz, swz - zlo * sw)
         stop1 = (Tn < TSTOP) | ((Tn < HALF) & (Tn * dz1 < eps * sw))
         newly = started & (stop0 | stop1)  # later surfels have zlo ≥ this one's: they stop too
-        tb[rT + k] = -Tn if newly else Tn
+        tt[rT + k] = -Tn if newly else Tn
         fin = np.int32(fin + (np.int32(1) if newly else np.int32(0)))
     return fin
 

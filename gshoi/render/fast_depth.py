@@ -37,7 +37,10 @@ per object (uniform grids per class of footprint radius, cached across calls wit
 values); each camera marches slabs of depth front to back, gathers only the surfels that can
 reach one of its pixels (exact bounds, :mod:`gshoi.render.culling`), sorts them, composites
 them over 8×8 pixel tiles with a vectorised loop, and stops once every pixel's transmittance
-has stopped (rule above). One parallel launch covers all cameras; arithmetic is float64.
+has stopped (rule above). One parallel launch covers all cameras. Geometry and culling are
+float64; compositing runs in the inputs' precision (float32 inputs: float32, whose 8-wide
+vectors make the pixel loop about twice as fast; its rounding, ~1e-8 m in depth, is far
+inside the 0.1 mm budget, see ``tests/core/render/test_fast_depth.py``).
 """
 
 from __future__ import annotations
@@ -220,7 +223,8 @@ def render_depth(
 ) -> DepthOutput:
     """Splat surfels into every camera: expected depth, median depth and alpha, each [C, H, W].
 
-    backend: "numba" (CPU, compiled, parallel over cameras; computes in float64), "torch"
+    backend: "numba" (CPU, compiled, parallel over cameras; geometry and culling in float64,
+    compositing in float32 for float32 inputs and float64 for float64 inputs), "torch"
     (batched tensor ops in the inputs' dtype; the CUDA path, and a second opinion on the CPU),
     or "auto" (torch for CUDA inputs, numba otherwise). ``cull=False`` disables spatial
     culling and per-surfel pixel footprints (every surfel in front of the near plane is tested
@@ -241,8 +245,9 @@ def render_depth(
         backend = "torch" if dev.type == "cuda" else "numba"
     C, W, H = cameras.viewmats.shape[0], int(cameras.width), int(cameras.height)
     if backend == "numba":
+        ct = np.float64 if dt == torch.float64 else np.float32  # composite in the inputs' precision
         (de, dm, al), _ = _render_numba(
-            means, quats, scales, opacities, cameras, cull=cull, depth_tol=float(depth_tol)
+            means, quats, scales, opacities, cameras, cull=cull, depth_tol=float(depth_tol), dtype=ct
         )
         conv = [torch.from_numpy(a).to(device=dev, dtype=dt) for a in (de, dm, al)]
         return DepthOutput(*conv)

@@ -512,3 +512,23 @@ def test_early_stop_two_planes_analytic():
             assert np.abs(dd - (mix - z_front)).max() < 1e-9  # exactly the back plane's share is lost
         else:
             assert (stop["depth_expected"] > z_front + 1e-3).all()  # the back plane is in
+
+
+def test_float32_compositing_with_the_early_stop_stays_in_budget():
+    """float32 inputs composite in float32 (numba): within ε + 1e-6 m of the float64 unstopped
+    render where alpha > 0.5 (rounding plus rare stop flips), medians and alphas as the f64 run."""
+    means, quats, scales, opac, cams = sphere_scene(14, n=3000, C=120, W=16, H=16, inside=10)
+    f32 = [t.float() for t in (means, quats, scales, opac)]
+    c32 = cams.to(dtype=torch.float32)
+    got = _as_np(render_depth(*f32, c32))
+    assert render_depth(*f32, c32).alpha.dtype == torch.float32
+    full = _as_np(render_depth(means, quats, scales, opac, cams, depth_tol=0.0))
+    stop64 = _as_np(render_depth(means, quats, scales, opac, cams))
+    mask = full["alpha"] > 0.5
+    dd = np.abs(got["depth_expected"] - full["depth_expected"])[mask]
+    assert dd.max() <= STOP_TOL + 1e-6, dd.max()
+    d64 = np.abs(got["depth_expected"] - stop64["depth_expected"])[mask]
+    assert np.quantile(d64, 0.99) < 1e-6  # but for stop flips, float32 rounding only
+    dm = np.abs(got["depth_median"] - full["depth_median"])[mask]
+    assert np.mean(dm < 1e-6) > 0.995
+    assert np.abs(got["alpha"] - stop64["alpha"]).max() < 0.02
