@@ -227,12 +227,18 @@ def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nt
                 g00 = tj * (ntx + 1) + ti
                 g01 = g00 + ntx + 1
                 d0, d1, d2, d3 = guv[g00, 2], guv[g00 + 1, 2], guv[g01 + 1, 2], guv[g01, 2]
-            else:
-                _u, _v, d0 = _uv(fr, gx[0], gy[0], gn[0])
-                _u, _v, d1 = _uv(fr, gx[ntx], gy[0], gn[ntx])
-                _u, _v, d2 = _uv(fr, gx[ntx], gy[nty], gn[nty * (ntx + 1) + ntx])
-                _u, _v, d3 = _uv(fr, gx[0], gy[nty], gn[nty * (ntx + 1)])
-            nopar = kc[23] > 0.5 and (min(d0, d1, d2, d3) > _DN_MIN or max(d0, d1, d2, d3) < -_DN_MIN)
+                nopar = min(d0, d1, d2, d3) > _DN_MIN or max(d0, d1, d2, d3) < -_DN_MIN
+            else:  # the image corners: n·d against _DN_MIN·|d|, without the divisions of _uv
+                i2, i3 = nty * (ntx + 1) + ntx, nty * (ntx + 1)
+                e0 = gx[0] * fr[9] + gy[0] * fr[10] + fr[11]
+                e1 = gx[ntx] * fr[9] + gy[0] * fr[10] + fr[11]
+                e2 = gx[ntx] * fr[9] + gy[nty] * fr[10] + fr[11]
+                e3 = gx[0] * fr[9] + gy[nty] * fr[10] + fr[11]
+                m0, m1, m2, m3 = _DN_MIN * gn[0], _DN_MIN * gn[ntx], _DN_MIN * gn[i2], _DN_MIN * gn[i3]
+                nopar = (e0 > m0 and e1 > m1 and e2 > m2 and e3 > m3) or (
+                    e0 < -m0 and e1 < -m1 and e2 < -m2 and e3 < -m3
+                )
+            nopar = nopar and kc[23] > 0.5
             if nopar and zin:
                 fin = _tile_loop(tb, tl, kc, fc, False, False)
             else:
