@@ -28,6 +28,7 @@ from gshoi.render._depth_reach import (
     _DN_MIN,
     _clampf,
     _classify,
+    _ellipse_box,
     _exact_reach,
     _frame,
     _quad_reach,
@@ -228,16 +229,14 @@ def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nt
                 g01 = g00 + ntx + 1
                 d0, d1, d2, d3 = guv[g00, 2], guv[g00 + 1, 2], guv[g01 + 1, 2], guv[g01, 2]
                 nopar = min(d0, d1, d2, d3) > _DN_MIN or max(d0, d1, d2, d3) < -_DN_MIN
-            else:  # the image corners: n·d against _DN_MIN·|d|, without the divisions of _uv
+            else:  # the image corners' n·d / |d|, without the divisions of _uv
                 i2, i3 = nty * (ntx + 1) + ntx, nty * (ntx + 1)
                 e0 = gx[0] * fr[9] + gy[0] * fr[10] + fr[11]
                 e1 = gx[ntx] * fr[9] + gy[0] * fr[10] + fr[11]
                 e2 = gx[ntx] * fr[9] + gy[nty] * fr[10] + fr[11]
                 e3 = gx[0] * fr[9] + gy[nty] * fr[10] + fr[11]
-                m0, m1, m2, m3 = _DN_MIN * gn[0], _DN_MIN * gn[ntx], _DN_MIN * gn[i2], _DN_MIN * gn[i3]
-                nopar = (e0 > m0 and e1 > m1 and e2 > m2 and e3 > m3) or (
-                    e0 < -m0 and e1 < -m1 and e2 < -m2 and e3 < -m3
-                )
+                e0, e1, e2, e3 = e0 * gn[0], e1 * gn[ntx], e2 * gn[i2], e3 * gn[i3]  # n·d / |d|
+                nopar = min(e0, e1, e2, e3) > _DN_MIN or max(e0, e1, e2, e3) < -_DN_MIN
             nopar = nopar and kc[23] > 0.5
             if nopar and zin:
                 fin = _tile_loop(tb, tl, kc, fc, False, False)
@@ -282,7 +281,7 @@ def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, tb, tile_act, gx, gy, gn):
         gy[gj] = (min(gj * TH, H) - cy) / fy
     for gj in range(nty + 1):
         for gi in range(ntx + 1):
-            gn[gj * (ntx + 1) + gi] = math.sqrt(gx[gi] * gx[gi] + gy[gj] * gy[gj] + 1.0)
+            gn[gj * (ntx + 1) + gi] = 1.0 / math.sqrt(gx[gi] * gx[gi] + gy[gj] * gy[gj] + 1.0)
 
 
 @_jit
@@ -335,10 +334,10 @@ def _render_camera(
     sl[0], sl[1] = (0.5 - cx) / fx, (W - 0.5 - cx) / fx
     sl[2], sl[3] = (0.5 - cy) / fy, (H - 0.5 - cy) / fy
     cn = np.empty(4)  # |d| at the corners (x0, y0), (x1, y0), (x1, y1), (x0, y1)
-    cn[0] = math.sqrt(sl[0] * sl[0] + sl[2] * sl[2] + 1.0)
-    cn[1] = math.sqrt(sl[1] * sl[1] + sl[2] * sl[2] + 1.0)
-    cn[2] = math.sqrt(sl[1] * sl[1] + sl[3] * sl[3] + 1.0)
-    cn[3] = math.sqrt(sl[0] * sl[0] + sl[3] * sl[3] + 1.0)
+    cn[0] = 1.0 / math.sqrt(sl[0] * sl[0] + sl[2] * sl[2] + 1.0)
+    cn[1] = 1.0 / math.sqrt(sl[1] * sl[1] + sl[2] * sl[2] + 1.0)
+    cn[2] = 1.0 / math.sqrt(sl[1] * sl[1] + sl[3] * sl[3] + 1.0)
+    cn[3] = 1.0 / math.sqrt(sl[0] * sl[0] + sl[3] * sl[3] + 1.0)
     mx_, my_ = m_max / fx, m_max / fy  # 2D margin as a slope
     e0, e1, e2, e3 = sl[0] - mx_, sl[1] + mx_, sl[2] - my_, sl[3] + my_
     a = max(near, zc - sph_r)
@@ -425,7 +424,9 @@ def _render_camera(
         st[4] += nq
         for k in range(nq):  # the exact test for the doubtful ones
             q = bp2[k]
-            if _exact_reach(data, cen, q, R, t, fr, sl, cn):
+            if _ellipse_box(data, q, R, t, near, far, sl[0], sl[1], sl[2], sl[3]) and _exact_reach(
+                data, cen, q, R, t, fr, sl, cn
+            ):
                 bz[n], bo[n], bp[n] = bz2[k], orig[q], q
                 n += 1
         st[0] += 1

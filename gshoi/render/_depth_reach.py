@@ -11,13 +11,15 @@ Reach tests are conservative: they never drop a surfel that gives some pixel α 
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 
 _RUN = 16  # insertion-sort run length of the merge sort
 _DN_MIN = 1e-6  # |n·d| / |d| at a rectangle corner below this: skip the homography bound
 
 # Column layout of SurfelGrid.data.
-_ISU, _ISV = 12, 13
+_ISU, _ISV, _RHOC, _SU = 12, 13, 17, 18
 
 _jit = nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 _jit_inline = nb.njit(cache=True, error_model="numpy", inline="always", fastmath={"contract"})
@@ -120,13 +122,13 @@ def _frame(data, q, R, t, fr):
 
 
 @_jit_inline
-def _uv(fr, xs, ys, dnorm):
-    """(u, v, n·d / |d|) where the ray of slopes (xs, ys) (|d| = dnorm) meets the plane of frame fr."""
+def _uv(fr, xs, ys, inv_dnorm):
+    """(u, v, n·d / |d|) where the ray of slopes (xs, ys) (1/|d| = inv_dnorm) meets the plane of frame fr."""
     dn = xs * fr[9] + ys * fr[10] + fr[11]
     th = fr[12] / dn
     u = (th * (xs * fr[3] + ys * fr[4] + fr[5]) - fr[13]) * fr[15]
     v = (th * (xs * fr[6] + ys * fr[7] + fr[8]) - fr[14]) * fr[16]
-    return u, v, dn / dnorm
+    return u, v, dn * inv_dnorm
 
 
 @_jit_inline
@@ -193,3 +195,26 @@ def _exact_reach(data, cen, q, R, t, fr, sl, cn) -> bool:
     u2, v2, d2 = _uv(fr, sl[1], sl[3], cn[2])
     u3, v3, d3 = _uv(fr, sl[0], sl[3], cn[3])
     return _quad_reach(u0, v0, d0, u1, v1, d1, u2, v2, d2, u3, v3, d3, cen[q, 5])
+
+
+@_jit_inline
+def _ellipse_box(data, q, R, t, near, far, sx0, sx1, sy0, sy1) -> bool:
+    """3D term, tighter than :func:`_reach3d_box`: the camera-axis bounding box of the ellipse
+    u² + v² ≤ ρmax (half-extent along e: √ρmax·|(e·s_u t_u, e·s_v t_v)|) against the slope
+    rectangle, hit z in [near, far]. Conservative, branch-free; a cheap filter before the
+    exact test."""
+    rho = data[q, _RHOC]
+    p0, p1, p2 = data[q, 0], data[q, 1], data[q, 2]
+    x = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t[0]
+    y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
+    z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
+    h = [0.0, 0.0, 0.0]
+    for k in range(3):
+        a = R[k, 0] * data[q, _SU] + R[k, 1] * data[q, _SU + 1] + R[k, 2] * data[q, _SU + 2]
+        b = R[k, 0] * data[q, _SU + 3] + R[k, 1] * data[q, _SU + 4] + R[k, 2] * data[q, _SU + 5]
+        h[k] = math.sqrt(rho * (a * a + b * b)) * (1.0 + 1e-9) + 1e-12
+    h0 = max(near, z - h[2])
+    h1 = min(far, z + h[2])
+    okx = (x >= min(sx0 * h0, sx0 * h1) - h[0]) & (x <= max(sx1 * h0, sx1 * h1) + h[0])
+    oky = (y >= min(sy0 * h0, sy0 * h1) - h[1]) & (y <= max(sy1 * h0, sy1 * h1) + h[1])
+    return (h0 <= h1) & okx & oky

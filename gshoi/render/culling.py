@@ -84,14 +84,14 @@ class SurfelGrid:
     the query boxes of the small ones nor crowd their cells.
 
     ``data`` rows hold: mean (3), rotation matrix row-major (9; columns t_u, t_v, n), 1/s_u, 1/s_v,
-    opacity, r3d, m2d, ρmax; ``centres`` packs what the gather loop reads into one 64-byte row
-    per surfel (x, y, z, r3d, m2d, ρmax, opacity, 0) so that it streams through the cache.
+    opacity, r3d, m2d, ρmax, s_u·t_u (3), s_v·t_v (3); ``centres`` packs what the gather loop
+    reads into one 64-byte row per surfel (x, y, z, r3d, m2d, ρmax, opacity, 0), streamed through the cache.
     Rows are grouped by class, then by cell. ``cell_start`` is a CSR index (global row numbers)
     over all classes' cells; class k's cell (ix, iy, iz) is entry
     ``cls_i[k, 3] + ix + nx·(iy + ny·iz)``.
     """
 
-    data: np.ndarray  # [M, 18] float64
+    data: np.ndarray  # [M, 24] float64
     centres: np.ndarray  # [M, 8] float64
     orig: np.ndarray  # [M] int64 index into the caller's surfel arrays (for tie-breaking)
     cell_start: np.ndarray  # [total cells + 1] int64
@@ -146,7 +146,7 @@ def build_grid(
     n = len(keep)
     if n == 0:
         return SurfelGrid(
-            data=np.zeros((0, 18)),
+            data=np.zeros((0, 24)),
             centres=np.zeros((0, 8)),
             orig=np.zeros(0, dtype=np.int64),
             cell_start=np.zeros(1, dtype=np.int64),
@@ -194,6 +194,7 @@ def build_grid(
     np.cumsum(counts, out=cell_start[1:])
 
     cols = [mu, rot, 1.0 / sc, op[:, None], r[:, None], m[:, None], rh[:, None]]
+    cols += [sc[:, :1] * rot[:, [0, 3, 6]], sc[:, 1:] * rot[:, [1, 4, 7]]]  # s_u·t_u, s_v·t_v
     data = np.concatenate(cols, axis=1)[order]
     centre, radius = bounding_sphere(mu)
     return SurfelGrid(
