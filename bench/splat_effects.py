@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/_old_render.py
+sys.path.append(str(Path(__file__).resolve().parent))  # bench/_old_render.py (last: bench/sim.py ≠ sim/)
 
 from gshoi.versions import with_versions
 
