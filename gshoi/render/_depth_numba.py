@@ -292,7 +292,7 @@ def _render_camera(
 ):  # fmt: skip
     """Render one camera into the tile table tb; returns the number of surfels composited.
 
-    st (stats, int64): slabs, candidates, composited, pixel evaluations, (unused), cells scanned,
+    st (stats, int64): slabs, candidates, composited, pixel evaluations, doubtful, cells scanned,
     surfels tested. stage 1 / 2 stop after gathering / sorting (profiling); slab_limit ≥ 0 caps
     the number of slabs.
     """
