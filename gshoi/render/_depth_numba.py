@@ -5,13 +5,16 @@ camera-space centre depth front to back. For each slab it gathers, from the per-
 grids of :class:`gshoi.render.culling.SurfelGrid`, the surfels whose centre z lies in the slab and that
 can reach a pixel (exact bounds, see below), sorts them by (centre z, index), and composites
 each over the 8×8 pixel tiles it can reach, with a branch-free pixel loop that LLVM
-vectorises. The camera stops once every pixel's transmittance is below 1e-4, so surfels behind
-an opaque front are never gathered. Slabs partition centre depth, so the overall order is the
-reference order.
+vectorises (one flat tile table with compile-time row offsets, indexed through a per-tile
+view, so addresses are affine and rows provably disjoint; an int32 counter, so float32 runs
+8 lanes wide). The camera stops once every pixel has stopped (T < 1e-4 or the depth-bound
+rule of :mod:`gshoi.render.fast_depth`), so surfels behind an opaque front are never
+gathered. Slabs partition centre depth, so the overall order is the reference order.
 
 The reach tests (exact, conservative culling) live in :mod:`gshoi.render._depth_reach`.
-Arithmetic is float64; the only fast-math flag is "contract" (fused multiply-add), and
-exp(−ρ/2) is a polynomial (relative error < 3e-10) so that the pixel loop vectorises.
+Geometry is float64; compositing runs in the type of kc (float32 or float64). The only
+fast-math flag is "contract" (fused multiply-add), and exp(−ρ/2) is a polynomial (relative
+error < 3e-10) so that the pixel loop vectorises.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from gshoi.render._depth_reach import (
     _DN_MIN,
     _clampf,
     _classify,
+    _ellipse_box,
     _exact_reach,
     _frame,
     _quad_reach,
@@ -36,23 +40,29 @@ from gshoi.render.culling import ALPHA_MAX, ALPHA_MIN, T_STOP
 
 _PAR_EPS2 = 1e-16  # (|n·d| / |d|)² below this: the ray is parallel to the surfel plane
 _RHO_CLAMP = 11.2  # > 2·ln 255: any larger ρ gives α < 1/255 for opacity ≤ 1, so ρ is clamped here
-_TILE = 8  # pixel tiles are at most 8×8
+_TILE = 8  # pixel tiles are 8×8 (padded: pixels outside the image never composite)
+_TP = _TILE * _TILE
+_ROWS = 7  # per-pixel rows of the tile table: x, y, parallel threshold, T, Σw, Σwz, median
+_TSTRIDE = _ROWS * _TP
 
 # Column layout of SurfelGrid.data.
 _OP, _R3, _M2, _RHO = 14, 15, 16, 17
 _SQRT2 = math.sqrt(2.0)
-_NFR = 17  # camera-space frame: c(3) u(3) v(3) n(3) pcn pcu pcv 1/su 1/sv
+_NFR = 18  # camera-space frame: c(3) u(3) v(3) n(3) pcn pcu pcv 1/su 1/sv, then r_max (per camera)
 
 _jit = nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 _jit_inline = nb.njit(cache=True, error_model="numpy", inline="always", fastmath={"contract"})
 
 
 @_jit_inline
-def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
-    """Composite one surfel (its constants in fc) over the TP pixels of tile tl; returns pixels finished.
+def _tile_loop(tb, tl, kc, fc, check_par, check_z):
+    """Composite one surfel (its constants in fc) over the 64 pixels of tile tl; returns pixels finished.
 
-    Branch-free so that LLVM vectorises it. check_par / check_z = False drop the parallel-ray
-    and near/far tests where the caller proved they cannot trigger (always passed as literals).
+    tb: flat tile table, tile tl's rows (_ROWS of them, 64 pixels each) from tl·_TSTRIDE: ray slopes
+    x, y, parallel threshold, then T, Σw, Σwz, median. Branch-free, with the compile-time row
+    length, so that LLVM proves the rows disjoint and vectorises the loop. check_par / check_z
+    = False drop the parallel-ray and near/far tests where the caller proved they cannot
+    trigger (always passed as literals).
     """
     ZERO, ONE, HALF, INF = kc[0], kc[1], kc[2], kc[4]
     AMIN, AMAX, TSTOP, RCLAMP, NEG32 = kc[5], kc[6], kc[7], kc[8], kc[9]
@@ -60,14 +70,17 @@ def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
     zc, nzc, dn0, au, av = fc[0], fc[1], fc[2], fc[3], fc[4]
     u0, u1, v0, v1, n0, n1 = fc[5], fc[6], fc[7], fc[8], fc[9], fc[10]
     isu, isv, op, xc, yc, sfx, sfy = fc[11], fc[12], fc[13], fc[14], fc[15], fc[16], fc[17]
-    nearf, farf = fc[18], fc[19]
-    fin = 0
-    for k in range(TP):
-        dx = pix[tl, 0, k] - xc
-        dy = pix[tl, 1, k] - yc
+    nearf, farf, zlo, zhi, eps = fc[18], fc[19], fc[20], fc[21], kc[18]
+    # A view of this tile, indexed by constants + k ≥ 0: no negative-index wraparound, affine addresses.
+    tt = tb[tl * _TSTRIDE : (tl + 1) * _TSTRIDE]
+    rx, ry, rp, rT, rW, rZ, rM = 0, _TP, 2 * _TP, 3 * _TP, 4 * _TP, 5 * _TP, 6 * _TP
+    fin = np.int32(0)  # int32, not int64: an i64 counter beside float32 lanes stops vectorisation
+    for k in range(_TP):
+        dx = tt[rx + k] - xc
+        dy = tt[ry + k] - yc
         dnd = dx * n0 + dy * n1
         dn = dn0 + dnd  # n·d of this pixel's ray
-        par = (dn * dn < pix[tl, 2, k]) if check_par else False
+        par = (dn * dn < tt[rp + k]) if check_par else False
         inv = ONE / (ONE if par else dn)
         td = nzc * dnd * inv  # hit z − centre z
         th = zc + td  # hit z
@@ -95,30 +108,42 @@ def _tile_loop(pix, st8, tl, TP, kc, fc, check_par, check_z):
         p = p * p
         p = p * p
         a = min(op * p, AMAX)
-        Tp = st8[tl, 0, k]
-        live = Tp >= TSTOP
+        # Stop rule (fast_depth docstring): before and after this surfel, a pixel stops once
+        # T < T_STOP, or T < ½ and T·max(zhi − D, D − zlo) < ε (D = Σwz/Σw, multiplied out).
+        Tp = tt[rT + k]  # < 0 once stopped (|T| kept), 0 on padding pixels
+        sw0 = tt[rW + k]
+        swz0 = tt[rZ + k]
+        dz0 = max(zhi * sw0 - swz0, swz0 - zlo * sw0)
+        stop0 = (Tp < TSTOP) | ((Tp < HALF) & (Tp * dz0 < eps * sw0))
+        started = Tp > ZERO
+        live = started & (not stop0)
         ok = (a >= AMIN) & live
         if check_z:
             ok = ok & (zi >= nearf) & (zi <= farf)
         a = a if ok else ZERO
         w = a * Tp  # 0 where not composited (zi is finite)
-        st8[tl, 1, k] += w
-        st8[tl, 2, k] += w * zi
+        sw = sw0 + w
+        swz = swz0 + w * zi
+        tt[rW + k] = sw
+        tt[rZ + k] = swz
         Tn = Tp * (ONE - a)
-        st8[tl, 0, k] = Tn
-        mo = st8[tl, 3, k]  # load first: a conditional load would stop vectorisation
-        st8[tl, 3, k] = zi if ((Tn < HALF) & (Tp >= HALF)) else mo  # crossing ⇒ composited
-        fin += 1 if (live & (Tn < TSTOP)) else 0
+        mo = tt[rM + k]  # load first: a conditional load would stop vectorisation
+        tt[rM + k] = zi if ((Tn < HALF) & (Tp >= HALF)) else mo  # crossing ⇒ composited
+        dz1 = max(zhi * sw - swz, swz - zlo * sw)
+        stop1 = (Tn < TSTOP) | ((Tn < HALF) & (Tn * dz1 < eps * sw))
+        newly = started & (stop0 | stop1)  # later surfels have zlo ≥ this one's: they stop too
+        tt[rT + k] = -Tn if newly else Tn
+        fin = np.int32(fin + (np.int32(1) if newly else np.int32(0)))
     return fin
 
 
 @_jit
-def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, pix, st8, tile_act,
+def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, tb, tile_act,
                gx, gy, gn, guv, kc, fc, cull, fr, st):  # fmt: skip
     """Composite surfel ``pos`` over the tiles it can reach; returns the number of pixels it finished.
 
-    pix: [ntiles, 3, TP] per pixel ray slopes x, y and parallel threshold; st8: [ntiles, 4, TP]
-    state T, Σw, Σwz, median (padding pixels have T = 0 and never composite). pix, st8, kc, fc
+    tb: [ntiles·_TSTRIDE] tile table (see :func:`_tile_loop`; padding pixels have T = 0 and never
+    composite). tb, kc, fc
     share the compositing float type (float32 or float64); kc holds its constants.
     gx [ntx+1], gy [nty+1], gn: tile-edge ray slopes and |d| there; guv: scratch for (u, v, n·d/|d|).
     """
@@ -173,10 +198,10 @@ def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nt
     fc[14], fc[15] = c0 * ic2, c1 * ic2  # centre ray slopes
     fc[16], fc[17] = fx * _SQRT2, fy * _SQRT2
     fc[18], fc[19] = near, far
+    fc[20] = max(near, c2 - fr[17])  # no later surfel contributes a z below this (fr[17] = r_max)
     r = data[pos, _R3]
     zin = (c2 - r > near) & (c2 + r < far)  # every contributing z lies in [near, far]
 
-    TP = TW * TH
     finished = 0
     for tj in range(tj0, tj1 + 1):
         for ti in range(ti0, ti1 + 1):
@@ -203,24 +228,28 @@ def _composite(data, pos, R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nt
                 g00 = tj * (ntx + 1) + ti
                 g01 = g00 + ntx + 1
                 d0, d1, d2, d3 = guv[g00, 2], guv[g00 + 1, 2], guv[g01 + 1, 2], guv[g01, 2]
-            else:
-                _u, _v, d0 = _uv(fr, gx[0], gy[0], gn[0])
-                _u, _v, d1 = _uv(fr, gx[ntx], gy[0], gn[ntx])
-                _u, _v, d2 = _uv(fr, gx[ntx], gy[nty], gn[nty * (ntx + 1) + ntx])
-                _u, _v, d3 = _uv(fr, gx[0], gy[nty], gn[nty * (ntx + 1)])
-            nopar = kc[23] > 0.5 and (min(d0, d1, d2, d3) > _DN_MIN or max(d0, d1, d2, d3) < -_DN_MIN)
+                nopar = min(d0, d1, d2, d3) > _DN_MIN or max(d0, d1, d2, d3) < -_DN_MIN
+            else:  # the image corners' n·d / |d|, without the divisions of _uv
+                i2, i3 = nty * (ntx + 1) + ntx, nty * (ntx + 1)
+                e0 = gx[0] * fr[9] + gy[0] * fr[10] + fr[11]
+                e1 = gx[ntx] * fr[9] + gy[0] * fr[10] + fr[11]
+                e2 = gx[ntx] * fr[9] + gy[nty] * fr[10] + fr[11]
+                e3 = gx[0] * fr[9] + gy[nty] * fr[10] + fr[11]
+                e0, e1, e2, e3 = e0 * gn[0], e1 * gn[ntx], e2 * gn[i2], e3 * gn[i3]  # n·d / |d|
+                nopar = min(e0, e1, e2, e3) > _DN_MIN or max(e0, e1, e2, e3) < -_DN_MIN
+            nopar = nopar and kc[23] > 0.5
             if nopar and zin:
-                fin = _tile_loop(pix, st8, tl, TP, kc, fc, False, False)
+                fin = _tile_loop(tb, tl, kc, fc, False, False)
             else:
-                fin = _tile_loop(pix, st8, tl, TP, kc, fc, True, True)
-            st[3] += TP
+                fin = _tile_loop(tb, tl, kc, fc, True, True)
+            st[3] += _TP
             tile_act[tl] -= fin
             finished += fin
     return finished
 
 
 @_jit
-def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn):
+def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, tb, tile_act, gx, gy, gn):
     """Fill the tile-major per-pixel ray table and tile-edge grid, and reset the compositing state."""
     ntx = (W + TW - 1) // TW
     nty = (H + TH - 1) // TH
@@ -235,14 +264,15 @@ def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn):
                     j = tj * TH + lj
                     xr = (i + 0.5 - cx) / fx
                     yr = (j + 0.5 - cy) / fy
-                    pix[tl, 0, k] = xr
-                    pix[tl, 1, k] = yr
-                    pix[tl, 2, k] = _PAR_EPS2 * (xr * xr + yr * yr + 1.0)
+                    b = tl * _TSTRIDE + k
+                    tb[b] = xr
+                    tb[b + _TP] = yr
+                    tb[b + 2 * _TP] = _PAR_EPS2 * (xr * xr + yr * yr + 1.0)
                     inside = i < W and j < H
-                    st8[tl, 0, k] = 1.0 if inside else 0.0  # padding pixels never composite
-                    st8[tl, 1, k] = 0.0
-                    st8[tl, 2, k] = 0.0
-                    st8[tl, 3, k] = 0.0
+                    tb[b + 3 * _TP] = 1.0 if inside else 0.0  # padding pixels never composite
+                    tb[b + 4 * _TP] = 0.0
+                    tb[b + 5 * _TP] = 0.0
+                    tb[b + 6 * _TP] = 0.0
                     nact += 1 if inside else 0
             tile_act[tl] = nact
     for gi in range(ntx + 1):  # tile edges (pixel-edge lines, clamped to the image)
@@ -251,18 +281,18 @@ def _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn):
         gy[gj] = (min(gj * TH, H) - cy) / fy
     for gj in range(nty + 1):
         for gi in range(ntx + 1):
-            gn[gj * (ntx + 1) + gi] = math.sqrt(gx[gi] * gx[gi] + gy[gj] * gy[gj] + 1.0)
+            gn[gj * (ntx + 1) + gi] = 1.0 / math.sqrt(gx[gi] * gx[gi] + gy[gj] * gy[gj] + 1.0)
 
 
 @_jit
 def _render_camera(
     data, cen, orig, cell_start, cls_f, cls_i, r_typ, r_max, m_max, sph_c, sph_r,
-    V, K, near, far, W, H, cull, TW, TH, pix, st8, tile_act, gx, gy, gn, guv, kc, fc,
+    V, K, near, far, W, H, cull, TW, TH, tb, tile_act, gx, gy, gn, guv, kc, fc,
     bz, bo, bp, bz2, bo2, bp2, fr, st, stage, slab_limit,
 ):  # fmt: skip
-    """Render one camera into the tile-major state st8; returns the number of surfels composited.
+    """Render one camera into the tile table tb; returns the number of surfels composited.
 
-    st (stats, int64): slabs, candidates, composited, pixel evaluations, (unused), cells scanned,
+    st (stats, int64): slabs, candidates, composited, pixel evaluations, doubtful, cells scanned,
     surfels tested. stage 1 / 2 stop after gathering / sorting (profiling); slab_limit ≥ 0 caps
     the number of slabs.
     """
@@ -271,12 +301,17 @@ def _render_camera(
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     ntx = (W + TW - 1) // TW
     nty = (H + TH - 1) // TH
-    _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, pix, st8, tile_act, gx, gy, gn)
+    _setup_pixels(fx, fy, cx, cy, W, H, TW, TH, tb, tile_act, gx, gy, gn)
     M = data.shape[0]
     if M == 0:
         return 0
     active = W * H
     ncomp = 0
+    # Depth bounds of the stop rule: every contributing z lies in [near, far] and within r_max
+    # of a centre, and every centre lies in the bounding sphere.
+    zc = R[2, 0] * sph_c[0] + R[2, 1] * sph_c[1] + R[2, 2] * sph_c[2] + t[2]
+    fr[17] = r_max
+    fc[21] = min(far, zc + sph_r + r_max)
     if not cull:  # one slab holding every surfel in front of the near plane, full image
         n = 0
         for q in range(M):
@@ -287,7 +322,7 @@ def _render_camera(
         _sort(bz, bo, bp, n, bz2, bo2, bp2)
         for k in range(n):
             active -= _composite(
-                data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, pix, st8, tile_act,
+                data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, tb, tile_act,
                 gx, gy, gn, guv, kc, fc, False, fr, st,
             )  # fmt: skip
             ncomp += 1
@@ -299,13 +334,12 @@ def _render_camera(
     sl[0], sl[1] = (0.5 - cx) / fx, (W - 0.5 - cx) / fx
     sl[2], sl[3] = (0.5 - cy) / fy, (H - 0.5 - cy) / fy
     cn = np.empty(4)  # |d| at the corners (x0, y0), (x1, y0), (x1, y1), (x0, y1)
-    cn[0] = math.sqrt(sl[0] * sl[0] + sl[2] * sl[2] + 1.0)
-    cn[1] = math.sqrt(sl[1] * sl[1] + sl[2] * sl[2] + 1.0)
-    cn[2] = math.sqrt(sl[1] * sl[1] + sl[3] * sl[3] + 1.0)
-    cn[3] = math.sqrt(sl[0] * sl[0] + sl[3] * sl[3] + 1.0)
+    cn[0] = 1.0 / math.sqrt(sl[0] * sl[0] + sl[2] * sl[2] + 1.0)
+    cn[1] = 1.0 / math.sqrt(sl[1] * sl[1] + sl[2] * sl[2] + 1.0)
+    cn[2] = 1.0 / math.sqrt(sl[1] * sl[1] + sl[3] * sl[3] + 1.0)
+    cn[3] = 1.0 / math.sqrt(sl[0] * sl[0] + sl[3] * sl[3] + 1.0)
     mx_, my_ = m_max / fx, m_max / fy  # 2D margin as a slope
     e0, e1, e2, e3 = sl[0] - mx_, sl[1] + mx_, sl[2] - my_, sl[3] + my_
-    zc = R[2, 0] * sph_c[0] + R[2, 1] * sph_c[1] + R[2, 2] * sph_c[2] + t[2]
     a = max(near, zc - sph_r)
     z_end = min(far + r_max, zc + sph_r)
     width = max(sl[1] - sl[0], sl[3] - sl[2]) + 2.0 * max(mx_, my_)
@@ -387,9 +421,12 @@ def _render_camera(
                             n += 1 if code == 1 else 0
                             bz2[nq], bp2[nq] = z, q
                             nq += 1 if code == 2 else 0
+        st[4] += nq
         for k in range(nq):  # the exact test for the doubtful ones
             q = bp2[k]
-            if _exact_reach(data, cen, q, R, t, fr, sl, cn):
+            if _ellipse_box(data, q, R, t, near, far, sl[0], sl[1], sl[2], sl[3]) and _exact_reach(
+                data, cen, q, R, t, fr, sl, cn
+            ):
                 bz[n], bo[n], bp[n] = bz2[k], orig[q], q
                 n += 1
         st[0] += 1
@@ -399,7 +436,7 @@ def _render_camera(
         if n > 0 and stage == 0:
             for k in range(n):
                 active -= _composite(
-                    data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, pix, st8, tile_act,
+                    data, bp[k], R, t, fx, fy, cx, cy, near, far, W, H, TW, TH, ntx, nty, tb, tile_act,
                     gx, gy, gn, guv, kc, fc, True, fr, st,
                 )  # fmt: skip
                 ncomp += 1
@@ -428,13 +465,11 @@ def render_all(
         c_hi = min(C, c_lo + per)
         if c_lo >= c_hi:
             continue
-        TW, TH = min(W, _TILE), min(H, _TILE)
-        TP = TW * TH
+        TW, TH = _TILE, _TILE
         ntx = (W + TW - 1) // TW
         nty = (H + TH - 1) // TH
         nt = ntx * nty
-        pix = np.empty((nt, 3, TP), dtype=kc.dtype)
-        st8 = np.empty((nt, 4, TP), dtype=kc.dtype)
+        tb = np.empty(nt * _TSTRIDE, dtype=kc.dtype)
         tile_act = np.empty(nt, dtype=np.int64)
         gx = np.empty(ntx + 1)
         gy = np.empty(nty + 1)
@@ -453,30 +488,35 @@ def render_all(
             st = out_stats[c]
             st[2] = _render_camera(
                 data, cen, orig, cell_start, cls_f, cls_i, r_typ, r_max, m_max, sph_c, sph_r,
-                viewmats[c], Ks[c], near[c], far[c], W, H, cull, TW, TH, pix, st8, tile_act,
+                viewmats[c], Ks[c], near[c], far[c], W, H, cull, TW, TH, tb, tile_act,
                 gx, gy, gn, guv, kc, fc, bz, bo, bp, bz2, bo2, bp2, fr, st, stage, slab_limits[c],
             )  # fmt: skip
             for j in range(H):
                 for i in range(W):
                     tl = (j // TH) * ntx + i // TW
                     k = (j % TH) * TW + i % TW
-                    s = st8[tl, 1, k]
-                    out_depth[c, j * W + i] = st8[tl, 2, k] / s if s > 0.0 else 0.0
-                    out_median[c, j * W + i] = st8[tl, 3, k]
-                    out_alpha[c, j * W + i] = 1.0 - st8[tl, 0, k]
+                    b = tl * _TSTRIDE + k
+                    s = tb[b + 4 * _TP]
+                    out_depth[c, j * W + i] = tb[b + 5 * _TP] / s if s > 0.0 else 0.0
+                    out_median[c, j * W + i] = tb[b + 6 * _TP]
+                    out_alpha[c, j * W + i] = 1.0 - abs(tb[b + 3 * _TP])
 
 
-def constants(dtype, max_ray_norm: float = 1.0, max_opacity: float = 1.0) -> np.ndarray:
+def constants(
+    dtype, max_ray_norm: float = 1.0, max_opacity: float = 1.0, depth_tol: float = 0.0
+) -> np.ndarray:
     """Compositing constants in ``dtype`` (float32 or float64), the kc argument of :func:`render_all`.
 
     max_ray_norm: the largest |d| (camera z = 1) of any pixel ray. The parallel-ray test is
     skipped on tiles where |n·d|/|d| > 1e-6 at the corners, which proves |n·d| ≥ 1e-8·|d| inside
     only while |d| varies by less than 100× over the image (any field of view below ~178°).
     max_opacity: the largest opacity; ρ is clamped where α < 1/255 is certain (2·ln(255·o) + 0.1).
+    depth_tol: ε of the stop rule (metres); ≤ 0 keeps only T < 1e-4 (kc[18] = −1 never fires).
     """
     kc = np.zeros(24, dtype=dtype)
     kc[23] = 1.0 if max_ray_norm < 100.0 else 0.0
     clamp = max(_RHO_CLAMP, 2.0 * math.log(255.0 * max(max_opacity, 1e-30)) + 0.1)
     kc[:10] = [0.0, 1.0, 0.5, 2.0, np.inf, ALPHA_MIN, ALPHA_MAX, T_STOP, clamp, -1.0 / 32.0]
     kc[10:18] = [1.0 / math.factorial(k) for k in range(9, 1, -1)]  # Taylor coefficients 1/9! … 1/2!
+    kc[18] = depth_tol if depth_tol > 0.0 else -1.0
     return kc
