@@ -2,8 +2,10 @@
 
 The control thread only offers snapshots (:meth:`SimVideo.offer`: a rate check and a copy of
 ``qpos``, microseconds) into a queue of two that drops the oldest when full; a worker thread
-owns its own ``MjData`` and MuJoCo offscreen renderer, renders each snapshot from the scene's
-camera and keeps the frames; :meth:`SimVideo.close` writes the file. Rendering never waits on
+hands each snapshot to a renderer *process* (its own MuJoCo, ``MjData`` and GL context: a GL
+driver that hangs or crashes, or a GL context that deadlocks with the simulation's stepping
+in one process, as seen in the test suite, takes only that process), and keeps the frames;
+:meth:`SimVideo.close` writes the file. Rendering never waits on
 the control thread and the control thread never waits on rendering: dropped snapshots are
 counted (``dropped``).
 
@@ -156,47 +158,83 @@ class SimVideo:
         return True
 
     # -- worker --------------------------------------------------------------------------------
+    def _start_renderer(self, tmp: str):
+        """The renderer process: its own MuJoCo and GL context (see the module docstring)."""
+        import subprocess
+        import sys
+
+        mujoco = require("mujoco", "sim")
+        mjb = os.path.join(tmp, "model.mjb")
+        mujoco.mj_saveModel(self.model, mjb, None)
+        env = dict(os.environ)
+        env.setdefault("MUJOCO_GL", "egl")
+        env.setdefault("PYOPENGL_PLATFORM", env["MUJOCO_GL"])
+        env.setdefault("LP_NUM_THREADS", "1")
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+        code = "import sys; from sim.video import _render_child; sys.exit(_render_child())"
+        w, h = self.size
+        argv = [sys.executable, "-c", code, mjb, str(w), str(h), str(self.camera), str(self.nice)]
+        return subprocess.Popen(argv, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE)  # fmt: skip
+
     def _run(self) -> None:
-        if self.nice > 0 and hasattr(os, "setpriority"):
-            try:
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-            except OSError:
-                log.debug("--video: could not lower the render thread's priority")
-        try:
-            mujoco = require("mujoco", "sim")
-            data = mujoco.MjData(self.model)
-            renderer = mujoco.Renderer(self.model, height=self.size[1], width=self.size[0])
-        except Exception as exc:  # no GL backend: give up the video, never the run
-            self.error = f"offscreen rendering unavailable: {type(exc).__name__}: {exc}"
-            log.error("--video: %s (set MUJOCO_GL=egl or osmesa); no video is written", self.error)
-            return
+        import tempfile
+
         from PIL import Image
 
-        try:
-            while not (self._stop.is_set() and self._queue.empty()):
+        w, h = self.size
+        frame_bytes = w * h * 3
+        with tempfile.TemporaryDirectory(prefix="gshoi-video-") as tmp:
+            try:
+                proc = self._start_renderer(tmp)
+            except Exception as exc:  # no mujoco, no disk: give up the video, never the run
+                self.error = f"offscreen rendering unavailable: {type(exc).__name__}: {exc}"
+                log.error("--video: %s; no video is written", self.error)
+                return
+            first = True
+            try:
+                while not (self._stop.is_set() and self._queue.empty()):
+                    try:
+                        t, qpos = self._queue.get(timeout=0.05)
+                    except queue.Empty:
+                        continue
+                    if len(self._frames) >= self.max_frames:
+                        if len(self._frames) == self.max_frames:
+                            log.warning("--video: %d frames kept; later frames are dropped", self.max_frames)
+                            self._frames.append(None)  # marker: warned once
+                        continue
+                    a = time.perf_counter()
+                    proc.stdin.write(np.ascontiguousarray(qpos, dtype="<f8").tobytes())
+                    proc.stdin.flush()
+                    raw = _read_exactly(proc.stdout, frame_bytes, RENDER_START_S if first else RENDER_FRAME_S)
+                    if raw is None:
+                        err = _tail(proc)
+                        what = "unavailable" if first else "stopped"
+                        self.error = f"offscreen rendering {what}: {err}"
+                        log.error("--video: %s (try MUJOCO_GL=egl or osmesa)", self.error)
+                        break
+                    first = False
+                    img = Image.frombytes("RGB", (w, h), raw)
+                    self._frames.append(
+                        img if self.path.suffix.lower() == ".mp4" else img.quantize(colors=128)
+                    )
+                    self._times.append(t)
+                    self.counts["rendered"] += 1
+                    self.render_s += time.perf_counter() - a
+            except (OSError, ValueError) as exc:  # the renderer died: its pipe is closed
+                self.error = f"rendering failed: {type(exc).__name__}: {exc} ({_tail(proc)})"
+                log.error("--video: %s; the frames so far are kept", self.error)
+            finally:
                 try:
-                    t, qpos = self._queue.get(timeout=0.05)
-                except queue.Empty:
-                    continue
-                if len(self._frames) >= self.max_frames:
-                    if len(self._frames) == self.max_frames:
-                        log.warning("--video: %d frames kept; later frames are dropped", self.max_frames)
-                        self._frames.append(None)  # marker: warned once
-                    continue
-                a = time.perf_counter()
-                data.qpos[:] = qpos
-                mujoco.mj_forward(self.model, data)
-                renderer.update_scene(data, camera=self.camera)
-                img = Image.fromarray(renderer.render())
-                self._frames.append(img if self.path.suffix.lower() == ".mp4" else img.quantize(colors=128))
-                self._times.append(t)
-                self.counts["rendered"] += 1
-                self.render_s += time.perf_counter() - a
-        except Exception as exc:
-            self.error = f"rendering failed: {type(exc).__name__}: {exc}"
-            log.exception("--video: rendering failed; the frames so far are kept")
-        finally:
-            renderer.close()
+                    proc.stdin.close()
+                except OSError:
+                    pass
+                try:
+                    proc.wait(5.0)
+                except Exception:
+                    proc.kill()
+                    proc.wait(5.0)
 
     def close(self) -> dict:
         """Render what is queued, write the file (atomically) and return :meth:`stats`."""
@@ -239,3 +277,66 @@ class SimVideo:
             "written": bool(n) and self.path.exists(),
             "error": self.error,
         }
+
+
+#: Seconds the renderer process may take for its first frame (GL start-up) and for each later one.
+RENDER_START_S, RENDER_FRAME_S = 30.0, 10.0
+
+
+def _read_exactly(pipe, n: int, timeout: float) -> bytes | None:
+    """``n`` bytes from a pipe within ``timeout`` seconds, or None (closed, or too slow: a hung GL)."""
+    import select
+
+    buf = bytearray()
+    end = time.monotonic() + timeout
+    fd = pipe.fileno()
+    while len(buf) < n:
+        left = end - time.monotonic()
+        if left <= 0 or not select.select([fd], [], [], left)[0]:
+            return None
+        chunk = os.read(fd, n - len(buf))
+        if not chunk:
+            return None
+        buf += chunk
+    return bytes(buf)
+
+
+def _tail(proc) -> str:
+    """The last line the renderer process wrote on stderr (it is killed if still running)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(5.0)
+        return "no frame in time (a hung GL driver?)"
+    err = proc.stderr.read().decode(errors="replace").strip().splitlines()
+    return err[-1] if err else f"exit status {proc.returncode}"
+
+
+def _render_child(argv: list[str] | None = None) -> int:
+    """The renderer process: ``MODEL.mjb W H CAMERA NICE``; qpos frames (float64) on stdin, RGB
+    frames on stdout, until stdin closes. A GL driver that crashes or hangs takes only this
+    process with it (the parent times out and keeps the run going)."""
+    import sys
+
+    import mujoco
+
+    mjb, w, h, camera, nice = argv or sys.argv[1:]
+    if int(nice) > 0 and hasattr(os, "nice"):
+        os.nice(int(nice))
+    model = mujoco.MjModel.from_binary_path(mjb)
+    data = mujoco.MjData(model)
+    cam: int | str = int(camera) if camera.lstrip("-").isdigit() else camera
+    renderer = mujoco.Renderer(model, height=int(h), width=int(w))
+    n = model.nq * 8
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    try:
+        while True:
+            raw = stdin.read(n)
+            if len(raw) < n:
+                return 0
+            data.qpos[:] = np.frombuffer(raw, dtype="<f8")
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=cam)
+            stdout.write(np.ascontiguousarray(renderer.render(), dtype=np.uint8).tobytes())
+            stdout.flush()
+    finally:
+        renderer.close()
