@@ -1,11 +1,14 @@
 """Teleop loop benchmark: prints one JSON object (save it with ``> docs/results/bench_teleop.json``).
 
-    python bench/teleop.py [--seconds S] [--rate HZ] [--skip-denoise]
+    python bench/teleop.py [--seconds S] [--rate HZ] [--skip-denoise] [--emulators process|both]
 
 * the live loop with ``--denoise off``: Leap WebSocket emulator (110 fps) → tracker thread →
   control thread → DYNAMIXEL bus emulator on a pty (16 XC330 through dynamixel-sdk):
   sustained loop rate, overruns, tracker-to-servo-write latency p50/p99, per-stage p50/p99
-  (targets: ≥ 120 Hz, p99 ≤ 15 ms);
+  (targets: ≥ 120 Hz, p99 ≤ 15 ms), and what the emulated servos received (wire safety).
+  The emulators run in child processes, as real devices do (``live_loop_denoise_off``); with
+  ``--emulators both`` (default) also as threads of this process, where they compete with the
+  loop for the GIL (``live_loop_denoise_off_inprocess_emulators``, a pessimistic second figure);
 * streaming IK frames/s (one thread) on the emulator's keypoints;
 * trigger mode: the full denoise pipeline (J2GS + diffusion + GDP, shipped checkpoint, the
   demo object) on one window, median of three (target ≤ 1 s).
@@ -31,23 +34,43 @@ sys.path.insert(0, ROOT)  # the repository's `hardware` package, not bench/hardw
 from gshoi.versions import with_versions  # noqa: E402
 
 
-def live_loop(seconds: float, rate: float) -> dict:
+def live_loop(seconds: float, rate: float, emulators: str = "process") -> dict:
+    """The live loop against the Leap and bus emulators, run in child processes (``"process"``:
+    like real devices, outside the loop's GIL) or as threads of this process (``"inprocess"``:
+    they then compete with the loop for the GIL, which no real device does)."""
+    from contextlib import ExitStack
+
     from hardware.emulators.dynamixel_bus import DynamixelBusEmulator
     from hardware.emulators.leap_ws_server import LeapWsEmulator
+    from hardware.emulators.process import EmulatorProcess
     from hardware.servo.config import load_servo_config
     from hardware.servo.dynamixel import DynamixelServoHand
     from hardware.teleop.config import TeleopConfig
     from hardware.teleop.loop import TeleopLoop
     from hardware.trackers.factory import open_tracker
 
-    hand = load_servo_config(os.path.join(ROOT, "configs", "leap_hand.yaml"))
-    emu = DynamixelBusEmulator(
-        hand.ids, model=hand.model, baudrate=hand.baudrate, return_delay_time=0, record=False
-    )
-    with emu, LeapWsEmulator(fps=110, seed=0, synthetic_seconds=seconds + 5) as leap:
+    config_path = os.path.join(ROOT, "configs", "leap_hand.yaml")
+    hand = load_servo_config(config_path)
+    bus_opts = {
+        "ids": list(hand.ids),
+        "model": hand.model,
+        "baudrate": hand.baudrate,
+        "return_delay_time": 0,  # docs/servo.md: Return Delay 0 on a real hand
+        "record": False,
+    }
+    leap_opts = {"fps": 110, "seed": 0, "synthetic_seconds": seconds + 5}
+    with ExitStack() as stack:
+        if emulators == "process":
+            bus = stack.enter_context(EmulatorProcess("dynamixel", monitor_config=config_path, **bus_opts))
+            leap = stack.enter_context(EmulatorProcess("leap", **leap_opts))
+            port, url = bus.address, leap.address
+        else:
+            emu = stack.enter_context(DynamixelBusEmulator(**bus_opts))
+            leap_emu = stack.enter_context(LeapWsEmulator(**leap_opts))
+            port, url = emu.port, leap_emu.url
         loop = TeleopLoop(
-            open_tracker(f"leap-ws:{leap.url}"),
-            DynamixelServoHand(hand, port=emu.port),
+            open_tracker(f"leap-ws:{url}"),
+            DynamixelServoHand(hand, port=port),
             TeleopConfig(rate_hz=rate, reengage_s=0.1, ramp_s=0.3),
             status=False,
         )
@@ -59,7 +82,8 @@ def live_loop(seconds: float, rate: float) -> dict:
             time.sleep(seconds)
             n1, o1, w1 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
         s = loop.stats()
-    return {
+    out = {
+        "emulators": emulators,
         "seconds": seconds,
         "rate_hz": rate,
         "loop_hz": round((n1 - n0) / (w1 - w0), 2),
@@ -71,7 +95,12 @@ def live_loop(seconds: float, rate: float) -> dict:
         "tracker_fps": s["tracker"]["mean_fps"],
         "holds": s["holds"],
         "tracking_lost": s["tracking_lost"],
+        "servo_comm_errors": s["servo"].get("comm_errors"),
     }
+    if emulators == "process":
+        wire = (bus.result or {}).get("wire_safety")
+        out["wire_safety"] = None if wire is None else {k: v for k, v in wire.items() if k != "violations"}
+    return out
 
 
 def stream_ik(frames: int = 3000) -> dict:
@@ -127,6 +156,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rate", type=float, default=120.0)
     ap.add_argument("--skip-denoise", action="store_true")
+    ap.add_argument(
+        "--emulators",
+        choices=("process", "both"),
+        default="both",
+        help="process: emulators in child processes (the headline figure); both: also in-process",
+    )
     a = ap.parse_args()
     torch.set_num_threads(1)
     out = {
@@ -135,10 +170,12 @@ def main() -> None:
             "platform": platform.platform(),
             "load_avg": os.getloadavg(),
         },
-        "live_loop_denoise_off": live_loop(a.seconds, a.rate),
+        "live_loop_denoise_off": live_loop(a.seconds, a.rate, "process"),
         "stream_ik": stream_ik(),
         "online_mode": "not available yet (needs the causal denoiser of the denoiser v2 issue)",
     }
+    if a.emulators == "both":  # second figure: the emulators' threads share the loop's GIL
+        out["live_loop_denoise_off_inprocess_emulators"] = live_loop(a.seconds, a.rate, "inprocess")
     if not a.skip_denoise:
         out["trigger_denoise"] = trigger_denoise()
     print(json.dumps(with_versions(out), indent=1))
