@@ -207,9 +207,17 @@ class LeapRetargeter:
     """Human keypoints or poses → LEAP hand joint angles (rad, LEAP_JOINT_NAMES order).
 
     Not thread-safe: one instance per stream (it keeps the warm start and the filter state).
+
+    ``solver``: ``"numba"`` (default) solves warm-started frames with the compiled kernel of
+    :mod:`hardware.robots._retarget_numba` (~0.05 ms, releases the GIL); ``"numpy"`` with the
+    batched numpy code, the reference the kernel is tested against. Cold starts (the
+    multi-seed batch) always use numpy.
     """
 
-    def __init__(self, config: RetargetConfig | None = None) -> None:
+    def __init__(self, config: RetargetConfig | None = None, *, solver: str = "numba") -> None:
+        if solver not in ("numba", "numpy"):
+            raise GshoiError(f"retarget solver must be 'numba' or 'numpy', got {solver!r}")
+        self.solver = solver
         self.config = cfg = config if config is not None else RetargetConfig()
         if cfg.robot in ("leap_hand", "leap"):
             self.robot = ChainHand(load_robot_spec(LEAP_YAML), joint_order=LEAP_JOINT_NAMES)
@@ -263,6 +271,7 @@ class LeapRetargeter:
         self._chain_idx = np.arange(self.robot.num_chains)
         self.scales = self._resolve_scales(cfg.scale, rest)  # [C]
         self._seeds = self._make_seeds(cfg.cold_seeds)  # [S, N]
+        self._kernel = self._kernel_consts() if solver == "numba" else None
         self._stats = {"frames": 0, "held": 0, "cold_starts": 0, "iterations": 0, "solve_s": 0.0}
         self.last_info: dict = {}
         self.reset()
@@ -292,6 +301,76 @@ class LeapRetargeter:
         rng = np.random.default_rng(20230707)  # fixed: the seeds are part of the method
         rand = lo + (hi - lo) * (0.1 + 0.8 * rng.random((n - 1, lo.size)))
         return np.concatenate([zero[None], rand])
+
+    def _kernel_consts(self) -> dict:
+        """Arrays the numba kernel reads (contiguous, fixed dtypes), and its output buffers."""
+        c = self.robot._np_consts
+        C, J = self.robot.num_chains, self.robot.joints_per_chain
+        pts = np.ascontiguousarray
+        return {
+            "perm": pts(c["perm"], dtype=np.int64),
+            "points": pts(c["points"], dtype=np.float64),
+            "axes": pts(c["axes"], dtype=np.float64),
+            "tips": pts(c["tips"], dtype=np.float64),
+            "lo": pts(self.limits[:, 0]),
+            "hi": pts(self.limits[:, 1]),
+            "vec_pt": pts(self._vec_pt, dtype=np.int64),
+            "pairs": pts(self._pairs if self._pairs is not None else np.zeros(0), dtype=np.int64),
+            "thumb": max(self._thumb, 0),
+            "q_out": np.empty(self.robot.num_joints),
+            "tips_out": np.empty((C, 3)),
+            "empty3": np.zeros((0, 3)),
+            "empty": np.zeros(0),
+            "no_pairs": np.zeros(0, dtype=np.int64),
+            "J": J,
+        }
+
+    def warmup(self) -> float:
+        """Compile (or load from numba's cache) the warm-start kernel; returns the seconds it took.
+
+        The first warm-started frame does this anyway; a control loop calls it before it starts.
+        """
+        t0 = time.perf_counter()
+        if self._kernel is not None:
+            tg = self.targets(_human_rest_keypoints())
+            self._solve_kernel(self.rest, tg)
+        return time.perf_counter() - t0
+
+    def _solve_kernel(
+        self, prev: np.ndarray, tg: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, float, int, np.ndarray]:
+        """The warm-started solve from ``prev`` [N] with the numba kernel → q [N], cost,
+        iterations, fingertips [C, 3] at q."""
+        from hardware.robots._retarget_numba import solve_warm
+
+        k, cfg = self._kernel, self.config
+        has_vec, has_pair = "vecs" in tg, "pairs" in tg
+        cost, it = solve_warm(
+            prev,
+            prev,
+            cfg.regularization,
+            k["lo"],
+            k["hi"],
+            cfg.iterations,
+            cfg.damping,
+            cfg.tolerance,
+            k["perm"],
+            k["points"],
+            k["axes"],
+            k["tips"],
+            tg["tips"],
+            tg["tip_w"],
+            k["vec_pt"],
+            tg["vecs"] if has_vec else k["empty3"],
+            tg["vec_w"] if has_vec else k["empty"],
+            k["thumb"],
+            k["pairs"] if has_pair else k["no_pairs"],
+            tg["pairs"] if has_pair else k["empty3"],
+            tg["pair_w"] if has_pair else k["empty"],
+            k["q_out"],
+            k["tips_out"],
+        )
+        return k["q_out"].copy(), float(cost), int(it), k["tips_out"].copy()
 
     def reset(self) -> None:
         """Forget the warm start and the filter state (the next frame is a cold start)."""
@@ -459,9 +538,12 @@ class LeapRetargeter:
         t0 = time.perf_counter()
         tg = self.targets(local)
         cold = self._q is None
+        tips = None
         if cold:
             self._stats["cold_starts"] += 1
             q_sol, cost_sol, it = self._cold_start(tg)
+        elif self._kernel is not None:
+            q_sol, cost_sol, it, tips = self._solve_kernel(self._q, tg)
         else:
             prev = self._q[None]
             q, cost, it = self._solve(prev, prev, tg, self.config.iterations)
@@ -476,7 +558,8 @@ class LeapRetargeter:
         dt = time.perf_counter() - t0
         self._stats["iterations"] += it
         self._stats["solve_s"] += dt
-        tips = self.robot.fingertips(q_sol[None])[0]
+        if tips is None:
+            tips = self.robot.fingertips(q_sol[None])[0]
         err = np.linalg.norm(tips - tg["tips"], axis=1)
         self.last_info = {
             "held": False,

@@ -170,6 +170,9 @@ class TeleopLoop:
         """Connect the servo hand (torque on) and read where it is; set up the recorder."""
         self.mode = "stepped" if stepped else "live"
         self.ik.warmup()
+        warm_retarget = getattr(self.retargeter, "warmup", None)
+        if warm_retarget is not None:  # compile (or load) the kernel before the first tick
+            warm_retarget()
         self.servo.connect()
         self._opened = True
         present = self.servo.read().position if start_position is None else np.asarray(start_position, float)
