@@ -78,9 +78,12 @@ def live_loop(seconds: float, rate: float, emulators: str = "process") -> dict:
             time.sleep(1.0)  # warm-up: re-engage, ramp, the retargeter's cold start
             loop.times = type(loop.times)(loop.times.stages)  # measure the steady state only
             loop.latency = type(loop.latency)()
+            loop.frame_age, loop.wake_late = type(loop.latency)(), type(loop.latency)()
             n0, o0, w0 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
+            c0 = time.process_time()
             time.sleep(seconds)
             n1, o1, w1 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
+            c1 = time.process_time()
         s = loop.stats()
     out = {
         "emulators": emulators,
@@ -91,8 +94,14 @@ def live_loop(seconds: float, rate: float, emulators: str = "process") -> dict:
         "latency_p50_ms": s["latency_p50_ms"],
         "latency_p99_ms": s["latency_p99_ms"],
         "latency_max_ms": s["latency_max_ms"],
+        # where the latency goes: the frame's age when its tick starts, and the tick's wake-up delay
+        "frame_age_p50_ms": s["frame_age_p50_ms"],
+        "frame_age_p99_ms": s["frame_age_p99_ms"],
+        "wake_late_p50_ms": s["wake_late_p50_ms"],
+        "wake_late_p99_ms": s["wake_late_p99_ms"],
         "stages": {k: {"p50_ms": v["p50_ms"], "p99_ms": v["p99_ms"]} for k, v in s["stages"].items()},
         "tracker_fps": s["tracker"]["mean_fps"],
+        "loop_process_cpu": round((c1 - c0) / (w1 - w0), 3),  # CPU-seconds per second, all threads
         "holds": s["holds"],
         "tracking_lost": s["tracking_lost"],
         "servo_comm_errors": s["servo"].get("comm_errors"),
@@ -175,7 +184,9 @@ def main() -> None:
         "online_mode": "not available yet (needs the causal denoiser of the denoiser v2 issue)",
     }
     if a.emulators == "both":  # second figure: the emulators' threads share the loop's GIL
-        out["live_loop_denoise_off_inprocess_emulators"] = live_loop(a.seconds, a.rate, "inprocess")
+        out["live_loop_denoise_off_inprocess_emulators"] = live_loop(
+            a.seconds, a.rate, "inprocess", a.switch_interval_ms
+        )
     if not a.skip_denoise:
         out["trigger_denoise"] = trigger_denoise()
     print(json.dumps(with_versions(out), indent=1))

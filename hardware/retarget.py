@@ -209,7 +209,7 @@ class LeapRetargeter:
     Not thread-safe: one instance per stream (it keeps the warm start and the filter state).
 
     ``solver``: ``"numba"`` (default) solves warm-started frames with the compiled kernel of
-    :mod:`hardware.robots._retarget_numba` (~0.05 ms, releases the GIL); ``"numpy"`` with the
+    :mod:`hardware.robots._retarget_numba` (~0.05 ms); ``"numpy"`` with the
     batched numpy code, the reference the kernel is tested against. Cold starts (the
     multi-seed batch) always use numpy.
     """

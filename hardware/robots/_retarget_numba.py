@@ -9,7 +9,7 @@ stays the reference (``LeapRetargeter(solver="numpy")``); tests check that both 
 
 Why: the numpy version spends ~3 ms per frame in about a hundred tiny array operations (each a
 few µs of interpreter and dispatch overhead, and each a chance to lose the GIL to another
-thread); this kernel does the same arithmetic in ~0.05 ms and releases the GIL (``nogil``).
+thread); this kernel does the same arithmetic in ~0.05 ms.
 
 The normal equations (N × N, N = 16 for the LEAP hand) are solved by Gaussian elimination with
 partial pivoting, as LAPACK's ``gesv`` (what ``np.linalg.solve`` calls) does.
@@ -22,7 +22,9 @@ import math
 import numba as nb
 import numpy as np
 
-_jit = nb.njit(cache=True, nogil=True, error_model="numpy")
+# Not nogil: the kernel is ~0.05 ms, and releasing the GIL would let another thread (the tracker
+# reader) take it, and the control thread would then wait for that thread to give it back.
+_jit = nb.njit(cache=True, error_model="numpy")
 
 
 @_jit

@@ -144,6 +144,10 @@ class TeleopLoop:
         self._status: StatusLine | None = None
         self.times = StageTimes(STAGES)
         self.latency = Ring()
+        #: where the latency goes (live mode): the frame's age when its tick starts (waiting for
+        #: the tick), and how late each tick starts after it was due (the OS waking the thread)
+        self.frame_age = Ring()
+        self.wake_late = Ring()
         self.supervisor: Supervisor | None = None
         self.counts: dict[str, int] = {"ticks": 0, "frames": 0, "overruns": 0, "refused": 0}
         self.refused: dict[str, int] = {}
@@ -320,6 +324,7 @@ class TeleopLoop:
             if wait > 0 and self._stop.wait(wait):
                 break
             t = self.clock()
+            self.wake_late.add(t - due)
             r0 = time.perf_counter()
             st = self.tracker.status(self.cfg.side)
             new = self.tracker.drain() if self.recorder is not None else []
@@ -476,6 +481,7 @@ class TeleopLoop:
         if new and event == "valid" and frame is not None:
             if self.mode == "live":
                 latency = self.clock() - frame.timestamp
+                self.frame_age.add(t - frame.timestamp)
             else:
                 latency = (t - frame.timestamp) + (done - tick_t0)
             self.latency.add(latency)
@@ -553,6 +559,12 @@ class TeleopLoop:
         p50, p99 = self.latency.percentiles()
         lat = self.latency.values()
         sup = self.supervisor.counts if self.supervisor is not None else {}
+        age50, age99 = self.frame_age.percentiles()
+        late50, late99 = self.wake_late.percentiles()
+
+        def ms(x: float | None) -> float | None:
+            return None if x is None else round(x * 1e3, 3)
+
         out: dict[str, Any] = {
             "mode": self.mode,
             "rate_hz": self.cfg.rate_hz,
@@ -562,6 +574,10 @@ class TeleopLoop:
             "latency_p50_ms": None if p50 is None else round(p50 * 1e3, 3),
             "latency_p99_ms": None if p99 is None else round(p99 * 1e3, 3),
             "latency_max_ms": round(float(np.nanmax(lat)) * 1e3, 3) if len(lat) else None,
+            "frame_age_p50_ms": ms(age50),
+            "frame_age_p99_ms": ms(age99),
+            "wake_late_p50_ms": ms(late50),
+            "wake_late_p99_ms": ms(late99),
             "stages": self.times.summary(),
             "overruns": self.counts["overruns"],
             "tracking_lost": sup.get("tracking_lost", 0),
