@@ -1,6 +1,7 @@
 """Teleop loop benchmark: prints one JSON object (save it with ``> docs/results/bench_teleop.json``).
 
     python bench/teleop.py [--seconds S] [--rate HZ] [--skip-denoise] [--emulators process|both]
+                            [--rt-priority N]
 
 * the live loop with ``--denoise off``: Leap WebSocket emulator (110 fps) → tracker thread →
   control thread → DYNAMIXEL bus emulator on a pty (16 XC330 through dynamixel-sdk):
@@ -9,6 +10,9 @@
   The emulators run in child processes, as real devices do (``live_loop_denoise_off``); with
   ``--emulators both`` (default) also as threads of this process, where they compete with the
   loop for the GIL (``live_loop_denoise_off_inprocess_emulators``, a pessimistic second figure);
+  and with ``--rt-priority N`` (default 50) once more with the teleop config's ``rt_priority``,
+  the control thread on the real-time scheduler (``live_loop_denoise_off_rt_priority``: what a
+  tuned deployment gets on a busy machine; ``rt_priority`` 0 in it means it was refused);
 * streaming IK frames/s (one thread) on the emulator's keypoints;
 * trigger mode: the full denoise pipeline (J2GS + diffusion + GDP, shipped checkpoint, the
   demo object) on one window, median of three (target ≤ 1 s).
@@ -34,7 +38,7 @@ sys.path.insert(0, ROOT)  # the repository's `hardware` package, not bench/hardw
 from gshoi.versions import with_versions  # noqa: E402
 
 
-def live_loop(seconds: float, rate: float, emulators: str = "process") -> dict:
+def live_loop(seconds: float, rate: float, emulators: str = "process", rt_priority: int = 0) -> dict:
     """The live loop against the Leap and bus emulators, run in child processes (``"process"``:
     like real devices, outside the loop's GIL) or as threads of this process (``"inprocess"``:
     they then compete with the loop for the GIL, which no real device does)."""
@@ -71,7 +75,7 @@ def live_loop(seconds: float, rate: float, emulators: str = "process") -> dict:
         loop = TeleopLoop(
             open_tracker(f"leap-ws:{url}"),
             DynamixelServoHand(hand, port=port),
-            TeleopConfig(rate_hz=rate, reengage_s=0.1, ramp_s=0.3),
+            TeleopConfig(rate_hz=rate, reengage_s=0.1, ramp_s=0.3, rt_priority=rt_priority),
             status=False,
         )
         with loop:
@@ -89,6 +93,7 @@ def live_loop(seconds: float, rate: float, emulators: str = "process") -> dict:
         "emulators": emulators,
         "seconds": seconds,
         "rate_hz": rate,
+        "rt_priority": s["rt_priority"],  # the control thread's SCHED_FIFO priority (0: normal)
         "loop_hz": round((n1 - n0) / (w1 - w0), 2),
         "overruns": o1 - o0,
         "latency_p50_ms": s["latency_p50_ms"],
@@ -166,6 +171,12 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=120.0)
     ap.add_argument("--skip-denoise", action="store_true")
     ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=50,
+        help="also run the loop with this teleop rt_priority (SCHED_FIFO; 0: skip that run)",
+    )
+    ap.add_argument(
         "--emulators",
         choices=("process", "both"),
         default="both",
@@ -183,6 +194,8 @@ def main() -> None:
         "stream_ik": stream_ik(),
         "online_mode": "not available yet (needs the causal denoiser of the denoiser v2 issue)",
     }
+    if a.rt_priority > 0:  # the same, with the control thread on the real-time scheduler
+        out["live_loop_denoise_off_rt_priority"] = live_loop(a.seconds, a.rate, "process", a.rt_priority)
     if a.emulators == "both":  # second figure: the emulators' threads share the loop's GIL
         out["live_loop_denoise_off_inprocess_emulators"] = live_loop(
             a.seconds, a.rate, "inprocess", a.switch_interval_ms

@@ -57,6 +57,13 @@ class TeleopConfig:
         status_interval_s: how often the one-line status on stderr is refreshed.
         record_flush_s: the recorder writes its buffer to the file at least this often.
         stale_after_s: the tracker's frame age above which it reports "stale".
+        rt_priority: run the control thread under the real-time scheduler (Linux ``SCHED_FIFO``)
+            at this priority, 1–99; 0 (default): the normal scheduler. On a busy machine the
+            normal scheduler can start a tick milliseconds late (the thread is runnable but
+            another process has the core); a real-time thread preempts them. Needs the right to
+            (root, ``CAP_SYS_NICE`` or an ``rtprio`` limit in ``/etc/security/limits.conf``);
+            without it the loop logs a warning and runs on the normal scheduler. The thread
+            sleeps between ticks, and Linux keeps 5 % of each core for other tasks.
     """
 
     rate_hz: float = 120.0
@@ -81,6 +88,7 @@ class TeleopConfig:
     status_interval_s: float = 0.5
     record_flush_s: float = 0.05
     stale_after_s: float = 0.25
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         def number(name: str, lo: float, hi: float = math.inf, *, open_lo: bool = False) -> None:
@@ -111,11 +119,15 @@ class TeleopConfig:
                 f"teleop config: rest_after_s ({self.rest_after_s}) must be ≥ hold_after_s "
                 f"({self.hold_after_s})"
             )
-        for name, lo in (("denoise_frames", 2), ("ik_iterations", 1)):
+        for name, lo, hi in (
+            ("denoise_frames", 2, 10_000),
+            ("ik_iterations", 1, 10_000),
+            ("rt_priority", 0, 99),
+        ):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 10_000:
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise TeleopConfigError(
-                    f"teleop config: {name} must be an integer in [{lo}, 10000], got {v!r}"
+                    f"teleop config: {name} must be an integer in [{lo}, {hi}], got {v!r}"
                 )
         for name, allowed in (("side", SIDES), ("filter", FILTERS), ("denoise", DENOISE_MODES)):
             v = getattr(self, name)

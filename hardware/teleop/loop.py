@@ -43,7 +43,7 @@ from .denoise import TriggerDenoise
 from .oneeuro import HandOneEuro
 from .record import FLAG_CONNECTED, FLAG_NEW_FRAME, FLAG_TRIGGER, Recorder
 from .safety import STATE_CODE, STATES, Supervisor
-from .timing import Ring, StageTimes, StatusLine
+from .timing import Ring, StageTimes, StatusLine, set_rt_priority
 
 log = logging.getLogger(__name__)
 
@@ -166,6 +166,7 @@ class TeleopLoop:
         self.last_command: np.ndarray | None = None
         self.observers: list[Observer] = list(observers)
         self.observer_errors = 0
+        self.rt_priority_applied = 0  # the control thread's SCHED_FIFO priority (0: normal)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(
@@ -314,6 +315,7 @@ class TeleopLoop:
             self.request_stop(f"error: {type(exc).__name__}: {exc}")
 
     def _run(self) -> None:
+        self.rt_priority_applied = set_rt_priority(self.cfg.rt_priority)
         period = self.cfg.period_s
         t0 = self.clock()
         self._wall0 = time.perf_counter()
@@ -559,12 +561,8 @@ class TeleopLoop:
         p50, p99 = self.latency.percentiles()
         lat = self.latency.values()
         sup = self.supervisor.counts if self.supervisor is not None else {}
-        age50, age99 = self.frame_age.percentiles()
-        late50, late99 = self.wake_late.percentiles()
-
-        def ms(x: float | None) -> float | None:
-            return None if x is None else round(x * 1e3, 3)
-
+        age50, age99 = self.frame_age.percentiles_ms()
+        late50, late99 = self.wake_late.percentiles_ms()
         out: dict[str, Any] = {
             "mode": self.mode,
             "rate_hz": self.cfg.rate_hz,
@@ -574,10 +572,10 @@ class TeleopLoop:
             "latency_p50_ms": None if p50 is None else round(p50 * 1e3, 3),
             "latency_p99_ms": None if p99 is None else round(p99 * 1e3, 3),
             "latency_max_ms": round(float(np.nanmax(lat)) * 1e3, 3) if len(lat) else None,
-            "frame_age_p50_ms": ms(age50),
-            "frame_age_p99_ms": ms(age99),
-            "wake_late_p50_ms": ms(late50),
-            "wake_late_p99_ms": ms(late99),
+            "frame_age_p50_ms": age50,
+            "frame_age_p99_ms": age99,
+            "wake_late_p50_ms": late50,
+            "wake_late_p99_ms": late99,
             "stages": self.times.summary(),
             "overruns": self.counts["overruns"],
             "tracking_lost": sup.get("tracking_lost", 0),
@@ -595,6 +593,7 @@ class TeleopLoop:
             "filter": self.cfg.filter,
             "denoise": self.cfg.denoise,
             "observer_errors": self.observer_errors,
+            "rt_priority": self.rt_priority_applied,
         }
         if self.denoise is not None:
             out["trigger"] = self.denoise.stats()

@@ -8,6 +8,8 @@ thread never writes to a terminal or a pipe (which can block) and never formats 
 
 from __future__ import annotations
 
+import logging
+import os
 import sys
 import threading
 import time
@@ -15,6 +17,8 @@ from collections.abc import Callable
 from typing import TextIO
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 class Ring:
@@ -41,6 +45,10 @@ class Ring:
         if not len(v):
             return [None] * len(qs)
         return [float(x) for x in np.percentile(v, qs)]
+
+    def percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0)) -> list[float | None]:
+        """:meth:`percentiles` of samples in seconds, in milliseconds rounded to 1 µs."""
+        return [None if x is None else round(x * 1e3, 3) for x in self.percentiles(qs)]
 
 
 class StageTimes:
@@ -111,6 +119,25 @@ class StatusLine:
             self._thread.join(2.0)
             self._write(final=True)
             self._thread = None
+
+
+def set_rt_priority(priority: int) -> int:
+    """Move the calling thread to the real-time scheduler (Linux ``SCHED_FIFO``) at ``priority``
+    (teleop config ``rt_priority``); returns the priority in effect (0: the normal scheduler,
+    also when the system refuses: no ``SCHED_FIFO`` or no right to it, which is logged)."""
+    if priority <= 0:
+        return 0
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0: the calling thread
+    except (AttributeError, OSError) as exc:
+        log.warning(
+            "teleop: cannot run the control thread at real-time priority %d (%s); it runs on the "
+            "normal scheduler (rt_priority in docs/teleop.md)",
+            priority,
+            exc,
+        )
+        return 0
+    return int(priority)
 
 
 def now() -> float:
