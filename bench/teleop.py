@@ -197,9 +197,7 @@ def main() -> None:
     if a.rt_priority > 0:  # the same, with the control thread on the real-time scheduler
         out["live_loop_denoise_off_rt_priority"] = live_loop(a.seconds, a.rate, "process", a.rt_priority)
     if a.emulators == "both":  # second figure: the emulators' threads share the loop's GIL
-        out["live_loop_denoise_off_inprocess_emulators"] = live_loop(
-            a.seconds, a.rate, "inprocess", a.switch_interval_ms
-        )
+        out["live_loop_denoise_off_inprocess_emulators"] = live_loop(a.seconds, a.rate, "inprocess")
     if not a.skip_denoise:
         out["trigger_denoise"] = trigger_denoise()
     print(json.dumps(with_versions(out), indent=1))
