@@ -5,6 +5,8 @@
 * :mod:`hardware.emulators.leap_ws_server` — a Leap v6 WebSocket server (``LeapWsEmulator``).
 * :mod:`hardware.emulators.glove` — a LucidGloves glove on a pseudo-terminal (``GloveEmulator``).
 * :mod:`hardware.emulators.runner` — run one of them until stopped (``gshoi emulate …``).
+* :mod:`hardware.emulators.process` — run the bus or the Leap server in a child process
+  (``EmulatorProcess``), outside the host's GIL, as real devices are: for benchmarks.
 
 Modules are imported on use so that one emulator's optional dependencies never burden another.
 """
