@@ -43,7 +43,7 @@ from .denoise import TriggerDenoise
 from .oneeuro import HandOneEuro
 from .record import FLAG_CONNECTED, FLAG_NEW_FRAME, FLAG_TRIGGER, Recorder
 from .safety import STATE_CODE, STATES, Supervisor
-from .timing import Ring, StageTimes, StatusLine
+from .timing import Ring, StageTimes, StatusLine, set_rt_priority
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +144,10 @@ class TeleopLoop:
         self._status: StatusLine | None = None
         self.times = StageTimes(STAGES)
         self.latency = Ring()
+        #: where the latency goes (live mode): the frame's age when its tick starts (waiting for
+        #: the tick), and how late each tick starts after it was due (the OS waking the thread)
+        self.frame_age = Ring()
+        self.wake_late = Ring()
         self.supervisor: Supervisor | None = None
         self.counts: dict[str, int] = {"ticks": 0, "frames": 0, "overruns": 0, "refused": 0}
         self.refused: dict[str, int] = {}
@@ -162,6 +166,7 @@ class TeleopLoop:
         self.last_command: np.ndarray | None = None
         self.observers: list[Observer] = list(observers)
         self.observer_errors = 0
+        self.rt_priority_applied = 0  # the control thread's SCHED_FIFO priority (0: normal)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(
@@ -170,6 +175,9 @@ class TeleopLoop:
         """Connect the servo hand (torque on) and read where it is; set up the recorder."""
         self.mode = "stepped" if stepped else "live"
         self.ik.warmup()
+        warm_retarget = getattr(self.retargeter, "warmup", None)
+        if warm_retarget is not None:  # compile (or load) the kernel before the first tick
+            warm_retarget()
         self.servo.connect()
         self._opened = True
         present = self.servo.read().position if start_position is None else np.asarray(start_position, float)
@@ -307,6 +315,7 @@ class TeleopLoop:
             self.request_stop(f"error: {type(exc).__name__}: {exc}")
 
     def _run(self) -> None:
+        self.rt_priority_applied = set_rt_priority(self.cfg.rt_priority)
         period = self.cfg.period_s
         t0 = self.clock()
         self._wall0 = time.perf_counter()
@@ -317,6 +326,7 @@ class TeleopLoop:
             if wait > 0 and self._stop.wait(wait):
                 break
             t = self.clock()
+            self.wake_late.add(t - due)
             r0 = time.perf_counter()
             st = self.tracker.status(self.cfg.side)
             new = self.tracker.drain() if self.recorder is not None else []
@@ -473,6 +483,7 @@ class TeleopLoop:
         if new and event == "valid" and frame is not None:
             if self.mode == "live":
                 latency = self.clock() - frame.timestamp
+                self.frame_age.add(t - frame.timestamp)
             else:
                 latency = (t - frame.timestamp) + (done - tick_t0)
             self.latency.add(latency)
@@ -550,6 +561,8 @@ class TeleopLoop:
         p50, p99 = self.latency.percentiles()
         lat = self.latency.values()
         sup = self.supervisor.counts if self.supervisor is not None else {}
+        age50, age99 = self.frame_age.percentiles_ms()
+        late50, late99 = self.wake_late.percentiles_ms()
         out: dict[str, Any] = {
             "mode": self.mode,
             "rate_hz": self.cfg.rate_hz,
@@ -559,6 +572,10 @@ class TeleopLoop:
             "latency_p50_ms": None if p50 is None else round(p50 * 1e3, 3),
             "latency_p99_ms": None if p99 is None else round(p99 * 1e3, 3),
             "latency_max_ms": round(float(np.nanmax(lat)) * 1e3, 3) if len(lat) else None,
+            "frame_age_p50_ms": age50,
+            "frame_age_p99_ms": age99,
+            "wake_late_p50_ms": late50,
+            "wake_late_p99_ms": late99,
             "stages": self.times.summary(),
             "overruns": self.counts["overruns"],
             "tracking_lost": sup.get("tracking_lost", 0),
@@ -576,6 +593,7 @@ class TeleopLoop:
             "filter": self.cfg.filter,
             "denoise": self.cfg.denoise,
             "observer_errors": self.observer_errors,
+            "rt_priority": self.rt_priority_applied,
         }
         if self.denoise is not None:
             out["trigger"] = self.denoise.stats()
