@@ -320,20 +320,10 @@ def crash_dataset(
         if not report["failures"] or report["failures"][-1]["run"] != r:
             shutil.rmtree(out, ignore_errors=True)
     if clean_stops:
-
-        def argv(o, x=()):
-            return setup.argv(o, preset, x)
-
-        sigterm = work / "sigterm"
-        stops = report["clean_stops"] = {}
-        if "sigterm" in clean_stops:
-            stops["sigterm"] = _clean_stop(
-                sigterm, argv, env, log, ref, when=(sigterm / "manifest.json").is_file, state=dataset_state
-            )
-        if "max_seconds" in clean_stops:
-            stops["max_seconds"] = _clean_stop(
-                work / "maxsec", argv, env, log, ref, max_seconds=0.0, state=dataset_state
-            )
+        report["clean_stops"] = _clean_stops(
+            clean_stops, work, lambda o, x=(): setup.argv(o, preset, x), env, log, ref,
+            marker="manifest.json", state=dataset_state,
+        )  # fmt: skip
     return report
 
 
@@ -383,6 +373,20 @@ def _sigterm_stop(report: dict, argv: list[str], env, log: Path, progress) -> No
     tail = log.read_text(errors="replace").rsplit("\n$ ", 1)[-1]
     report["sigterm_stops"] = report.get("sigterm_stops", 0) + 1
     report["sigterm_exit3"] = report.get("sigterm_exit3", 0) + (inv.rc == 3 and "gshoi: stopped:" in tail)
+
+
+def _clean_stops(which, work: Path, argv_fn, env, log, ref, *, marker: str, state) -> dict:
+    """The ``which`` clean stops ("sigterm": once ``marker`` exists in the output, "max_seconds":
+    ``--max-seconds 0``), each resumed and compared with the reference."""
+    stops = {}
+    if "sigterm" in which:
+        out = work / "sigterm"
+        stops["sigterm"] = _clean_stop(out, argv_fn, env, log, ref, when=(out / marker).is_file, state=state)
+    if "max_seconds" in which:
+        stops["max_seconds"] = _clean_stop(
+            work / "maxsec", argv_fn, env, log, ref, max_seconds=0.0, state=state
+        )
+    return stops
 
 
 def _clean_stop(out: Path, argv_fn, env, log, ref, *, state, when=None, max_seconds=None) -> dict:
@@ -493,20 +497,10 @@ def crash_train(
         if not report["failures"] or report["failures"][-1]["run"] != r:
             shutil.rmtree(out, ignore_errors=True)
     if clean_stops:
-
-        def argv(o, x=()):
-            return setup.argv(o, data, x)
-
-        sigterm = work / "sigterm"
-        stops = report["clean_stops"] = {}
-        if "sigterm" in clean_stops:
-            stops["sigterm"] = _clean_stop(
-                sigterm, argv, env, log, ref, when=(sigterm / "log.jsonl").is_file, state=checkpoint_state
-            )
-        if "max_seconds" in clean_stops:
-            stops["max_seconds"] = _clean_stop(
-                work / "maxsec", argv, env, log, ref, max_seconds=0.0, state=checkpoint_state
-            )
+        report["clean_stops"] = _clean_stops(
+            clean_stops, work, lambda o, x=(): setup.argv(o, data, x), env, log, ref,
+            marker="log.jsonl", state=checkpoint_state,
+        )  # fmt: skip
     return report
 
 

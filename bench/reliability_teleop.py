@@ -33,12 +33,6 @@ MAX_LOST_S = 0.1
 FULL_RUNS, QUICK_RUNS = 20, 3
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH", "")]))
-    return env
-
-
 def _has_ticks(path: Path) -> bool:
     from hardware.teleop.record import read_recording
 
@@ -52,11 +46,12 @@ def _has_ticks(path: Path) -> bool:
 
 def kill_run(path: Path, servo: str, delay_s: float, seed: int, timeout: float = 120.0) -> dict:
     """One recording killed ``delay_s`` after its first ticks: what the file kept."""
+    from hardware.emulators.faults import child_env
     from hardware.teleop.record import read_recording
 
     argv = [sys.executable, "-m", "gshoi.cli", "teleop", "--tracker", f"synthetic:{seed}", "--servo", servo,
             "--record", str(path), "--quiet", "--no-stdin"]  # fmt: skip
-    p = subprocess.Popen(argv, env=_env(), cwd=str(REPO), stdout=subprocess.DEVNULL,
+    p = subprocess.Popen(argv, env=child_env(), cwd=str(REPO), stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
     try:
         end = time.monotonic() + timeout

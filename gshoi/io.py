@@ -256,6 +256,16 @@ def read_json(path: str | Path):
         raise FileFormatError(f"{path}: not valid JSON ({_safe_text(exc)})") from exc
 
 
+def json_default(o: Any) -> Any:
+    """``json.dumps(..., default=json_default)``: numpy scalars as Python numbers, arrays (and
+    tensors) as lists, anything else as its ``str``."""
+    if isinstance(o, np.generic):
+        return o.item()
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    return str(o)
+
+
 def json_safe(x):
     """A JSON-safe copy of reports: NaN/inf become None, numpy scalars become Python numbers."""
     import math

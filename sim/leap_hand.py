@@ -228,9 +228,8 @@ def build_leap_model(
 
 
 def _add_static_object(spec, obj, pose: np.ndarray | None, scfg: SimConfig) -> None:
-    mujoco = require("mujoco", "sim")
     from sim.objects import ObjectAsset, load_object
-    from sim.scene import _contact
+    from sim.scene import add_object_hulls
 
     if not isinstance(obj, ObjectAsset):
         obj = load_object(obj, scfg.object)
@@ -241,18 +240,7 @@ def _add_static_object(spec, obj, pose: np.ndarray | None, scfg: SimConfig) -> N
     body.name = C.OBJECT_BODY
     body.pos = T[:3, 3].tolist()
     body.quat = _quat(T[:3, :3])
-    for i, (v, f) in enumerate(obj.hulls):
-        mesh = spec.add_mesh()
-        mesh.name = f"{C.OBJECT_HULL_PREFIX}{i}"
-        mesh.uservert = np.asarray(v, np.float64).ravel().tolist()
-        mesh.userface = np.asarray(f, np.int64).ravel().tolist()
-        mesh.maxhullvert = scfg.object.max_hull_vertices
-        g = body.add_geom()
-        g.name = mesh.name
-        g.type = mujoco.mjtGeom.mjGEOM_MESH
-        g.meshname = mesh.name
-        g.rgba = [0.35, 0.55, 0.85, 1.0]
-        _contact(g, scfg, C.OBJECT_CONTYPE, C.OBJECT_CONAFFINITY)
+    add_object_hulls(spec, body, obj, scfg)
 
 
 def _index(model, robot, joint_names: list[str], xml: str) -> LeapModel:

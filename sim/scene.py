@@ -307,7 +307,6 @@ def _add_hand(spec, geo: HandGeometry, cfg: SimConfig) -> None:
 
 
 def _add_object(spec, obj: ObjectAsset, cfg: SimConfig) -> None:
-    mujoco = require("mujoco", "sim")
     body = spec.worldbody.add_body()
     body.name = C.OBJECT_BODY
     body.add_freejoint().name = C.OBJECT_BODY + "_free"
@@ -316,6 +315,13 @@ def _add_object(spec, obj: ObjectAsset, cfg: SimConfig) -> None:
     body.ipos = obj.com.tolist()
     I = obj.inertia
     body.fullinertia = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+    add_object_hulls(spec, body, obj, cfg, massless=True)  # the inertial comes from the watertight mesh
+
+
+def add_object_hulls(spec, body, obj: ObjectAsset, cfg: SimConfig, *, massless: bool = False) -> None:
+    """One mesh geom per convex hull of ``obj`` on ``body``, with the object's contact settings;
+    ``massless``: the geoms add no mass (the body's inertial is set explicitly)."""
+    mujoco = require("mujoco", "sim")
     for i, (v, f) in enumerate(obj.hulls):
         mesh = spec.add_mesh()
         mesh.name = f"{C.OBJECT_HULL_PREFIX}{i}"
@@ -326,7 +332,8 @@ def _add_object(spec, obj: ObjectAsset, cfg: SimConfig) -> None:
         g.name = mesh.name
         g.type = mujoco.mjtGeom.mjGEOM_MESH
         g.meshname = mesh.name
-        g.mass = 0.0  # the body's inertial comes from the watertight mesh
+        if massless:
+            g.mass = 0.0
         g.rgba = [0.35, 0.55, 0.85, 1.0]
         _contact(g, cfg, C.OBJECT_CONTYPE, C.OBJECT_CONAFFINITY)
 

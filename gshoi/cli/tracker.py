@@ -17,17 +17,8 @@ SPEC_HELP = (
 )
 
 
-def _json_default(o):
-    import numpy as np
-
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
-
-
 def _cmd_probe(args: argparse.Namespace) -> int:
+    from gshoi.io import json_default
     from hardware.errors import NoResponseError
     from hardware.trackers.probe import probe
 
@@ -43,7 +34,7 @@ def _cmd_probe(args: argparse.Namespace) -> int:
     )
     if track is not None and args.out:
         report["out"] = str(track.save(args.out))
-    print(json.dumps(report, indent=2, default=_json_default))
+    print(json.dumps(report, indent=2, default=json_default))
     if track is None:
         why = report.get("hint") or "is the device connected?"  # the tracker says why when it knows
         raise NoResponseError(

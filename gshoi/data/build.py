@@ -46,7 +46,7 @@ from gshoi.config import finite_number, short_repr
 from gshoi.data.dataset import FORMAT, DatasetWriter, check_name
 from gshoi.deadline import Deadline
 from gshoi.errors import FileFormatError, GshoiError, Stopped
-from gshoi.io import atomic_write, is_temp, remove_stale_temps
+from gshoi.io import atomic_write, is_temp, json_default, remove_stale_temps
 
 log = logging.getLogger(__name__)
 
@@ -276,22 +276,12 @@ def _build_object(job: dict[str, Any]) -> dict[str, Any]:
         log.warning("%s: %d of %d grasps were made", oid, len(grasps), job["n_sequences"])
     for k, g in enumerate(grasps):
         track = g.track if g.track.object_id == oid else replace(g.track, object_id=oid)
-        stats = json.loads(json.dumps(g.stats, default=_jsonable))
+        stats = json.loads(json.dumps(g.stats, default=json_default))
         writer.add_sequence(f"{oid}_g{k:02d}", oid, track, kind=g.kind, stats=stats)
     timing = {"fit_s": t_fit, "grasps_s": t_grasp, "total_s": time.perf_counter() - t0}
     done = {"oid": oid, "object": writer.objects[oid], "sequences": writer.sequences, "timing": timing}
-    atomic_write(root / "objects" / oid / _DONE, json.dumps(done, indent=1, default=_jsonable))
+    atomic_write(root / "objects" / oid / _DONE, json.dumps(done, indent=1, default=json_default))
     return done
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if hasattr(x, "tolist"):
-        return x.tolist()
-    return str(x)
 
 
 def _finished(root: Path, oid: str) -> dict | None:

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from gshoi.errors import FileFormatError, GshoiError
+from gshoi.io import json_default
 
 log = logging.getLogger(__name__)
 
@@ -117,15 +118,7 @@ def pack_tick(
 
 
 def pack_json(kind: bytes, obj: dict[str, Any]) -> bytes:
-    return chunk(kind, json.dumps(obj, allow_nan=False, default=_json_default).encode())
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
+    return chunk(kind, json.dumps(obj, allow_nan=False, default=json_default).encode())
 
 
 # ============================================================================== writing

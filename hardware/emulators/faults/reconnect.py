@@ -135,25 +135,13 @@ def reconnect_glove(cycles: int = 4, seed: int = 0, *, down_s: tuple[float, floa
     from hardware.trackers.lucidgloves import LucidGlovesTracker
 
     rng = np.random.default_rng(seed)
-    events = []
     with tempfile.TemporaryDirectory(prefix="gshoi-glove-") as tmp:
         link = Path(tmp) / "ttyGLOVE"
         with GloveEmulator(sine_script(1.0), rate=200.0, link=link) as emu:
             with LucidGlovesTracker(str(link)) as tr:
                 if tr.wait_frame(10.0, newer_than=0) is None:
                     raise RuntimeError("the glove tracker got no frame from the emulator")
-                for _ in range(cycles):
-                    tr.wait_frame(1.0)
-                    down = float(rng.uniform(*down_s))
-                    emu.unplug()
-                    watch = _HoldWatch(tr)
-                    watch.wait(down)
-                    emu.replug()
-                    events.append(watch.event("unplugged", down, time.monotonic()))
-                stats = tr.stats()
-    out = _reconnect_summary("lucidgloves", events)
-    out.update(tracker_reconnects=stats["reconnects"], tracker_max_outage_s=stats["max_outage_s"])
-    return out
+                return _unplug_cycles("lucidgloves", tr, emu, cycles, rng, down_s)
 
 
 def reconnect_hid(cycles: int = 4, seed: int = 0, *, down_s: tuple[float, float] = (0.2, 1.5)) -> dict:
@@ -162,21 +150,27 @@ def reconnect_hid(cycles: int = 4, seed: int = 0, *, down_s: tuple[float, float]
 
     rng = np.random.default_rng(seed)
     glove = UnpluggableHidGlove(seed)
-    events = []
     with HidGloveTracker(
         0x1D50, 0x615E, hid_layout(), transport_factory=glove.factory, read_timeout_ms=10
     ) as tr:
         if tr.wait_frame(10.0, newer_than=0) is None:
             raise RuntimeError("the HID tracker got no frame")
-        for _ in range(cycles):
-            tr.wait_frame(1.0)
-            down = float(rng.uniform(*down_s))
-            glove.unplug()
-            watch = _HoldWatch(tr)
-            watch.wait(down)
-            glove.replug()
-            events.append(watch.event("unplugged", down, time.monotonic()))
-        stats = tr.stats()
-    out = _reconnect_summary("hid", events)
+        return _unplug_cycles("hid", tr, glove, cycles, rng, down_s)
+
+
+def _unplug_cycles(name: str, tr, device, cycles: int, rng, down_s: tuple[float, float]) -> dict:
+    """Unplug ``device`` for a random 0.2-1.5 s ``cycles`` times while ``tr`` streams from it;
+    the reconnect summary with the tracker's own outage counters."""
+    events = []
+    for _ in range(cycles):
+        tr.wait_frame(1.0)
+        down = float(rng.uniform(*down_s))
+        device.unplug()
+        watch = _HoldWatch(tr)
+        watch.wait(down)
+        device.replug()
+        events.append(watch.event("unplugged", down, time.monotonic()))
+    stats = tr.stats()
+    out = _reconnect_summary(name, events)
     out.update(tracker_reconnects=stats["reconnects"], tracker_max_outage_s=stats["max_outage_s"])
     return out
