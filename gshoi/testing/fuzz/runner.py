@@ -213,7 +213,25 @@ def run_one(
     alloc_floor: int = 64 << 20,
     alloc_factor: float = 50.0,
 ) -> Outcome:
-    """Load one input and classify it (module docstring). ``tracemalloc`` must be tracing."""
+    """Load one input and classify it (module docstring).
+
+    Traces Python and numpy allocations with ``tracemalloc`` (started here, and stopped again, when
+    the caller is not already tracing), since the resident-set measure needs
+    ``/proc/self/clear_refs``, which containers often refuse.
+    """
+    if not tracemalloc.is_tracing():
+        tracemalloc.start()
+        try:
+            return run_one(
+                target,
+                sample,
+                workdir,
+                budget_s=budget_s,
+                alloc_floor=alloc_floor,
+                alloc_factor=alloc_factor,
+            )
+        finally:
+            tracemalloc.stop()
     budget = target.budget_s if budget_s is None else budget_s
     root = Path(tempfile.mkdtemp(prefix=f"{target.name}-", dir=workdir))
     path = _write(sample, root)

@@ -62,6 +62,16 @@ def test_a_refusal_must_name_the_field_the_mutation_touched():
     assert o.kind == "refused"
 
 
+def test_allocations_are_caught_where_the_resident_set_cannot_be_reset(monkeypatch):
+    # CI containers refuse /proc/self/clear_refs; tracemalloc alone must still see numpy's 96 MiB
+    from gshoi.testing.fuzz import runner
+
+    monkeypatch.setattr(runner, "_reset_hwm", lambda: False)
+    o = _one(lambda p: np.ones(12 << 20))
+    assert o.kind == "failure" and "allocated" in o.problem
+    assert _one(lambda p: np.ones(1 << 10)).kind == "ok"
+
+
 def test_timeouts_allocations_warnings_and_rejected_results_are_failures():
     o = _one(lambda p: time.sleep(3), budget_s=0.2)
     assert o.kind == "failure" and "timeout" in o.problem and o.seconds < 2
