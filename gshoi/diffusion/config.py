@@ -27,7 +27,12 @@ _MODEL_BOUNDS = {
 
 @dataclass
 class ModelConfig:
-    """Network sizes. ``anchors`` is the nominal A (the network accepts any A)."""
+    """Network sizes. ``anchors`` is the nominal A (the network accepts any A).
+
+    ``conditional``: the network also sees the noisy input's features (the condition) and
+    predicts the clean features x0 as a correction of the condition, instead of ε (issue 15:
+    trained on the corruptions it will meet, :mod:`gshoi.reprs.pairs`).
+    """
 
     frames: int = 10
     joints: int = 21
@@ -39,9 +44,15 @@ class ModelConfig:
     ff: int = 256
     dropout: float = 0.0
     anchor_width: int = 32
+    conditional: bool = False
 
     def __post_init__(self) -> None:
         from gshoi.config import short_repr
+
+        if not isinstance(self.conditional, bool):
+            raise ValueError(
+                f"ModelConfig.conditional must be true or false, got {short_repr(self.conditional)}"
+            )
 
         for name, most in _MODEL_BOUNDS.items():
             v = getattr(self, name)
@@ -88,6 +99,9 @@ class TrainConfig:
     val_windows: int = 256
     val_timesteps: int = 8
     val_seed: int = 1234
+    val_t0: int = 300  # pairs: the denoiser's t0 and DDIM steps when validation runs it
+    val_steps: int = 10
+    patience: int = 0  # validations without improvement before stopping early (0: never)
     ckpt_every: int = 1000
     log_every: int = 50
     seed: int = 0
@@ -105,9 +119,14 @@ class TrainConfig:
             "log_every",
             "val_timesteps",
             "val_windows",
+            "val_steps",
         ):
             if int(getattr(self, name)) < 1:
                 raise GshoiError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if int(self.patience) < 0 or int(self.val_t0) < 0:
+            raise GshoiError(
+                f"TrainConfig.patience and val_t0 must be >= 0, got {self.patience}, {self.val_t0}"
+            )
         if self.lr <= 0 or not 0 <= self.ema_decay < 1:
             raise GshoiError(
                 f"TrainConfig needs lr > 0 and 0 <= ema_decay < 1, got {self.lr}, {self.ema_decay}"

@@ -15,6 +15,11 @@ features (J2GS offsets/distances or anchor-Gaussian offsets). Tokens are the F �
 
 Learned joint and frame embeddings plus a sinusoidal timestep embedding (through an MLP) are
 added to every token.
+
+A ``conditional`` network (issue 15) takes the noisy input's normalised features as a second
+input ``cond`` beside x_t, concatenated per anchor, and returns the clean features x0 as
+``cond + correction`` (the correction head starts at zero, so an untrained network returns
+its input unchanged): ``net(x_t, t, cond) -> x0``.
 """
 
 from __future__ import annotations
@@ -42,7 +47,8 @@ def timestep_embedding(t: Tensor, dim: int, max_period: float = 10000.0) -> Tens
 
 
 class DenoiserNet(nn.Module):
-    """ε-predictor: ``net(x [B, F, 21, A, C], t [B] long) -> eps [B, F, 21, A, C]``.
+    """ε-predictor: ``net(x [B, F, 21, A, C], t [B] long) -> eps [B, F, 21, A, C]``; with
+    ``cfg.conditional``, an x0-predictor: ``net(x_t, t, cond [B, F, 21, A, C]) -> x0``.
 
     Buffers ``x_mean`` / ``x_std`` [C] hold per-channel statistics of the training data;
     :meth:`normalize` maps representations into the unit-scale space the diffusion runs in
@@ -53,7 +59,9 @@ class DenoiserNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         d, h, c = cfg.width, cfg.anchor_width, cfg.channels
-        self.anchor_mlp = nn.Sequential(nn.Linear(c, h), nn.GELU(), nn.Linear(h, h), nn.GELU())
+        self.conditional = bool(cfg.conditional)
+        c_in = 2 * c if self.conditional else c
+        self.anchor_mlp = nn.Sequential(nn.Linear(c_in, h), nn.GELU(), nn.Linear(h, h), nn.GELU())
         self.pool_proj = nn.Linear(2 * h, d)
         self.joint_emb = nn.Parameter(torch.zeros(cfg.joints, d))
         self.frame_emb = nn.Parameter(torch.zeros(cfg.frames, d))
@@ -91,7 +99,7 @@ class DenoiserNet(nn.Module):
         return z * self.x_std.to(z.dtype) + self.x_mean.to(z.dtype)
 
     # --- forward --------------------------------------------------------------------------
-    def forward(self, x: Tensor, t: Tensor) -> Tensor:
+    def forward(self, x: Tensor, t: Tensor, cond: Tensor | None = None) -> Tensor:
         cfg = self.cfg
         if x.dim() != 5 or x.shape[2] != cfg.joints or x.shape[4] != cfg.channels or x.shape[1] > cfg.frames:
             raise ShapeError(
@@ -101,7 +109,17 @@ class DenoiserNet(nn.Module):
         B, F, J = x.shape[:3]
         if t.shape != (B,):
             raise ShapeError(f"DenoiserNet expects t [{B}] (one step per sample), got {tuple(t.shape)}")
-        e = self.anchor_mlp(x)  # [B, F, J, A, h]
+        if self.conditional:
+            if cond is None or cond.shape != x.shape:
+                got = None if cond is None else tuple(cond.shape)
+                raise ShapeError(
+                    f"a conditional DenoiserNet needs cond shaped like x {tuple(x.shape)}, got {got}"
+                )
+            e = self.anchor_mlp(torch.cat([x, cond], dim=-1))  # [B, F, J, A, h]
+        elif cond is not None:
+            raise ShapeError("this DenoiserNet is unconditional; it takes no cond")
+        else:
+            e = self.anchor_mlp(x)  # [B, F, J, A, h]
         pooled = torch.cat([e.mean(dim=3), e.amax(dim=3)], dim=-1)  # [B, F, J, 2h]
         tok = self.pool_proj(pooled)  # [B, F, J, d]
         tok = tok + self.joint_emb[None, None] + self.frame_emb[None, :F, None]
@@ -109,7 +127,8 @@ class DenoiserNet(nn.Module):
         tok = tok + temb[:, None, None]
         y = self.out_norm(self.encoder(tok.reshape(B, F * J, cfg.width))).reshape(B, F, J, cfg.width)
         hid = self.head_tok(y)[:, :, :, None] + self.head_anc(e)  # [B, F, J, A, h]
-        return self.head_out(hid)
+        out = self.head_out(hid)
+        return cond + out if self.conditional else out
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())

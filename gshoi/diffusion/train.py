@@ -88,12 +88,37 @@ def param_hash(model: nn.Module) -> str:
     return h.hexdigest()
 
 
+Data = Tensor | dict[str, Tensor]
+
+
+def _rows(data: Data, idx: Tensor, device) -> dict[str, Tensor]:
+    """Rows ``idx`` of a training set (a tensor of clean windows, or pairs) as a batch dict."""
+    if isinstance(data, Tensor):
+        return {"x": data[idx].to(device, non_blocking=True)}
+    return {k: data[k][idx].to(device, non_blocking=True) for k in ("x", "cond", "weights") if k in data}
+
+
+def _count(data: Data) -> int:
+    return int((data if isinstance(data, Tensor) else data["x"]).shape[0])
+
+
 @torch.no_grad()
 def validation_loss(
-    model: nn.Module, diffusion: GaussianDiffusion, val_x: Tensor, cfg: TrainConfig, device
+    model: nn.Module,
+    diffusion: GaussianDiffusion,
+    val_x: Data,
+    cfg: TrainConfig,
+    device,
+    joint_scale: float | None = None,
 ) -> dict:
-    """Mean ε-MSE on up to ``val_windows`` evenly spaced windows × a fixed grid of t, fixed noise."""
-    n = val_x.shape[0]
+    """Mean loss on up to ``val_windows`` evenly spaced windows × a fixed grid of t, fixed noise.
+
+    For pairs (a conditional model) it also runs the denoiser as inference does (DDIM
+    ``val_steps`` steps from ``val_t0``) and reports the decoded joints' mean error in mm
+    (``val_mpjpe_mm``; ``joint_scale`` is the representation's length unit in metres) beside the
+    input's own (``val_input_mm``).
+    """
+    n = _count(val_x)
     idx = torch.linspace(0, n - 1, min(n, cfg.val_windows)).round().long().unique()
     ts = torch.linspace(0, diffusion.T - 1, cfg.val_timesteps).round().long()
     g = torch.Generator().manual_seed(cfg.val_seed)
@@ -102,22 +127,63 @@ def validation_loss(
     per_t = torch.zeros(len(ts), dtype=torch.float64)
     count = 0
     bs = max(cfg.batch, 16) * 2
+    err_sum, in_sum, cells = 0.0, 0.0, 0
     for i in range(0, len(idx), bs):
-        xb = val_x[idx[i : i + bs]].to(device)
+        b = _rows(val_x, idx[i : i + bs], device)
+        xb = b["x"]
         for j, t in enumerate(ts.tolist()):
             tv = torch.full((xb.shape[0],), t, dtype=torch.long, device=xb.device)
             noise = torch.randn(xb.shape, generator=g).to(xb)
-            per_t[j] += float(diffusion.loss(model, xb, t=tv, noise=noise, reduce=False).double().sum())
+            per_t[j] += float(
+                diffusion.loss(model, xb, t=tv, noise=noise, reduce=False, cond=b.get("cond"),
+                               weights=b.get("weights")).double().sum()
+            )  # fmt: skip
         count += xb.shape[0]
+        if "cond" in b and joint_scale is not None:
+            out = diffusion.denoise(model, b["cond"], t0=cfg.val_t0, steps=cfg.val_steps, generator=g)
+            for pred, acc in ((out, "err"), (b["cond"], "in")):
+                off = ((pred - xb)[..., :3] * b["weights"][..., None]).sum(-2)  # [B, F, 21, 3]
+                mm = float(off.norm(dim=-1).sum()) * joint_scale * 1e3
+                if acc == "err":
+                    err_sum += mm
+                else:
+                    in_sum += mm
+            cells += off.shape[0] * off.shape[1] * off.shape[2]
     model.train(was)
     per_t /= max(count, 1)
-    return {
+    res = {
         "val_loss": float(per_t.mean()),
         "val_loss_by_t": dict(zip(map(str, ts.tolist()), per_t.tolist(), strict=True)),
     }
+    if cells:
+        res["val_mpjpe_mm"] = err_sum / cells
+        res["val_input_mm"] = in_sum / cells
+    return res
 
 
-def _check_data(x: Tensor, name: str, mc: ModelConfig) -> None:
+def _check_data(x: Data, name: str, mc: ModelConfig) -> None:
+    if isinstance(x, dict):
+        if mc.conditional != ("cond" in x):
+            what = (
+                "a conditional network needs pairs (x, cond)"
+                if mc.conditional
+                else "pairs need a conditional network"
+            )
+            raise GshoiError(f"{name}: {what}")
+        for k in ("x", "cond"):
+            if k in x:
+                _check_windows(x[k], f"{name}[{k!r}]", mc)
+        if "cond" in x and x["cond"].shape != x["x"].shape:
+            raise ShapeError(f"{name}: cond {tuple(x['cond'].shape)} and x {tuple(x['x'].shape)} differ")
+        return
+    if mc.conditional:
+        raise GshoiError(
+            f"{name}: a conditional network is trained on pairs (gshoi.reprs.pairs), not clean windows"
+        )
+    _check_windows(x, name, mc)
+
+
+def _check_windows(x: Tensor, name: str, mc: ModelConfig) -> None:
     if not isinstance(x, Tensor) or x.dim() != 5:
         raise ShapeError(f"{name} must be a tensor [N, F, 21, A, C], got {getattr(x, 'shape', type(x))}")
     if x.shape[0] < 1:
@@ -172,8 +238,8 @@ def _decay_groups(model: nn.Module, wd: float) -> list[dict]:
 
 
 def train_diffusion(
-    train_x: Tensor,
-    val_x: Tensor | None,
+    train_x: Data,
+    val_x: Data | None,
     cfg: TrainConfig,
     out_dir: str | Path,
     *,
@@ -186,7 +252,12 @@ def train_diffusion(
     command: str | None = None,
     deadline: Deadline | float | None = None,
 ) -> dict:
-    """Train a :class:`DenoiserNet` on clean representations train_x [N, F, 21, A, C].
+    """Train a :class:`DenoiserNet` on clean representations train_x [N, F, 21, A, C], or (a
+    conditional network) on pairs ``{"x", "cond", "weights"}`` (:func:`gshoi.reprs.pairs.build_pairs`).
+
+    With ``cfg.patience`` > 0, training ends early once that many validations in a row have not
+    improved the selection metric (``val_mpjpe_mm`` for pairs, else ``val_loss``); the best EMA
+    weights so far are kept in ``out_dir/best`` (a checkpoint directory for inference).
 
     Writes checkpoints to ``out_dir`` every ``cfg.ckpt_every`` steps and at the end (rank 0 only),
     resuming from the checkpoint there when ``resume``. Returns a summary dict (steps, losses,
@@ -226,7 +297,7 @@ def _train(
         torch.manual_seed(cfg.seed)
         model = DenoiserNet(model_cfg)
     if cfg.normalize:
-        model.set_normalization(*channel_stats(train_x))
+        model.set_normalization(*channel_stats(train_x if isinstance(train_x, Tensor) else train_x["x"]))
     model = model.to(dev)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(_decay_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.999))
@@ -266,8 +337,8 @@ def _train(
         "command": cmd,
         "world_size": world,
         "data": {
-            "train_windows": int(train_x.shape[0]),
-            "val_windows": int(val_x.shape[0]) if val_x is not None else 0,
+            "train_windows": _count(train_x),
+            "val_windows": _count(val_x) if val_x is not None else 0,
         },
         "versions": installed_versions(),
     }
@@ -286,14 +357,32 @@ def _train(
             state={"wall_time_s": wall(), "val_history": history, "recent_losses": recent},
         )  # fmt: skip
 
+    metric = "val_mpjpe_mm" if model_cfg.conditional else "val_loss"
+    scale = float((repr_config.get("config") or {}).get("scale", 0.05))
+
     def validate(step: int) -> None:
         nonlocal last_val
         if rank != 0 or val_x is None:
             return
-        v = validation_loss(ema, diffusion, val_x, cfg, dev)
+        v = validation_loss(ema, diffusion, val_x, cfg, dev, joint_scale=scale)
+        best = min((h[metric] for h in history if metric in h), default=math.inf)
         last_val = {"step": step, **v}
         history.append(last_val)
-        _append_log(out, {"step": step, "val_loss": v["val_loss"], "wall_time_s": round(wall(), 2)})
+        rec = {"step": step, "wall_time_s": round(wall(), 2)}
+        rec.update({k: v[k] for k in ("val_loss", "val_mpjpe_mm", "val_input_mm") if k in v})
+        _append_log(out, rec)
+        if cfg.patience and v[metric] < best:
+            extra = {"wall_time_s": wall(), "val": {k: v[k] for k in rec if k.startswith("val_")}}
+            save_checkpoint(out / "best", ema, config={**base_cfg, **extra}, step=step)
+
+    def no_progress() -> bool:
+        """Whether the last ``patience`` validations all failed to beat the best before them."""
+        if not cfg.patience or rank != 0:
+            return False
+        vals = [h[metric] for h in history if metric in h]
+        if len(vals) <= cfg.patience:
+            return False
+        return min(vals[-cfg.patience :]) >= min(vals[: -cfg.patience])
 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
@@ -306,18 +395,18 @@ def _train(
         total=cfg.steps, initial=start, desc="train", disable=not progress or rank != 0, dynamic_ncols=True
     )
     step_times: list[float] = []
-    saved, stopped_at = start, None
+    saved, stopped_at, early_at = start, None, None
     with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):  # the caller's RNG is kept
         for step in range(start, cfg.steps):
             t0 = time.perf_counter()
             g = _step_generator(cfg.seed, rank, step)
             torch.manual_seed((_step_seed(cfg.seed, rank, step) + 1) % 2**63)  # dropout: resumable too
-            idx = torch.randint(0, train_x.shape[0], (local_batch,), generator=g)
-            xb = train_x[idx].to(dev, non_blocking=True)
+            idx = torch.randint(0, _count(train_x), (local_batch,), generator=g)
+            b = _rows(train_x, idx, dev)
             lr = lr_at(step, cfg)
             for group in opt.param_groups:
                 group["lr"] = lr
-            loss = diffusion.loss(net, xb, g)
+            loss = diffusion.loss(net, b["x"], g, cond=b.get("cond"), weights=b.get("weights"))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
@@ -350,6 +439,16 @@ def _train(
             if done % cfg.ckpt_every == 0 or done == cfg.steps:
                 checkpoint(done)
                 saved = done
+            early = done < cfg.steps and done % cfg.val_every == 0 and no_progress()
+            if early:
+                log.info(
+                    "no %s improvement in %d validations: stopping at step %d", metric, cfg.patience, done
+                )
+                if saved != done:
+                    checkpoint(done)
+                    saved = done
+                early_at = done
+                break
             if done < cfg.steps and _should_stop(deadline, env):
                 if saved != done:
                     checkpoint(done)
@@ -363,7 +462,11 @@ def _train(
     summary = {
         "out": str(out),
         "start_step": start,
-        "step": stopped_at if stopped_at is not None else max(start, cfg.steps),
+        "step": stopped_at
+        if stopped_at is not None
+        else early_at
+        if early_at is not None
+        else max(start, cfg.steps),
         "steps_run": len(losses),
         "world_size": world,
         "rank": rank,
@@ -377,7 +480,13 @@ def _train(
         "device": str(dev),
         "param_hash": param_hash(model),
         "stopped": stopped_at is not None,
+        "early_stop_step": early_at,
     }
+    if history and any(metric in h for h in history):
+        best = min((h for h in history if metric in h), key=lambda h: h[metric])
+        summary["best"] = {
+            k: best[k] for k in ("step", "val_loss", "val_mpjpe_mm", "val_input_mm") if k in best
+        }
     if stopped_at is not None:
         raise Stopped(
             f"training stopped ({deadline.reason}) at step {stopped_at} of {cfg.steps}; the checkpoint of "

@@ -1,0 +1,158 @@
+"""Training pairs for the conditional denoiser: the corruptions it will meet, and the clean answer.
+
+Issue 15, item 1. The first denoiser was trained to remove i.i.d. N(0, 1) noise added to every
+(frame, joint, anchor, channel) feature, but a misplaced joint shifts every anchor's feature the
+same way, so that noise was unlike anything it met at inference. Here every clean training
+track is corrupted ``corruptions`` times with the dataset's own noise models (``paper`` and/or
+``tracker``, as written in its manifest, each draw from its own seed), and every window is then
+built exactly as at inference:
+
+* the context (anchors, J2GS surface points) from the *noisy* joints;
+* ``cond = encode(noisy joints, ctx)``: what the network sees;
+* ``x = encode(clean joints, ctx)``: what it must return. ``decode(x, ctx)`` is the clean window
+  exactly, so the decode adds no input noise back (item 2).
+
+Tensors (float32 unless noted): ``x``, ``cond`` [N, F, 21, A, C]; ``weights`` [N, F, 21, A] the
+context's decode weights; ``joints`` / ``noisy`` [N, F, 21, 3] the clean / noisy window;
+``sequence``, ``start``, ``corruption`` [N] long. They are cached under
+``<data>/cache/pairs-<repr>-<split>-<hash>.safetensors`` like :mod:`gshoi.reprs.cache`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from gshoi.errors import GshoiError
+from gshoi.io import atomic_path, atomic_write
+from gshoi.reprs.base import window_starts
+from gshoi.reprs.cache import _hash, _load, _window_seed
+
+__all__ = ["PAIRS_VERSION", "build_pairs", "dataset_noise_models", "validation_sequences"]
+
+log = logging.getLogger(__name__)
+
+PAIRS_VERSION = 1
+NOISE_KINDS = ("paper", "tracker")
+
+
+def dataset_noise_models(ds, kinds: tuple[str, ...] = NOISE_KINDS) -> list:
+    """The noise models the dataset's manifest records, in ``kinds`` order."""
+    from gshoi.data.noise import noise_from_dict
+
+    noise = ds.manifest.get("noise") or {}
+    models = []
+    for kind in kinds:
+        if kind not in NOISE_KINDS:
+            raise GshoiError(f"unknown noise kind {kind!r}; use {', '.join(NOISE_KINDS)}")
+        entry = noise.get(kind)
+        if not isinstance(entry, dict):
+            raise GshoiError(f"{ds.root}: the manifest records no {kind!r} noise model; rebuild the dataset")
+        models.append(noise_from_dict(entry, ds.pose_pca() if kind == "paper" else None))
+    return models
+
+
+def validation_sequences(ds, fraction: float, seed: int = 0) -> tuple[list[str], list[str]]:
+    """(train, val) sequence ids: a ``fraction`` of the train split's *objects* held out for validation.
+
+    The split's own ``val`` sequences are used when it has any. Objects are held out whole, so
+    validation measures generalisation to unseen objects as the test split does.
+    """
+    train = ds.sequences("train")
+    if ds.sequences("val"):
+        return train, ds.sequences("val")
+    if not 0 <= fraction < 1:
+        raise GshoiError(f"the validation fraction must be in [0, 1), got {fraction}")
+    objects = sorted({ds.object_of(s) for s in train},
+                     key=lambda o: hashlib.sha256(f"{seed}/{o}".encode()).hexdigest())  # fmt: skip
+    n_val = round(fraction * len(objects))
+    if fraction > 0 and len(objects) >= 2:
+        n_val = min(max(n_val, 1), len(objects) - 1)
+    held = set(objects[:n_val])
+    return [s for s in train if ds.object_of(s) not in held], [s for s in train if ds.object_of(s) in held]
+
+
+def build_pairs(
+    data_dir: str | Path,
+    sids: list[str],
+    repr,
+    *,
+    noise: tuple[str, ...] = NOISE_KINDS,
+    corruptions: int = 4,
+    window: int = 10,
+    stride: int = 2,
+    seed: int = 0,
+    tag: str = "train",
+    progress: bool = True,
+) -> dict[str, Tensor]:
+    """Noisy/clean feature pairs of every window of the sequences ``sids`` (module docstring).
+
+    Corruption k of a sequence uses ``noise[k % len(noise)]``; its seed comes from (seed, sid, k),
+    so a rebuild draws the same noise. ``tag`` only names the cache file.
+    """
+    from safetensors.torch import save_file
+    from tqdm.auto import tqdm
+
+    from gshoi.data.dataset import Dataset
+    from gshoi.data.noise import apply_noise
+
+    if corruptions < 1:
+        raise GshoiError(f"corruptions must be ≥ 1, got {corruptions}")
+    if not sids:
+        raise GshoiError(f"{data_dir}: no sequences to build {tag} pairs from")
+    ds = Dataset.open(data_dir)
+    models = dataset_noise_models(ds, tuple(noise))
+    key = {"version": PAIRS_VERSION, "repr": repr.config, "noise": [m.to_dict() for m in models],
+           "corruptions": corruptions, "window": window, "stride": stride, "seed": seed,
+           "sequences": list(sids)}  # fmt: skip
+    path = Path(data_dir) / "cache" / f"pairs-{repr.name}-{tag}-{_hash(key)}.safetensors"
+    hit = _load(path, key)
+    if hit is not None:
+        log.info("using cached %s (%d pairs)", path, len(hit["x"]))
+        return hit
+    names = ("x", "cond", "weights", "joints", "noisy", "sequence", "start", "corruption")
+    out: dict[str, list[Tensor]] = {k: [] for k in names}
+    t0 = time.perf_counter()
+    bar = tqdm(
+        total=len(sids) * corruptions, desc=f"pairs {repr.name}/{tag}", unit="track", disable=not progress
+    )
+    for si, sid in enumerate(sids):
+        gt = ds.load_track(sid, "gt")
+        g = ds.object_gaussians(ds.object_of(sid)).to(dtype=torch.float32)
+        clean = torch.as_tensor(gt.keypoints, dtype=torch.float32)
+        starts = window_starts(clean.shape[0], window, stride)
+        if not starts:
+            log.warning("sequence %s has %d frames < window %d; skipped", sid, clean.shape[0], window)
+        for k in range(corruptions):
+            noisy = apply_noise(gt, models[k % len(models)], _window_seed(seed, sid, -1, k))
+            nkp = torch.as_tensor(noisy.keypoints, dtype=torch.float32)
+            for s in starts:
+                Jn, Jc = nkp[s : s + window], clean[s : s + window]
+                gen = torch.Generator().manual_seed(_window_seed(seed, sid, s, k))
+                ctx = repr.context(Jn, g, generator=gen)
+                w = ctx.weights if ctx.weights is not None else torch.full(Jn.shape[:2] + (ctx.num_anchors,),
+                                                                           1.0 / ctx.num_anchors)  # fmt: skip
+                for name, v in (("x", repr.encode(Jc, ctx)), ("cond", repr.encode(Jn, ctx)), ("weights", w),
+                                ("joints", Jc), ("noisy", Jn)):  # fmt: skip
+                    out[name].append(v.float().cpu())
+                for name, v in (("sequence", si), ("start", s), ("corruption", k)):
+                    out[name].append(torch.tensor(v, dtype=torch.long))
+            bar.update(1)
+    bar.close()
+    if not out["x"]:
+        raise GshoiError(f"{data_dir}: no sequence of {tag} has ≥ {window} frames")
+    result = {k: torch.stack(v).contiguous() for k, v in out.items()}
+    with atomic_path(path) as tmp:
+        save_file(result, str(tmp), metadata={"key_hash": _hash(key)})
+    meta: dict[str, Any] = {"key": key, "pairs": len(result["x"]), "shape": list(result["x"].shape),
+                            "build_s": round(time.perf_counter() - t0, 2)}  # fmt: skip
+    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2))
+    log.info("wrote %s (%s) in %.1f s", path, meta["shape"], meta["build_s"])
+    return result
