@@ -105,5 +105,5 @@ def test_pairs_and_networks_must_match(tmp_path):
         train_diffusion(p["x"], None, cfg, tmp_path / "a", model_cfg=ModelConfig(**TINY, conditional=True),
                         repr_config={"name": "t"}, progress=False)  # fmt: skip
     with pytest.raises(GshoiError, match="pairs need a conditional network"):
-        train_diffusion(p, None, cfg, tmp_path / "b", model_cfg=ModelConfig(**TINY), repr_config={"name": "t"},
-                        progress=False)  # fmt: skip
+        train_diffusion(p, None, cfg, tmp_path / "b", model_cfg=ModelConfig(**TINY),
+                        repr_config={"name": "t"}, progress=False)  # fmt: skip
