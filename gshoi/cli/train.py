@@ -1,8 +1,17 @@
-"""``gshoi train``: train the diffusion denoiser on a dataset's clean representations.
+"""``gshoi train``: train the diffusion denoiser on a dataset.
 
-Data come from the representation caches (``gshoi.reprs.cache.build_cache``: built on first use,
-stored under ``<data>/cache/``) of the "train" and "val" splits, or from prebuilt cache files
-(``--train-cache``/``--val-cache``: safetensors with an "x" tensor [N, F, 21, A, C]).
+By default (``--noise paper,tracker``) the network is conditional: it is trained on pairs of
+(noisy, clean) windows, every train track corrupted ``--corruptions`` times with the dataset's
+own noise models and its features built from the noisy joints as at inference
+(:mod:`gshoi.reprs.pairs`, issue 15). A fraction of the train objects (``--val-fraction``, unless
+the dataset has a val split) is held out for validation, which runs the denoiser and keeps the
+best checkpoint in ``OUT/best``; ``--patience`` validations without gain end training early.
+
+``--noise none`` trains the paper's unconditional prior on clean windows (the first shipped
+models; the ablation). Its data come from the representation caches
+(``gshoi.reprs.cache.build_cache``: built on first use, stored under ``<data>/cache/``) of the
+"train" and "val" splits, or from prebuilt cache files (``--train-cache``/``--val-cache``:
+safetensors with an "x" tensor [N, F, 21, A, C]).
 Run it under ``torchrun --nproc_per_node=N`` for DDP; ``python -m gshoi.cli train ...``
 is the same command.
 
@@ -39,7 +48,16 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-cache", help="validation cache file for --train-cache")
     p.add_argument("--window", type=int, default=10, help="frames per training window")
     p.add_argument("--stride", type=int, default=5, help="frame stride between windows")
-    p.add_argument("--draws", type=int, default=2, help="random anchor draws per window (augmentation)")
+    p.add_argument("--draws", type=int, default=2, help="--noise none: random anchor draws per window")
+    p.add_argument("--noise", default="paper,tracker",
+                   help="noise models to train on (comma-separated, from the dataset's manifest), or "
+                        "'none' for the unconditional prior on clean windows")  # fmt: skip
+    p.add_argument("--corruptions", type=int, default=8, help="noisy copies of every train track")
+    p.add_argument("--val-fraction", type=float, default=0.2,
+                   help="share of the train objects held out for validation (no val split)")  # fmt: skip
+    p.add_argument("--patience", type=int, default=6,
+                   help="validations without gain before stopping early (0: never)")  # fmt: skip
+    p.add_argument("--val-t0", type=int, default=t.val_t0, help="t0 of the denoiser run by validation")
     p.add_argument("--steps", type=int, default=t.steps)
     p.add_argument("--batch", type=int, default=t.batch, help="global batch (split across DDP ranks)")
     p.add_argument("--lr", type=float, default=t.lr)
@@ -90,20 +108,34 @@ def _train(args: argparse.Namespace, deadline) -> int:
     from gshoi.errors import Stopped
     from gshoi.io import atomic_write
     from gshoi.reprs.cache import load_training_data
+    from gshoi.reprs.pairs import load_pair_data
 
-    train_x, val_x, rc = load_training_data(
-        data=args.data, train_cache=args.train_cache, val_cache=args.val_cache, repr_name=args.repr,
-        window=args.window, stride=args.stride, draws=args.draws, seed=args.seed,
-        progress=not args.no_progress,
-    )  # fmt: skip
-    if train_x.dim() != 5:
-        raise ShapeError(f"training data must be [N, F, 21, A, C], got {tuple(train_x.shape)}")
+    noise = () if args.noise.strip().lower() == "none" else tuple(k.strip() for k in args.noise.split(","))
+    if noise and args.train_cache:
+        raise GshoiError("--train-cache holds clean windows: use it with --noise none")
+    if noise:
+        if not args.data:
+            raise GshoiError("training on noisy/clean pairs needs --data DIR (a gshoi dataset)")
+        train_x, val_x, rc = load_pair_data(
+            args.data, args.repr, noise=noise, corruptions=args.corruptions, window=args.window,
+            stride=args.stride, seed=args.seed, val_fraction=args.val_fraction, progress=not args.no_progress,
+        )  # fmt: skip
+    else:
+        train_x, val_x, rc = load_training_data(
+            data=args.data, train_cache=args.train_cache, val_cache=args.val_cache, repr_name=args.repr,
+            window=args.window, stride=args.stride, draws=args.draws, seed=args.seed,
+            progress=not args.no_progress,
+        )  # fmt: skip
+    x = train_x["x"] if isinstance(train_x, dict) else train_x
+    if x.dim() != 5:
+        raise ShapeError(f"training data must be [N, F, 21, A, C], got {tuple(x.shape)}")
     try:
         mc = ModelConfig(
-            frames=int(train_x.shape[1]),
+            frames=int(x.shape[1]),
             joints=21,
-            anchors=int(train_x.shape[3]),
-            channels=int(train_x.shape[4]),
+            anchors=int(x.shape[3]),
+            channels=int(x.shape[4]),
+            conditional=bool(noise),
             width=args.width,
             layers=args.layers,
             heads=args.heads,
@@ -118,6 +150,7 @@ def _train(args: argparse.Namespace, deadline) -> int:
         schedule=args.lr_schedule, grad_clip=args.grad_clip, ema_decay=args.ema_decay,
         val_every=args.val_every, val_windows=args.val_windows, ckpt_every=args.ckpt_every,
         log_every=args.log_every, seed=args.seed, threads=args.threads,
+        patience=args.patience if noise else 0, val_t0=args.val_t0,
     )  # fmt: skip
     if args.device not in (None, "cpu", "cuda") and not str(args.device).startswith("cuda:"):
         raise GshoiError(f"--device must be cpu or cuda, got {args.device!r}")

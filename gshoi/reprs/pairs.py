@@ -14,7 +14,7 @@ built exactly as at inference:
 
 Tensors (float32 unless noted): ``x``, ``cond`` [N, F, 21, A, C]; ``weights`` [N, F, 21, A] the
 context's decode weights; ``joints`` / ``noisy`` [N, F, 21, 3] the clean / noisy window;
-``sequence``, ``start``, ``corruption`` [N] long. They are cached under
+``anchor_idx`` [N, A] long (the context's anchors); ``sequence``, ``start``, ``corruption`` [N] long. They are cached under
 ``<data>/cache/pairs-<repr>-<split>-<hash>.safetensors`` like :mod:`gshoi.reprs.cache`.
 """
 
@@ -117,7 +117,7 @@ def build_pairs(
     if hit is not None:
         log.info("using cached %s (%d pairs)", path, len(hit["x"]))
         return hit
-    names = ("x", "cond", "weights", "joints", "noisy", "sequence", "start", "corruption")
+    names = ("x", "cond", "weights", "joints", "noisy", "anchor_idx", "sequence", "start", "corruption")
     out: dict[str, list[Tensor]] = {k: [] for k in names}
     t0 = time.perf_counter()
     bar = tqdm(
@@ -142,6 +142,7 @@ def build_pairs(
                 for name, v in (("x", repr.encode(Jc, ctx)), ("cond", repr.encode(Jn, ctx)), ("weights", w),
                                 ("joints", Jc), ("noisy", Jn)):  # fmt: skip
                     out[name].append(v.float().cpu())
+                out["anchor_idx"].append(ctx.anchor_idx.cpu())
                 for name, v in (("sequence", si), ("start", s), ("corruption", k)):
                     out[name].append(torch.tensor(v, dtype=torch.long))
             bar.update(1)
@@ -156,3 +157,49 @@ def build_pairs(
     atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2))
     log.info("wrote %s (%s) in %.1f s", path, meta["shape"], meta["build_s"])
     return result
+
+
+def load_pair_data(
+    data: str | Path,
+    repr_name: str = "j2gs",
+    *,
+    noise: tuple[str, ...] = NOISE_KINDS,
+    corruptions: int = 8,
+    window: int = 10,
+    stride: int = 2,
+    seed: int = 0,
+    val_fraction: float = 0.2,
+    progress: bool = True,
+) -> tuple[dict[str, Tensor], dict[str, Tensor] | None, dict]:
+    """``(train pairs, val pairs | None, repr_config)`` for :func:`gshoi.diffusion.train.train_diffusion`.
+
+    Validation pairs come from the dataset's val split, or from ``val_fraction`` of the train
+    objects held out whole (:func:`validation_sequences`); they use half the corruptions (at
+    least 2) and their own seed, so no validation window repeats a training one.
+    """
+    from gshoi.data.dataset import Dataset
+    from gshoi.reprs.registry import get_representation
+
+    ds = Dataset.open(data)
+    rep = get_representation(repr_name)
+    train_sids, val_sids = validation_sequences(ds, val_fraction, seed)
+    kw = {"noise": tuple(noise), "window": window, "stride": stride, "progress": progress}
+    keep = ("x", "cond", "weights")
+    train = build_pairs(data, train_sids, rep, corruptions=corruptions, seed=seed, tag="train", **kw)
+    val = None
+    if val_sids:
+        v = build_pairs(
+            data, val_sids, rep, corruptions=max(2, corruptions // 2), seed=seed + 1, tag="val", **kw
+        )
+        val = {k: v[k] for k in keep}
+    else:
+        log.warning(
+            "%s: no validation sequences (val split empty, --val-fraction 0): no early stopping", data
+        )
+    rc = {
+        "name": rep.name,
+        "config": dict(rep.config),
+        "pairs": {"noise": list(noise), "corruptions": corruptions, "window": window, "stride": stride,
+                  "seed": seed, "train_sequences": train_sids, "val_sequences": val_sids},
+    }  # fmt: skip
+    return {k: train[k] for k in keep}, val, rc

@@ -1,0 +1,86 @@
+"""Training pairs (gshoi.reprs.pairs): the features of the noisy window and of the clean answer
+in the noisy window's context, from the dataset's own noise models, reproducibly."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import trimesh
+
+from gshoi.errors import GshoiError
+from gshoi.reprs import get_representation, window_starts
+from gshoi.reprs.pairs import build_pairs, validation_sequences
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
+
+OBJECTS = ("ball0", "ball1", "ball2", "ball3")
+
+
+def _dataset(root, hand):
+    """Four balls in train, one 14-frame hand track beside each; tracker noise in the manifest."""
+    from gshoi.data.dataset import DatasetWriter
+    from gshoi.data.noise import TrackerNoise
+    from gshoi.data.track import PoseTrack
+    from gshoi.gaussians.synthetic import synthetic_object_gaussians
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
+    g = synthetic_object_gaussians(mesh, n_surface=600, n_interior=50, seed=0)
+    w = DatasetWriter(root, preset="test", noise={"tracker": TrackerNoise().to_dict()})
+    F = 14
+    for i, oid in enumerate(OBJECTS):
+        w.add_object(oid, mesh, g, split="train")
+        pose = torch.zeros(F, 16, 3)
+        pose[:, 1:, 2] = torch.linspace(0.1, 0.4, F)[:, None]  # fingers closing
+        trans = torch.tensor([0.07 + 0.005 * i, 0.0, 0.0]).repeat(F, 1)
+        w.add_sequence(f"s{i}", oid, PoseTrack.from_pose(hand, pose, trans, object_id=oid))
+    w.write_manifest()
+
+
+def test_pairs_hold_the_noisy_features_and_the_clean_answer_in_the_noisy_context(tmp_path, hand):
+    from gshoi.data.dataset import Dataset
+
+    _dataset(tmp_path, hand)
+    rep = get_representation("anchor", n_anchors=6)
+    sids = ["s0", "s1"]
+    p = build_pairs(
+        tmp_path, sids, rep, noise=("tracker",), corruptions=3, window=8, stride=3, progress=False
+    )
+    n = len(sids) * 3 * len(window_starts(14, 8, 3))
+    assert p["x"].shape == p["cond"].shape == (n, 8, 21, 6, 4) and p["weights"].shape == (n, 8, 21, 6)
+    ds = Dataset.open(tmp_path)
+    for i in (0, n // 2, n - 1):
+        sid, s = sids[int(p["sequence"][i])], int(p["start"][i])
+        clean = torch.as_tensor(ds.load_track(sid, "gt").keypoints, dtype=torch.float32)[s : s + 8]
+        torch.testing.assert_close(p["joints"][i], clean)
+        g = ds.object_gaussians(ds.object_of(sid)).to(dtype=torch.float32)
+        ctx = rep.context(p["noisy"][i], g, anchor_idx=p["anchor_idx"][i])
+        torch.testing.assert_close(rep.encode(p["noisy"][i], ctx), p["cond"][i])
+        torch.testing.assert_close(rep.decode(p["x"][i], ctx), clean, atol=1e-6, rtol=0)  # no noise put back
+    err = (p["noisy"] - p["joints"]).norm(dim=-1).mean(dim=(1, 2)) * 1e3  # mm per pair
+    assert float(err.min()) > 1.0  # every window is corrupted
+    first = p["noisy"][(p["sequence"] == 0) & (p["start"] == 0)]  # the 3 corruptions of one window
+    assert not torch.equal(first[0], first[1]) and not torch.equal(first[1], first[2])
+    again = build_pairs(
+        tmp_path, sids, rep, noise=("tracker",), corruptions=3, window=8, stride=3, progress=False
+    )
+    assert torch.equal(again["cond"], p["cond"])  # reproducible (and read from the cache)
+    other = build_pairs(tmp_path, sids, rep, noise=("tracker",), corruptions=3, window=8, stride=3, seed=5,
+                        progress=False)  # fmt: skip
+    assert not torch.equal(other["noisy"], p["noisy"])
+    with pytest.raises(GshoiError, match="no 'paper' noise model"):
+        build_pairs(tmp_path, sids, rep, noise=("paper",), corruptions=1, window=8, progress=False)
+
+
+def test_validation_holds_out_whole_objects(tmp_path, hand):
+    from gshoi.data.dataset import Dataset
+
+    _dataset(tmp_path, hand)
+    ds = Dataset.open(tmp_path)
+    train, val = validation_sequences(ds, 0.25)
+    assert len(val) == 1 and set(train) | set(val) == {f"s{i}" for i in range(4)}
+    assert not {ds.object_of(s) for s in train} & {ds.object_of(s) for s in val}
+    assert validation_sequences(ds, 0.25) == (train, val)  # deterministic
+    assert validation_sequences(ds, 0.0) == (ds.sequences("train"), [])
+    assert len(validation_sequences(ds, 0.9)[0]) == 1  # at least one object stays in train
+    with pytest.raises(GshoiError, match="fraction"):
+        validation_sequences(ds, 1.0)
