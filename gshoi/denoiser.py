@@ -7,8 +7,9 @@ they do):
    anchor-offset baseline) features of the noisy joints;
 2. diffusion (:mod:`gshoi.diffusion`): q-sample the features to step t0 and run the
    reverse chain back to 0 (DDIM few-step by default, or the full DDPM chain);
-3. decode the denoised features into joints (surface points plus predicted offsets,
-   averaged over anchors);
+3. decode into joints: a conditional network (the default since issue 15) returns the joint
+   correction Δ, so the window's joints are the noisy ones + Δ; the unconditional prior's
+   denoised features are decoded as surface points plus predicted offsets, averaged over anchors;
 4. fit the hand pose to the denoised joints (:func:`gshoi.hand.fit.fit_pose`), warm-started
    from the input pose, with per-group temporal smoothness (``DenoiseConfig.fit_smoothness``);
 5. geometry-aware de-penetration (:mod:`gshoi.gdp`), ``gdp="fast"`` by default.
@@ -93,6 +94,7 @@ class Denoiser:
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.model, self.diffusion, self.ckpt_config = load_diffusion(path, device=self.device)
         self.model.eval()
+        self.conditional = bool(getattr(self.model, "conditional", False))
         rcfg = dict(self.ckpt_config.get("representation", {}))
         name = rcfg.get("name")
         if repr_name is not None and name != repr_name:
@@ -185,7 +187,9 @@ class Denoiser:
         acc = torch.zeros(F, 21, 3, dtype=torch.float64)
         cnt = torch.zeros(F, 1, 1, dtype=torch.float64)
         for idx, ctx, x in zip(windows, ctxs, xd, strict=True):
-            if cfg.refine and hasattr(self.repr, "decode_refined"):
+            if self.conditional:  # the network returns the joint correction Δ: exact decode
+                jd = (ctx.joints + x.to(ctx.joints)).double()
+            elif cfg.refine and hasattr(self.repr, "decode_refined"):
                 jd = self.repr.decode_refined(x, ctx, gaussians, iterations=cfg.refine).double()
             else:
                 jd = self.repr.decode(x, ctx).double()

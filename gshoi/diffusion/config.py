@@ -29,9 +29,10 @@ _MODEL_BOUNDS = {
 class ModelConfig:
     """Network sizes. ``anchors`` is the nominal A (the network accepts any A).
 
-    ``conditional``: the network also sees the noisy input's features (the condition) and
-    predicts the clean features x0 as a correction of the condition, instead of ε (issue 15:
-    trained on the corruptions it will meet, :mod:`gshoi.reprs.pairs`).
+    ``conditional``: the network diffuses the joint correction Δ [F, 21, 3] that takes the noisy
+    input to the clean joints, conditioned on the noisy input's features, and predicts x0 (issue
+    15: trained on the corruptions it will meet, :mod:`gshoi.reprs.pairs`). ``causal`` (conditional
+    only): each frame attends to itself and earlier frames only (the live model).
     """
 
     frames: int = 10
@@ -45,13 +46,17 @@ class ModelConfig:
     dropout: float = 0.0
     anchor_width: int = 32
     conditional: bool = False
+    causal: bool = False
 
     def __post_init__(self) -> None:
         from gshoi.config import short_repr
 
-        if not isinstance(self.conditional, bool):
+        if self.causal and not self.conditional:
+            raise ValueError("ModelConfig.causal needs conditional=True")
+        if not isinstance(self.conditional, bool) or not isinstance(self.causal, bool):
             raise ValueError(
-                f"ModelConfig.conditional must be true or false, got {short_repr(self.conditional)}"
+                f"ModelConfig.conditional and causal must be bools, got {short_repr(self.conditional)}, "
+                f"{short_repr(self.causal)}"
             )
 
         for name, most in _MODEL_BOUNDS.items():

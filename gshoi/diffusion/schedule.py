@@ -50,14 +50,17 @@ def _is_conditional(model) -> bool:
 
 class _EpsOfX0:
     """A conditional x0-predictor seen as the ε-model the samplers call:
-    ε = (x_t − sqrt(ᾱ_t) x̂0) / sqrt(1 − ᾱ_t), with x̂0 = model(x_t, t, cond)."""
+    ε = (x_t − sqrt(ᾱ_t) x̂0) / sqrt(1 − ᾱ_t), x̂0 = model(x_t, t, cond). The condition's tokens
+    are computed once (:meth:`~gshoi.diffusion.model.DenoiserNet.embed_condition`) when the model can."""
 
     def __init__(self, diffusion: GaussianDiffusion, model, cond: Tensor) -> None:
-        self.diffusion, self.model, self.cond = diffusion, model, cond
+        self.diffusion, self.model = diffusion, model
+        embed = getattr(_unwrap(model), "embed_condition", None)
+        self.kw = {"cond_tokens": embed(cond)} if embed is not None else {"cond": cond}
 
     def __call__(self, x: Tensor, t: Tensor) -> Tensor:
         a = self.diffusion._gather(self.diffusion.alphas_cumprod, t, x)
-        x0 = self.model(x, t, self.cond)
+        x0 = self.model(x, t, **self.kw)
         return (x - a.sqrt() * x0) / (1.0 - a).sqrt()
 
 
@@ -139,39 +142,33 @@ class GaussianDiffusion:
         noise: Tensor | None = None,
         reduce: bool = True,
         cond: Tensor | None = None,
-        weights: Tensor | None = None,
     ) -> Tensor:
-        """The training loss on representations x0 [B, F, 21, A, C] (normalised by the model's statistics).
+        """The training loss, per sample [B] with ``reduce=False``.
 
-        An unconditional model: ε-prediction MSE. A conditional one (``cond`` [B, F, 21, A, C], the
-        noisy input's features): x0 MSE over every anchor's features plus the MSE of the decoded
-        joint offset, Σ_a weights[..., a] · (x̂0 − x0)[..., a, :3] (``weights`` [B, F, 21, A] the
-        context's decode weights, uniform when None), in the normalised units of channels 0–2.
-        t [B] (uniform in [0, T) by default) and noise (standard normal) are drawn from generator.
-        ``reduce=False`` returns the per-sample loss [B].
+        Unconditional model: ε-prediction MSE on representations x0 [B, F, 21, A, C] (normalised
+        by the model's statistics). Conditional model: x0 [B, F, 21, 3] are the joint corrections
+        Δ (m) and ``cond`` [B, F, 21, A, C] the noisy input's features; the loss is the x0 MSE of
+        the normalised Δ, i.e. a joint-space loss. t [B] (uniform in [0, T) by default) and noise
+        (standard normal) are drawn from generator.
         """
         net = _unwrap(model)
-        norm = getattr(net, "normalize", _identity)
-        z0 = norm(x0)
+        conditional = _is_conditional(model)
+        if conditional and cond is None:
+            raise GshoiError(
+                "a conditional model is trained on (noisy features, correction) pairs: pass cond"
+            )
+        z0 = net.normalize_residual(x0) if conditional else getattr(net, "normalize", _identity)(x0)
         if t is None:
             t = randint(self.T, z0.shape[0], generator, z0.device)
         if noise is None:
             noise = randn_like(z0, generator)
-        if not _is_conditional(model):
-            eps = model(self.q_sample(z0, t, noise), t)
-            if reduce:
-                return nnf.mse_loss(eps, noise)
-            return ((eps - noise) ** 2).flatten(1).mean(1)
-        if cond is None:
-            raise GshoiError("a conditional model is trained on (clean, noisy) pairs: pass cond")
-        x0_hat = model(self.q_sample(z0, t, noise), t, norm(cond))
-        err = x0_hat - z0
-        per = (err**2).flatten(1).mean(1)
-        w = weights if weights is not None else torch.full(err.shape[:-1], 1.0 / err.shape[-2]).to(err)
-        scale = getattr(net, "x_std", torch.ones(err.shape[-1]))[:3].to(err)
-        joint = ((err[..., :3] * scale) * w[..., None]).sum(-2) / scale.mean()  # [B, F, 21, 3]
-        per = per + (joint**2).flatten(1).mean(1)
-        return per.mean() if reduce else per
+        if conditional:
+            pred, target = model(self.q_sample(z0, t, noise), t, net.normalize(cond)), z0
+        else:
+            pred, target = model(self.q_sample(z0, t, noise), t), noise
+        if reduce:
+            return nnf.mse_loss(pred, target)
+        return ((pred - target) ** 2).flatten(1).mean(1)
 
     # --- reverse samplers -----------------------------------------------------------------
     @torch.no_grad()
@@ -257,8 +254,11 @@ class GaussianDiffusion:
 
         x_noisy: [B, F, 21, A, C] (or one window [F, 21, A, C]) → same shape. ``sampler`` is
         "ddpm" (t0 + 1 steps) or "ddim" (``steps`` steps). ``seeds > 1`` runs that many
-        independent noise draws (folded into the batch) and averages the results. A conditional
-        model sees x_noisy as its condition at every step.
+        independent noise draws (folded into the batch) and averages the results.
+
+        A conditional model returns the joint corrections Δ [B, F, 21, 3] (m) instead: the chain
+        starts from the noisy input's own correction, 0, q-sampled to t0, with x_noisy as the
+        condition at every step (clean joints = noisy joints + Δ).
         """
         if sampler not in ("ddpm", "ddim"):
             raise GshoiError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
@@ -279,14 +279,18 @@ class GaussianDiffusion:
             z = getattr(net, "normalize", _identity)(x)
             B = z.shape[0]
             zs = z.repeat(seeds, *([1] * (z.dim() - 1)))  # [S*B, ...]
-            z_t = self.q_sample(zs, t0, randn_like(zs, generator))
-            eps_model = _EpsOfX0(self, model, zs) if _is_conditional(model) else model
+            if _is_conditional(model):
+                start = zs.new_zeros((*zs.shape[:3], 3))  # the input's own correction
+                eps_model, denorm = _EpsOfX0(self, model, zs), net.denormalize_residual
+            else:
+                start, eps_model, denorm = zs, model, getattr(net, "denormalize", _identity)
+            z_t = self.q_sample(start, t0, randn_like(start, generator))
             if sampler == "ddpm":
                 z0 = self.sample_ddpm(eps_model, z_t, t0, generator)
             else:
                 z0 = self.sample_ddim(eps_model, z_t, t0, steps, generator, eta=eta)
             z0 = z0.reshape(seeds, B, *z0.shape[1:]).mean(0)
-            out = getattr(net, "denormalize", _identity)(z0)
+            out = denorm(z0)
         finally:
             if was_training:
                 net.train()

@@ -95,7 +95,7 @@ def _rows(data: Data, idx: Tensor, device) -> dict[str, Tensor]:
     """Rows ``idx`` of a training set (a tensor of clean windows, or pairs) as a batch dict."""
     if isinstance(data, Tensor):
         return {"x": data[idx].to(device, non_blocking=True)}
-    return {k: data[k][idx].to(device, non_blocking=True) for k in ("x", "cond", "weights") if k in data}
+    return {k: data[k][idx].to(device, non_blocking=True) for k in ("x", "cond") if k in data}
 
 
 def _count(data: Data) -> int:
@@ -135,20 +135,14 @@ def validation_loss(
             tv = torch.full((xb.shape[0],), t, dtype=torch.long, device=xb.device)
             noise = torch.randn(xb.shape, generator=g).to(xb)
             per_t[j] += float(
-                diffusion.loss(model, xb, t=tv, noise=noise, reduce=False, cond=b.get("cond"),
-                               weights=b.get("weights")).double().sum()
+                diffusion.loss(model, xb, t=tv, noise=noise, reduce=False, cond=b.get("cond")).double().sum()
             )  # fmt: skip
         count += xb.shape[0]
-        if "cond" in b and joint_scale is not None:
-            out = diffusion.denoise(model, b["cond"], t0=cfg.val_t0, steps=cfg.val_steps, generator=g)
-            for pred, acc in ((out, "err"), (b["cond"], "in")):
-                off = ((pred - xb)[..., :3] * b["weights"][..., None]).sum(-2)  # [B, F, 21, 3]
-                mm = float(off.norm(dim=-1).sum()) * joint_scale * 1e3
-                if acc == "err":
-                    err_sum += mm
-                else:
-                    in_sum += mm
-            cells += off.shape[0] * off.shape[1] * off.shape[2]
+        if "cond" in b:
+            delta = diffusion.denoise(model, b["cond"], t0=cfg.val_t0, steps=cfg.val_steps, generator=g)
+            err_sum += float((delta - xb).norm(dim=-1).sum()) * 1e3
+            in_sum += float(xb.norm(dim=-1).sum()) * 1e3
+            cells += xb[..., 0].numel()
     model.train(was)
     per_t /= max(count, 1)
     res = {
@@ -170,11 +164,13 @@ def _check_data(x: Data, name: str, mc: ModelConfig) -> None:
                 else "pairs need a conditional network"
             )
             raise GshoiError(f"{name}: {what}")
-        for k in ("x", "cond"):
-            if k in x:
-                _check_windows(x[k], f"{name}[{k!r}]", mc)
-        if "cond" in x and x["cond"].shape != x["x"].shape:
-            raise ShapeError(f"{name}: cond {tuple(x['cond'].shape)} and x {tuple(x['x'].shape)} differ")
+        _check_windows(x["cond"], f"{name}['cond']", mc)
+        r = x["x"]
+        if not isinstance(r, Tensor) or tuple(r.shape) != (*x["cond"].shape[:3], 3):
+            raise ShapeError(f"{name}['x'] must hold the joint corrections [N, F, 21, 3] of cond "
+                             f"{tuple(x['cond'].shape)}, got {tuple(getattr(r, 'shape', ()))}")  # fmt: skip
+        if not torch.isfinite(r).all():
+            raise GshoiError(f"{name}['x'] contains NaN or inf values")
         return
     if mc.conditional:
         raise GshoiError(
@@ -253,7 +249,8 @@ def train_diffusion(
     deadline: Deadline | float | None = None,
 ) -> dict:
     """Train a :class:`DenoiserNet` on clean representations train_x [N, F, 21, A, C], or (a
-    conditional network) on pairs ``{"x", "cond", "weights"}`` (:func:`gshoi.reprs.pairs.build_pairs`).
+    conditional network) on pairs ``{"x": joint corrections [N, F, 21, 3], "cond": noisy features
+    [N, F, 21, A, C]}`` (:func:`gshoi.reprs.pairs.load_pair_data`).
 
     With ``cfg.patience`` > 0, training ends early once that many validations in a row have not
     improved the selection metric (``val_mpjpe_mm`` for pairs, else ``val_loss``); the best EMA
@@ -297,7 +294,9 @@ def _train(
         torch.manual_seed(cfg.seed)
         model = DenoiserNet(model_cfg)
     if cfg.normalize:
-        model.set_normalization(*channel_stats(train_x if isinstance(train_x, Tensor) else train_x["x"]))
+        model.set_normalization(*channel_stats(train_x if isinstance(train_x, Tensor) else train_x["cond"]))
+        if model_cfg.conditional:  # one length for all three axes: the RMS of a correction component
+            model.set_residual_scale(float(train_x["x"].double().pow(2).mean().sqrt()))
     model = model.to(dev)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(_decay_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.999))
@@ -358,13 +357,12 @@ def _train(
         )  # fmt: skip
 
     metric = "val_mpjpe_mm" if model_cfg.conditional else "val_loss"
-    scale = float((repr_config.get("config") or {}).get("scale", 0.05))
 
     def validate(step: int) -> None:
         nonlocal last_val
         if rank != 0 or val_x is None:
             return
-        v = validation_loss(ema, diffusion, val_x, cfg, dev, joint_scale=scale)
+        v = validation_loss(ema, diffusion, val_x, cfg, dev)
         best = min((h[metric] for h in history if metric in h), default=math.inf)
         last_val = {"step": step, **v}
         history.append(last_val)
@@ -406,7 +404,7 @@ def _train(
             lr = lr_at(step, cfg)
             for group in opt.param_groups:
                 group["lr"] = lr
-            loss = diffusion.loss(net, b["x"], g, cond=b.get("cond"), weights=b.get("weights"))
+            loss = diffusion.loss(net, b["x"], g, cond=b.get("cond"))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:

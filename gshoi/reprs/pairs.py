@@ -5,17 +5,15 @@ Issue 15, item 1. The first denoiser was trained to remove i.i.d. N(0, 1) noise 
 same way, so that noise was unlike anything it met at inference. Here every clean training
 track is corrupted ``corruptions`` times with the dataset's own noise models (``paper`` and/or
 ``tracker``, as written in its manifest, each draw from its own seed), and every window is then
-built exactly as at inference:
+built exactly as at inference: the context (anchors, J2GS surface points) from the *noisy*
+joints, and ``cond = encode(noisy joints, ctx)``, what the network sees. What it must return is
+the joint correction clean − noisy (:func:`training_pairs`; the conditional network diffuses in
+joint space, :mod:`gshoi.diffusion.model`).
 
-* the context (anchors, J2GS surface points) from the *noisy* joints;
-* ``cond = encode(noisy joints, ctx)``: what the network sees;
-* ``x = encode(clean joints, ctx)``: what it must return. ``decode(x, ctx)`` is the clean window
-  exactly, so the decode adds no input noise back (item 2).
-
-Tensors (float32 unless noted): ``x``, ``cond`` [N, F, 21, A, C]; ``weights`` [N, F, 21, A] the
-context's decode weights; ``joints`` / ``noisy`` [N, F, 21, 3] the clean / noisy window;
-``anchor_idx`` [N, A] long (the context's anchors); ``sequence``, ``start``, ``corruption`` [N] long. They are cached under
-``<data>/cache/pairs-<repr>-<split>-<hash>.safetensors`` like :mod:`gshoi.reprs.cache`.
+Tensors: ``cond`` [N, F, 21, A, C] float32; ``joints`` / ``noisy`` [N, F, 21, 3] the clean /
+noisy window; ``anchor_idx`` [N, A] long (the context's anchors); ``sequence``, ``start``,
+``corruption`` [N] long. They are cached under
+``<data>/cache/pairs-<repr>-<tag>-<hash>.safetensors`` like :mod:`gshoi.reprs.cache`.
 """
 
 from __future__ import annotations
@@ -35,11 +33,18 @@ from gshoi.io import atomic_path, atomic_write
 from gshoi.reprs.base import window_starts
 from gshoi.reprs.cache import _hash, _load, _window_seed
 
-__all__ = ["PAIRS_VERSION", "build_pairs", "dataset_noise_models", "validation_sequences"]
+__all__ = [
+    "PAIRS_VERSION",
+    "build_pairs",
+    "dataset_noise_models",
+    "load_pair_data",
+    "training_pairs",
+    "validation_sequences",
+]
 
 log = logging.getLogger(__name__)
 
-PAIRS_VERSION = 1
+PAIRS_VERSION = 2
 NOISE_KINDS = ("paper", "tracker")
 
 
@@ -115,9 +120,9 @@ def build_pairs(
     path = Path(data_dir) / "cache" / f"pairs-{repr.name}-{tag}-{_hash(key)}.safetensors"
     hit = _load(path, key)
     if hit is not None:
-        log.info("using cached %s (%d pairs)", path, len(hit["x"]))
+        log.info("using cached %s (%d pairs)", path, len(hit["cond"]))
         return hit
-    names = ("x", "cond", "weights", "joints", "noisy", "anchor_idx", "sequence", "start", "corruption")
+    names = ("cond", "joints", "noisy", "anchor_idx", "sequence", "start", "corruption")
     out: dict[str, list[Tensor]] = {k: [] for k in names}
     t0 = time.perf_counter()
     bar = tqdm(
@@ -137,22 +142,19 @@ def build_pairs(
                 Jn, Jc = nkp[s : s + window], clean[s : s + window]
                 gen = torch.Generator().manual_seed(_window_seed(seed, sid, s, k))
                 ctx = repr.context(Jn, g, generator=gen)
-                w = ctx.weights if ctx.weights is not None else torch.full(Jn.shape[:2] + (ctx.num_anchors,),
-                                                                           1.0 / ctx.num_anchors)  # fmt: skip
-                for name, v in (("x", repr.encode(Jc, ctx)), ("cond", repr.encode(Jn, ctx)), ("weights", w),
-                                ("joints", Jc), ("noisy", Jn)):  # fmt: skip
+                for name, v in (("cond", repr.encode(Jn, ctx)), ("joints", Jc), ("noisy", Jn)):
                     out[name].append(v.float().cpu())
                 out["anchor_idx"].append(ctx.anchor_idx.cpu())
                 for name, v in (("sequence", si), ("start", s), ("corruption", k)):
                     out[name].append(torch.tensor(v, dtype=torch.long))
             bar.update(1)
     bar.close()
-    if not out["x"]:
+    if not out["cond"]:
         raise GshoiError(f"{data_dir}: no sequence of {tag} has ≥ {window} frames")
     result = {k: torch.stack(v).contiguous() for k, v in out.items()}
     with atomic_path(path) as tmp:
         save_file(result, str(tmp), metadata={"key_hash": _hash(key)})
-    meta: dict[str, Any] = {"key": key, "pairs": len(result["x"]), "shape": list(result["x"].shape),
+    meta: dict[str, Any] = {"key": key, "pairs": len(result["cond"]), "shape": list(result["cond"].shape),
                             "build_s": round(time.perf_counter() - t0, 2)}  # fmt: skip
     atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2))
     log.info("wrote %s (%s) in %.1f s", path, meta["shape"], meta["build_s"])
@@ -184,14 +186,13 @@ def load_pair_data(
     rep = get_representation(repr_name)
     train_sids, val_sids = validation_sequences(ds, val_fraction, seed)
     kw = {"noise": tuple(noise), "window": window, "stride": stride, "progress": progress}
-    keep = ("x", "cond", "weights")
     train = build_pairs(data, train_sids, rep, corruptions=corruptions, seed=seed, tag="train", **kw)
     val = None
     if val_sids:
         v = build_pairs(
             data, val_sids, rep, corruptions=max(2, corruptions // 2), seed=seed + 1, tag="val", **kw
         )
-        val = {k: v[k] for k in keep}
+        val = training_pairs(v)
     else:
         log.warning(
             "%s: no validation sequences (val split empty, --val-fraction 0): no early stopping", data
@@ -202,4 +203,10 @@ def load_pair_data(
         "pairs": {"noise": list(noise), "corruptions": corruptions, "window": window, "stride": stride,
                   "seed": seed, "train_sequences": train_sids, "val_sequences": val_sids},
     }  # fmt: skip
-    return {k: train[k] for k in keep}, val, rc
+    return training_pairs(train), val, rc
+
+
+def training_pairs(p: dict[str, Tensor]) -> dict[str, Tensor]:
+    """What a conditional network trains on: ``x`` the joint corrections clean − noisy [N, F, 21, 3]
+    (m), ``cond`` the noisy features [N, F, 21, A, C]."""
+    return {"x": (p["joints"] - p["noisy"]).contiguous(), "cond": p["cond"]}

@@ -1,5 +1,6 @@
-"""The conditional x0 denoiser (issue 15): identity at initialisation, exact with an oracle,
-learns a known corruption, keeps the best validation checkpoint and stops early."""
+"""The conditional joint-space denoiser (issue 15): no correction at initialisation, exact with
+an oracle, learns a known corruption, keeps the best validation checkpoint and stops early; the
+causal variant never looks ahead."""
 
 from __future__ import annotations
 
@@ -29,54 +30,86 @@ class X0Oracle:
         self.x0 = x0
 
     def __call__(self, x, t, cond):
-        assert cond.shape == x.shape
+        assert cond.shape[:3] == x.shape[:3] == self.x0.shape[:3] and x.shape[3] == 3
         return self.x0
 
 
 def _pairs(n: int, seed: int = 0):
-    """Clean windows and a corruption shared by every anchor of a joint (as a misplaced joint does):
-    a fixed bias (learnable) plus a little noise."""
+    """Anchor-offset features of noisy joints and the corrections back to the clean joints, for a
+    corruption that can be learnt: a fixed shift per joint (like a finger's flexion bias) plus a
+    little noise. Three fixed anchors, C = 4 (offset / 0.05 m and a fourth, constant channel)."""
     g = torch.Generator().manual_seed(seed)
-    base = torch.randn(n, 1, 21, 1, 4, generator=g).expand(n, 4, 21, 3, 4).contiguous()
-    x = base + 0.1 * torch.randn(n, 4, 21, 3, 4, generator=g)
-    shift = torch.zeros(n, 4, 21, 1, 4)
-    shift[..., :3] = torch.tensor([0.8, -0.6, 0.4]) + 0.05 * torch.randn(n, 4, 21, 1, 3, generator=g)
-    return {"x": x, "cond": x + shift, "weights": torch.full((n, 4, 21, 3), 1 / 3)}
+    clean = 0.02 * torch.randn(n, 1, 21, 3, generator=g) + 0.002 * torch.randn(n, 4, 21, 3, generator=g)
+    bias = 0.01 * torch.randn(1, 1, 21, 3, generator=torch.Generator().manual_seed(99))
+    noisy = clean + bias + 0.001 * torch.randn(n, 4, 21, 3, generator=g)
+    anchors = torch.tensor([[0.03, 0, 0], [0, 0.03, 0], [0, 0, 0.03]])
+    off = (noisy[:, :, :, None] - anchors) / 0.05  # [n, 4, 21, 3, 3]
+    cond = torch.cat([off, torch.ones(*off.shape[:-1], 1)], dim=-1)
+    return {"x": clean - noisy, "cond": cond}
 
 
-def test_untrained_conditional_net_returns_its_condition():
+def test_untrained_conditional_net_corrects_nothing():
     net = DenoiserNet(ModelConfig(**TINY, conditional=True)).eval()
     g = torch.Generator().manual_seed(0)
-    x, c = torch.randn(2, 4, 21, 3, 4, generator=g), torch.randn(2, 4, 21, 3, 4, generator=g)
-    torch.testing.assert_close(net(x, torch.tensor([5, 900]), c), c)
+    x, c = torch.randn(2, 4, 21, 3, generator=g), torch.randn(2, 4, 21, 3, 4, generator=g)
+    assert torch.equal(net(x, torch.tensor([5, 900]), c), torch.zeros(2, 4, 21, 3))
     with pytest.raises(ShapeError, match="cond"):
         net(x, torch.tensor([5, 900]))
+    with pytest.raises(ShapeError, match=r"joint corrections"):
+        net(c, torch.tensor([5, 900]), c)
     with pytest.raises(ShapeError, match="unconditional"):
-        DenoiserNet(ModelConfig(**TINY))(x, torch.tensor([5, 900]), c)
+        DenoiserNet(ModelConfig(**TINY))(c, torch.tensor([5, 900]), c)
+    with pytest.raises(ValueError, match="causal needs conditional"):
+        ModelConfig(**TINY, causal=True)
+
+
+def test_causal_net_output_at_a_frame_ignores_later_frames():
+    net = _random_out(DenoiserNet(ModelConfig(**TINY, conditional=True, causal=True)).eval())
+    full = DenoiserNet(ModelConfig(**TINY, conditional=True)).eval()
+    full.load_state_dict(net.state_dict())
+    g = torch.Generator().manual_seed(3)
+    x, c = torch.randn(1, 4, 21, 3, generator=g), torch.randn(1, 4, 21, 3, 4, generator=g)
+    x2, c2 = x.clone(), c.clone()
+    x2[:, 2:] += 1.0
+    c2[:, 2:] -= 1.0  # change frames 2 and 3 only
+    t = torch.tensor([300])
+    a, b = net(x, t, c), net(x2, t, c2)
+    torch.testing.assert_close(a[:, :2], b[:, :2])  # frames 0-1 do not see the change
+    assert not torch.allclose(a[:, 2:], b[:, 2:])
+    assert not torch.allclose(full(x, t, c)[:, :2], full(x2, t, c2)[:, :2])  # without the mask they would
+
+
+def _random_out(net):
+    g = torch.Generator().manual_seed(7)
+    with torch.no_grad():
+        net.res_out.weight.copy_(0.1 * torch.randn(net.res_out.weight.shape, generator=g))
+    return net
 
 
 @pytest.mark.parametrize(("sampler", "t0", "steps"), [("ddim", 300, 10), ("ddim", 999, 1), ("ddpm", 40, 0)])
 def test_sampling_with_an_x0_oracle_returns_x0(sampler, t0, steps):
     g = torch.Generator().manual_seed(1)
-    x0 = torch.randn(2, 4, 21, 3, 4, generator=g, dtype=torch.float64)
-    noisy = x0 + torch.randn(x0.shape, generator=g, dtype=torch.float64)
-    out = GaussianDiffusion().denoise(
-        X0Oracle(x0), noisy, t0=t0, sampler=sampler, steps=max(steps, 1), generator=g
-    )
-    torch.testing.assert_close(out, x0, atol=1e-6, rtol=1e-6)
+    delta = torch.randn(2, 4, 21, 3, generator=g, dtype=torch.float64)
+    cond = torch.randn(2, 4, 21, 3, 4, generator=g, dtype=torch.float64)
+    oracle = X0Oracle(delta)
+    oracle.normalize = oracle.denormalize_residual = lambda v: v
+    out = GaussianDiffusion().denoise(oracle, cond, t0=t0, sampler=sampler, steps=max(steps, 1), generator=g)
+    torch.testing.assert_close(out, delta, atol=1e-6, rtol=1e-6)
 
 
-def test_conditional_loss_is_zero_for_the_oracle_and_counts_the_decoded_joint():
+def test_conditional_loss_is_the_joint_space_error():
     d, p = GaussianDiffusion(), _pairs(3)
+    net = DenoiserNet(ModelConfig(**TINY, conditional=True))
+    net.set_residual_scale(0.01)
     g = torch.Generator().manual_seed(2)
-    assert float(d.loss(X0Oracle(p["x"]), p["x"], g, cond=p["cond"])) == 0.0
-    # an error shared by all anchors of a joint: the joint term adds the same squared error again
-    off = torch.zeros_like(p["x"])
-    off[..., 0] = 0.2
-    per = d.loss(X0Oracle(p["x"] + off), p["x"], g, cond=p["cond"], weights=p["weights"], reduce=False)
-    torch.testing.assert_close(per, torch.full((3,), 0.04 / 4 + 0.04 / 3), rtol=1e-5, atol=1e-7)
+    for target, expect in ((torch.zeros_like(p["x"]), p["x"] / 0.01), (p["x"], None)):
+        oracle = X0Oracle(net.normalize_residual(target))
+        oracle.normalize, oracle.normalize_residual = net.normalize, net.normalize_residual
+        per = d.loss(oracle, p["x"], g, cond=p["cond"], reduce=False)
+        want = torch.zeros(3) if expect is None else (expect**2).flatten(1).mean(1)
+        torch.testing.assert_close(per, want, rtol=1e-5, atol=1e-9)
     with pytest.raises(GshoiError, match="cond"):
-        d.loss(X0Oracle(p["x"]), p["x"], g)
+        d.loss(net, p["x"], g)
 
 
 def test_conditional_training_learns_the_corruption_and_stops_early(tmp_path):
@@ -85,9 +118,9 @@ def test_conditional_training_learns_the_corruption_and_stops_early(tmp_path):
                       log_every=50, threads=1, ema_decay=0.9, val_timesteps=3, val_t0=200, val_steps=2,
                       patience=3)  # fmt: skip
     s = train_diffusion(train, val, cfg, tmp_path / "c", model_cfg=ModelConfig(**TINY, conditional=True),
-                        repr_config={"name": "test", "config": {"scale": 0.05}}, progress=False)  # fmt: skip
+                        repr_config={"name": "test"}, progress=False)  # fmt: skip
     best = s["best"]
-    # the input's decoded-joint error is that of the shift; the network removes most of it
+    # the input's error is the shift; the network removes most of it
     assert best["val_mpjpe_mm"] < 0.5 * best["val_input_mm"], best
     assert s["early_stop_step"] is not None and s["step"] < 4000, s
     logs = [json.loads(line) for line in (tmp_path / "c" / "log.jsonl").read_text().splitlines()]

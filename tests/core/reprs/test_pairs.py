@@ -9,7 +9,7 @@ import trimesh
 
 from gshoi.errors import GshoiError
 from gshoi.reprs import get_representation, window_starts
-from gshoi.reprs.pairs import build_pairs, validation_sequences
+from gshoi.reprs.pairs import build_pairs, training_pairs, validation_sequences
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
@@ -46,7 +46,7 @@ def test_pairs_hold_the_noisy_features_and_the_clean_answer_in_the_noisy_context
         tmp_path, sids, rep, noise=("tracker",), corruptions=3, window=8, stride=3, progress=False
     )
     n = len(sids) * 3 * len(window_starts(14, 8, 3))
-    assert p["x"].shape == p["cond"].shape == (n, 8, 21, 6, 4) and p["weights"].shape == (n, 8, 21, 6)
+    assert p["cond"].shape == (n, 8, 21, 6, 4) and p["joints"].shape == p["noisy"].shape == (n, 8, 21, 3)
     ds = Dataset.open(tmp_path)
     for i in (0, n // 2, n - 1):
         sid, s = sids[int(p["sequence"][i])], int(p["start"][i])
@@ -54,8 +54,10 @@ def test_pairs_hold_the_noisy_features_and_the_clean_answer_in_the_noisy_context
         torch.testing.assert_close(p["joints"][i], clean)
         g = ds.object_gaussians(ds.object_of(sid)).to(dtype=torch.float32)
         ctx = rep.context(p["noisy"][i], g, anchor_idx=p["anchor_idx"][i])
-        torch.testing.assert_close(rep.encode(p["noisy"][i], ctx), p["cond"][i])
-        torch.testing.assert_close(rep.decode(p["x"][i], ctx), clean, atol=1e-6, rtol=0)  # no noise put back
+        torch.testing.assert_close(rep.encode(p["noisy"][i], ctx), p["cond"][i])  # as at inference
+    t = training_pairs(p)
+    torch.testing.assert_close(p["noisy"] + t["x"], p["joints"])  # the correction takes noisy to clean
+    assert t["cond"] is p["cond"]
     err = (p["noisy"] - p["joints"]).norm(dim=-1).mean(dim=(1, 2)) * 1e3  # mm per pair
     assert float(err.min()) > 1.0  # every window is corrupted
     first = p["noisy"][(p["sequence"] == 0) & (p["start"] == 0)]  # the 3 corruptions of one window
