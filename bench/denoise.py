@@ -74,8 +74,8 @@ def main() -> None:
     p.add_argument("--repr", default="j2gs")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--ddim-steps", type=int, default=10)
-    p.add_argument("--t0", type=int, default=None, help="default: DenoiseConfig().t0")
+    p.add_argument("--ddim-steps", type=int, default=None, help="default: the checkpoint's")
+    p.add_argument("--t0", type=int, default=None, help="default: the checkpoint's")
     p.add_argument("--out", help="also write the JSON here")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -89,8 +89,8 @@ def main() -> None:
             ckpt = shipped_checkpoint(a.repr)
         except Exception:  # no shipped checkpoint: time an untrained network
             ckpt, untrained = _random_checkpoint(a.repr), True
-    t0 = DenoiseConfig().t0 if a.t0 is None else a.t0
-    base = Denoiser(ckpt, config=DenoiseConfig(t0=t0))
+    base = Denoiser(ckpt, config=DenoiseConfig(t0=a.t0, steps=a.ddim_steps))
+    t0, ddim_steps = base.t0, base.steps
     result: dict = {
         "benchmark": "denoise one 10-frame window",
         "window": source,
@@ -103,9 +103,9 @@ def main() -> None:
         "python": platform.python_version(),
         "samplers": {},
     }
-    den = base.with_config(sampler="ddim", steps=a.ddim_steps)
+    den = base.with_config(sampler="ddim", steps=ddim_steps)
     den(track, gaussians)  # warm-up (numba compile cache, allocator)
-    for name, cfg in (("ddim", {"sampler": "ddim", "steps": a.ddim_steps}), ("ddpm", {"sampler": "ddpm"})):
+    for name, cfg in (("ddim", {"sampler": "ddim", "steps": ddim_steps}), ("ddpm", {"sampler": "ddpm"})):
         den = base.with_config(**cfg)
         runs = []
         for r in range(a.repeats):
@@ -113,7 +113,7 @@ def main() -> None:
             res = den(track, gaussians, seed=r)
             runs.append({**res.timings, "wall_s": time.perf_counter() - t})
         med = {k: statistics.median(x[k] for x in runs) for k in runs[0]}
-        n_steps = a.ddim_steps if name == "ddim" else t0 + 1
+        n_steps = ddim_steps if name == "ddim" else t0 + 1
         med["diffusion_per_step_s"] = med["diffusion_s"] / n_steps
         med["network_steps"] = n_steps
         med["fit_share"] = med["fit_s"] / med["total_s"]

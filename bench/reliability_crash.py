@@ -418,7 +418,8 @@ class TrainSetup:
     windows: int = 24
 
     def argv(self, out: Path, data: Path, extra: tuple[str, ...] = ()) -> list[str]:
-        return [sys.executable, "-m", "gshoi.cli", "train", "--train-cache", str(data / "train.safetensors"),
+        return [sys.executable, "-m", "gshoi.cli", "train", "--noise", "none",
+                "--train-cache", str(data / "train.safetensors"),
                 "--val-cache", str(data / "val.safetensors"), "--out", str(out), "--steps", str(self.steps),
                 "--batch", "8", "--lr", "1e-3", "--warmup", "20", "--ckpt-every", str(self.ckpt_every),
                 "--val-every", "50", "--log-every", "10", "--val-windows", "8", "--T", "100",

@@ -107,7 +107,20 @@ class Denoiser:
             raise FileFormatError(f"{path / 'config.json'}: representation.config: {exc}") from exc
         self.config = config or DenoiseConfig()
         self.checkpoint = path
+        from gshoi.denoiser_config import DEFAULT_STEPS, DEFAULT_T0
+
+        inf = self.ckpt_config.get("inference") or {}
+        self.inference = {"t0": int(inf.get("t0", DEFAULT_T0)), "steps": int(inf.get("steps", DEFAULT_STEPS))}
         self._hand = hand
+
+    @property
+    def t0(self) -> int:
+        """The diffusion start step in use: the config's, else the checkpoint's inference setting."""
+        return self.config.t0 if self.config.t0 is not None else self.inference["t0"]
+
+    @property
+    def steps(self) -> int:
+        return self.config.steps if self.config.steps is not None else self.inference["steps"]
 
     @property
     def hand(self):
@@ -179,8 +192,8 @@ class Denoiser:
         t = time.perf_counter()
         with torch.no_grad():
             xd = self.diffusion.denoise(
-                self.model, torch.stack(xs).to(self.device), t0=cfg.t0, sampler=cfg.sampler,
-                steps=cfg.steps, seeds=cfg.seeds, generator=gen,
+                self.model, torch.stack(xs).to(self.device), t0=self.t0, sampler=cfg.sampler,
+                steps=self.steps, seeds=cfg.seeds, generator=gen,
             ).to(xs[0])  # fmt: skip
         times["diffusion_s"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -283,7 +296,8 @@ class Denoiser:
         return {
             "checkpoint": str(self.checkpoint),
             "representation": self.repr.config,
-            "config": asdict(self.config),
+            "conditional": self.conditional,
+            "config": {**asdict(self.config), "t0": self.t0, "steps": self.steps},
         }
 
 

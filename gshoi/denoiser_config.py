@@ -9,6 +9,8 @@ from gshoi.errors import GshoiError
 __all__ = ["FIT_SMOOTHNESS", "GDP_METHODS", "SAMPLERS", "DenoiseConfig"]
 
 GDP_METHODS = ("off", "paper", "fast")
+#: t0 and DDIM steps for checkpoints that record no inference setting (the unconditional priors).
+DEFAULT_T0, DEFAULT_STEPS = 300, 10
 SAMPLERS = ("ddim", "ddpm")
 FIT_SMOOTHNESS = ("metric", "legacy")
 
@@ -17,9 +19,11 @@ FIT_SMOOTHNESS = ("metric", "legacy")
 class DenoiseConfig:
     """Inference settings (defaults measured on the benchmark; see docs/denoise.md)."""
 
-    t0: int = 300
+    # Diffusion start step and DDIM steps; None: the checkpoint's own "inference" setting (chosen
+    # on its validation split when it was trained), else DEFAULT_T0 / DEFAULT_STEPS.
+    t0: int | None = None
     sampler: str = "ddim"
-    steps: int = 10
+    steps: int | None = None
     seeds: int = 1
     window: int = 10
     stride: int = 5
@@ -51,9 +55,9 @@ class DenoiseConfig:
             raise GshoiError("smoothness weights must be >= 0")
         if self.gdp not in GDP_METHODS:
             raise GshoiError(f"gdp must be one of {GDP_METHODS}, got {self.gdp!r}")
-        if not 0 <= self.t0 < 1000:
+        if self.t0 is not None and not 0 <= self.t0 < 1000:
             raise GshoiError(f"t0 must be in [0, 1000), got {self.t0}")
-        if self.steps < 1 or self.seeds < 1 or self.fit_iterations < 1:
+        if (self.steps is not None and self.steps < 1) or self.seeds < 1 or self.fit_iterations < 1:
             raise GshoiError("steps, seeds and fit_iterations must be >= 1")
         if not 1 <= self.stride <= self.window:
             raise GshoiError(f"need 1 <= stride <= window, got stride {self.stride}, window {self.window}")

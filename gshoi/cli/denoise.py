@@ -20,8 +20,15 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", help="checkpoint directory (default: the shipped one for --repr)")
     p.add_argument("--repr", default=None, choices=("j2gs", "anchor"), help="representation (default j2gs)")
     p.add_argument("--sampler", default=d.sampler, choices=SAMPLERS, help="ddim (few steps) or ddpm")
-    p.add_argument("--steps", type=int, default=d.steps, help="DDIM steps (ignored by ddpm)")
-    p.add_argument("--t0", type=int, default=d.t0, help="diffusion step the noisy input is q-sampled to")
+    p.add_argument(
+        "--steps", type=int, default=d.steps, help="DDIM steps (ignored by ddpm; default: the checkpoint's)"
+    )
+    p.add_argument(
+        "--t0",
+        type=int,
+        default=d.t0,
+        help="diffusion step the noisy input is q-sampled to (default: the checkpoint's)",
+    )
     p.add_argument("--seeds", type=int, default=d.seeds, help="average over this many noise draws")
     p.add_argument("--gdp", default=d.gdp, choices=GDP_METHODS, help="geometry-aware de-penetration")
     p.add_argument("--no-diffusion", action="store_true", help="skip the diffusion stage (GDP alone)")

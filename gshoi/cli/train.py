@@ -57,7 +57,12 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="share of the train objects held out for validation (no val split)")  # fmt: skip
     p.add_argument("--patience", type=int, default=6,
                    help="validations without gain before stopping early (0: never)")  # fmt: skip
-    p.add_argument("--val-t0", type=int, default=t.val_t0, help="t0 of the denoiser run by validation")
+    p.add_argument("--val-t0", type=int, default=t.val_t0,
+                   help="t0 of the denoiser run by validation (and the checkpoint's default)")  # fmt: skip
+    p.add_argument("--val-steps", type=int, default=t.val_steps,
+                   help="DDIM steps of the denoiser validation runs (the checkpoint's default)")  # fmt: skip
+    p.add_argument("--causal", action="store_true",
+                   help="each frame sees only itself and earlier ones (live use, gshoi.online)")  # fmt: skip
     p.add_argument("--steps", type=int, default=t.steps)
     p.add_argument("--batch", type=int, default=t.batch, help="global batch (split across DDP ranks)")
     p.add_argument("--lr", type=float, default=t.lr)
@@ -136,6 +141,7 @@ def _train(args: argparse.Namespace, deadline) -> int:
             anchors=int(x.shape[3]),
             channels=int(x.shape[4]),
             conditional=bool(noise),
+            causal=bool(args.causal),
             width=args.width,
             layers=args.layers,
             heads=args.heads,
@@ -150,7 +156,7 @@ def _train(args: argparse.Namespace, deadline) -> int:
         schedule=args.lr_schedule, grad_clip=args.grad_clip, ema_decay=args.ema_decay,
         val_every=args.val_every, val_windows=args.val_windows, ckpt_every=args.ckpt_every,
         log_every=args.log_every, seed=args.seed, threads=args.threads,
-        patience=args.patience if noise else 0, val_t0=args.val_t0,
+        patience=args.patience if noise else 0, val_t0=args.val_t0, val_steps=args.val_steps,
     )  # fmt: skip
     if args.device not in (None, "cpu", "cuda") and not str(args.device).startswith("cuda:"):
         raise GshoiError(f"--device must be cpu or cuda, got {args.device!r}")

@@ -341,6 +341,8 @@ def _train(
         },
         "versions": installed_versions(),
     }
+    if model_cfg.conditional:  # what the denoiser runs by default: the setting validation measured
+        base_cfg["inference"] = {"t0": int(cfg.val_t0), "steps": int(cfg.val_steps)}
     t_start = time.perf_counter()
     last_val: dict = history[-1] if history else {}
 

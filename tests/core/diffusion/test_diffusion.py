@@ -348,6 +348,7 @@ def _parser():
 
 
 TINY_ARGS = ["--width", "32", "--layers", "1", "--heads", "2", "--ff", "64", "--anchor-width", "16"]
+PRIOR = ["--noise", "none"]  # the unconditional prior on clean windows (pairs: test_conditional.py)
 
 
 def test_cli_train_from_cache_files(tmp_path):
@@ -376,6 +377,7 @@ def test_cli_train_from_cache_files(tmp_path):
             "--summary-json",
             str(tmp_path / "s{rank}.json"),
             *TINY_ARGS,
+            *PRIOR,
         ]
     )
     assert args.func(args) == 0
@@ -385,9 +387,14 @@ def test_cli_train_from_cache_files(tmp_path):
     bad = _parser().parse_args(["train", "--out", str(tmp_path / "x")])
     with pytest.raises(GshoiError, match="--data"):
         bad.func(bad)
-    missing = _parser().parse_args(["train", "--train-cache", str(tmp_path / "no.safetensors"), "--out", "x"])
+    missing = _parser().parse_args(
+        ["train", "--train-cache", str(tmp_path / "no.safetensors"), "--out", "x", *PRIOR]
+    )
     with pytest.raises(MissingFileError):
         missing.func(missing)
+    clean = _parser().parse_args(["train", "--train-cache", str(tmp_path / "no.safetensors"), "--out", "x"])
+    with pytest.raises(GshoiError, match="--noise none"):  # clean windows cannot train the conditional net
+        clean.func(clean)
 
 
 def test_cli_train_builds_caches_with_representation(tmp_path, monkeypatch):
@@ -431,6 +438,7 @@ def test_cli_train_builds_caches_with_representation(tmp_path, monkeypatch):
             "4",
             "--no-progress",
             *TINY_ARGS,
+            *PRIOR,
         ]
     )
     assert args.func(args) == 0

@@ -128,7 +128,8 @@ def test_cli_max_seconds_exit_code_and_summary(tmp_path, capsys):
 
     save_file({"x": X.contiguous()}, str(tmp_path / "train.safetensors"))
     net = ["--width", "32", "--layers", "1", "--heads", "2", "--ff", "64", "--anchor-width", "16"]
-    args = ["train", "--train-cache", str(tmp_path / "train.safetensors"), "--out", str(tmp_path / "ck"),
+    args = ["train", "--noise", "none", "--train-cache", str(tmp_path / "train.safetensors"),
+            "--out", str(tmp_path / "ck"),
             "--steps", "6", "--batch", "4", "--ckpt-every", "3", "--no-progress", *net,
             "--summary-json", str(tmp_path / "s.json")]  # fmt: skip
     assert main([*args, "--max-seconds", "0"]) == 3
@@ -182,7 +183,8 @@ def test_ddp_ranks_stop_together_and_resume(tmp_path):
 
     def run(out, *extra):
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
-               "gshoi.cli", "train", "--train-cache", str(tmp_path / "train.safetensors"), "--out", str(out),
+               "gshoi.cli", "train", "--noise", "none", "--train-cache", str(tmp_path / "train.safetensors"),
+               "--out", str(out),
                "--steps", "12", "--batch", "4", "--ckpt-every", "6", "--log-every", "3", "--no-progress",
                "--dropout", "0.1", "--summary-json", str(out) + "-s{rank}.json", *net, *extra]  # fmt: skip
         env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO_ROOT)}

@@ -31,6 +31,8 @@ def test_ddp_two_ranks_gloo(tmp_path: Path):
         "-m",
         "gshoi.cli",
         "train",
+        "--noise",
+        "none",
         "--train-cache",
         str(tmp_path / "train.safetensors"),
         "--val-cache",

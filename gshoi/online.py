@@ -1,0 +1,125 @@
+"""Live, frame-by-frame denoising with a causal conditional network (issue 15, item 4).
+
+:class:`OnlineDenoiser` takes one noisy keypoint frame [21, 3] at a time and returns its
+denoised version at once, using only that frame and the ``W − 1`` before it (the network's
+attention is causal, ``ModelConfig.causal``, so the last frame of a window never saw the
+future in training either). Per frame it:
+
+1. appends the frame to a ring of the last W frames (at the start of a track the first
+   frame is repeated in front, so the window is always full);
+2. selects anchors (paper Eq. 5) from the window every ``reselect_every`` frames and keeps
+   them in between (the selection is the costly part of building the features);
+3. encodes the window with the checkpoint's representation (the anchor representation is
+   the live default: J2GS renders thousands of joint cameras per window);
+4. runs the network once (one DDIM step from ``t0``, the checkpoint's inference setting) and
+   adds the predicted correction of the last frame to it.
+
+There is no pose fit and no GDP here: the teleop loop's streaming IK and its own safety layers
+come after it. ``bench/denoise.py`` measures the per-frame time.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gshoi.errors import GshoiError, ShapeError
+
+__all__ = ["OnlineDenoiser"]
+
+log = logging.getLogger(__name__)
+
+
+class OnlineDenoiser:
+    """Causal per-frame denoising near one object (module docstring).
+
+    >>> live = OnlineDenoiser(object_gaussians)            # shipped causal checkpoint
+    >>> clean = live.step(noisy_keypoints)                  # [21, 3] in → [21, 3] out
+    """
+
+    def __init__(
+        self,
+        gaussians,
+        checkpoint: str | Path | None = None,
+        *,
+        t0: int | None = None,
+        reselect_every: int = 10,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        from gshoi.denoiser import shipped_checkpoint
+        from gshoi.diffusion import load_diffusion
+        from gshoi.reprs import get_representation
+
+        path = Path(checkpoint) if checkpoint is not None else shipped_checkpoint("anchor_causal")
+        self.device = torch.device(device)
+        self.model, self.diffusion, cfg = load_diffusion(path, device=self.device)
+        if not (getattr(self.model, "conditional", False) and getattr(self.model, "causal", False)):
+            raise GshoiError(
+                f"{path} is not a causal conditional checkpoint (train one with `gshoi train --causal`)"
+            )
+        rcfg = dict(cfg.get("representation", {}))
+        self.repr = get_representation(**rcfg.get("config", {"name": rcfg.get("name")}))
+        self.window = int(self.model.cfg.frames)
+        inference = cfg.get("inference") or {}
+        self.t0 = int(t0 if t0 is not None else inference.get("t0", self.diffusion.T - 1))
+        if reselect_every < 1:
+            raise GshoiError(f"reselect_every must be >= 1, got {reselect_every}")
+        self.reselect_every = int(reselect_every)
+        self.gaussians = gaussians.to(device=self.device, dtype=torch.float32)
+        self.checkpoint = path
+        self._gen = torch.Generator().manual_seed(seed)
+        self._seed = seed
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past frames (a new track, or the hand left and came back)."""
+        self._frames: deque[torch.Tensor] = deque(maxlen=self.window)
+        self._anchors: torch.Tensor | None = None
+        self._since = 0
+        self.frames_done = 0
+        self.seconds = 0.0
+
+    def step(self, keypoints) -> np.ndarray:
+        """Denoise one frame: keypoints [21, 3] (object frame, metres) → [21, 3] float64."""
+        kp = torch.as_tensor(np.asarray(keypoints, dtype=np.float32))
+        if kp.shape != (21, 3):
+            raise ShapeError(
+                f"OnlineDenoiser.step takes one frame of keypoints [21, 3], got {tuple(kp.shape)}"
+            )
+        if not bool(torch.isfinite(kp).all()):
+            raise GshoiError("the frame's keypoints contain NaN or Inf; skip the frame or reset()")
+        t = time.perf_counter()
+        kp = kp.to(self.device)
+        if not self._frames:
+            self._frames.extend([kp] * self.window)
+        else:
+            self._frames.append(kp)
+        J = torch.stack(list(self._frames))  # [W, 21, 3]
+        with torch.no_grad():
+            if self._anchors is None or self._since >= self.reselect_every:
+                ctx = self.repr.context(J, self.gaussians, generator=self._gen)
+                self._anchors, self._since = ctx.anchor_idx, 0
+            else:
+                ctx = self.repr.context(J, self.gaussians, anchor_idx=self._anchors)
+            self._since += 1
+            x = self.repr.encode(J, ctx)[None]  # [1, W, 21, A, C]
+            g = torch.Generator().manual_seed(self._seed + self.frames_done)
+            delta = self.diffusion.denoise(self.model, x, t0=self.t0, sampler="ddim", steps=1, generator=g)
+        out = (J[-1] + delta[0, -1]).double().cpu().numpy()
+        self.frames_done += 1
+        self.seconds += time.perf_counter() - t
+        return out
+
+    def run(self, keypoints) -> np.ndarray:
+        """Denoise a whole track causally, frame by frame: [F, 21, 3] → [F, 21, 3] (resets first)."""
+        kp = np.asarray(keypoints)
+        if kp.ndim != 3 or kp.shape[1:] != (21, 3):
+            raise ShapeError(f"keypoints must be [F, 21, 3], got {kp.shape}")
+        self.reset()
+        return np.stack([self.step(f) for f in kp]) if len(kp) else np.zeros((0, 21, 3))
