@@ -73,12 +73,13 @@ class OnlineDenoiser:
         self.reselect_every = int(reselect_every)
         self.gaussians = gaussians.to(device=self.device, dtype=torch.float32)
         self.checkpoint = path
-        self._gen = torch.Generator().manual_seed(seed)
         self._seed = seed
         self.reset()
 
     def reset(self) -> None:
-        """Forget the past frames (a new track, or the hand left and came back)."""
+        """Forget the past frames (a new track, or the hand left and came back); the same frames
+        after a reset give the same output."""
+        self._gen = torch.Generator().manual_seed(self._seed)
         self._frames: deque[torch.Tensor] = deque(maxlen=self.window)
         self._anchors: torch.Tensor | None = None
         self._since = 0

@@ -43,7 +43,7 @@ def synthetic_object_gaussians(
         from gshoi.mesh import winding_number
 
         inner.append(cand[winding_number(mesh.vertices, mesh.faces, cand) > 0.5])
-    inner = np.concatenate(inner)[:n_interior]
+    inner = np.concatenate(inner)[:n_interior] if inner else np.zeros((0, 3))
     i_normals = rng.normal(size=(n_interior, 3))
     means = np.concatenate([surf, inner])
     nrm = np.concatenate([normals, i_normals])

@@ -1,0 +1,85 @@
+"""gshoi.online.OnlineDenoiser: frame-by-frame, causal, equal to the network run on the window
+of past frames; clear errors for bad frames and for checkpoints that could look ahead."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from gshoi.diffusion.checkpoint import save_checkpoint
+from gshoi.diffusion.config import ModelConfig
+from gshoi.diffusion.model import DenoiserNet
+from gshoi.errors import GshoiError, ShapeError
+from gshoi.online import OnlineDenoiser
+from gshoi.reprs import get_representation
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
+
+W = 4
+TINY = dict(frames=W, anchors=5, channels=4, width=32, layers=1, heads=2, ff=32, anchor_width=8)
+
+
+def _checkpoint(path, causal=True):
+    net = DenoiserNet(ModelConfig(**TINY, conditional=True, causal=causal))
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # an untrained net corrects nothing; give it a random head
+        net.res_out.weight.copy_(0.2 * torch.randn(net.res_out.weight.shape, generator=g))
+    net.set_residual_scale(0.01)
+    rep = get_representation("anchor", n_anchors=5)
+    cfg = {"model": net.cfg.to_dict(), "representation": {"name": "anchor", "config": rep.config},
+           "diffusion": {"T": 1000}, "inference": {"t0": 999, "steps": 1}}  # fmt: skip
+    save_checkpoint(path, net, config=cfg, step=1)
+    return path
+
+
+@pytest.fixture(scope="module")
+def ball():
+    from gshoi.gaussians.synthetic import synthetic_object_gaussians
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
+    return synthetic_object_gaussians(mesh, n_surface=500, n_interior=0, seed=0)
+
+
+def _track(F=9, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.array([0.06, 0.0, 0.0]) + 0.01 * rng.normal(size=(F, 21, 3))
+
+
+def test_each_frame_is_the_network_on_its_past_window(tmp_path, ball):
+    live = OnlineDenoiser(ball, _checkpoint(tmp_path / "c"), reselect_every=1)
+    kp = _track()
+    out = live.run(kp)
+    assert out.shape == kp.shape and live.frames_done == len(kp)
+    assert np.abs(out - kp).max() > 1e-4  # it does correct
+    for f in (0, 2, 5, 8):
+        window = kp[max(0, f - W + 1) : f + 1]
+        window = np.concatenate(
+            [np.repeat(window[:1], W - len(window), 0), window]
+        )  # start: first frame repeated
+        J = torch.as_tensor(window, dtype=torch.float32)
+        live.reset()
+        for g in kp[: f + 1]:
+            got = live.step(g)
+        ctx = live.repr.context(J, live.gaussians, anchor_idx=live._anchors)
+        x = live.repr.encode(J, ctx)[None]
+        delta = live.diffusion.denoise(
+            live.model, x, t0=999, steps=1, generator=torch.Generator().manual_seed(f)
+        )
+        np.testing.assert_allclose(got, (J[-1] + delta[0, -1]).double().numpy(), atol=1e-6)
+        # causal: what comes after frame f does not change frame f
+        np.testing.assert_allclose(out[f], got, atol=1e-6)
+
+
+def test_bad_frames_and_checkpoints_are_refused(tmp_path, ball):
+    live = OnlineDenoiser(ball, _checkpoint(tmp_path / "c"))
+    bad = _track(1)[0]
+    bad[3, 1] = np.nan
+    with pytest.raises(GshoiError, match="NaN"):
+        live.step(bad)
+    with pytest.raises(ShapeError, match=r"\[21, 3\]"):
+        live.step(np.zeros((20, 3)))
+    live.step(_track(1)[0])  # still usable after a refused frame
+    with pytest.raises(GshoiError, match="not a causal"):
+        OnlineDenoiser(ball, _checkpoint(tmp_path / "full", causal=False))
