@@ -6,7 +6,10 @@ attention is causal, ``ModelConfig.causal``, so the last frame of a window never
 future in training either). Per frame it:
 
 1. appends the frame to a ring of the last W frames (at the start of a track the first
-   frame is repeated in front, so the window is always full);
+   frame is repeated in front, so the window is always full). Frames given with their time
+   ``t`` (a tracker at any rate) are kept for the window's span, and the window is sampled
+   from them at the checkpoint's frame rate (``fps``, the training data's), by linear
+   interpolation, ending at the newest frame;
 2. selects anchors (paper Eq. 5) from the window every ``reselect_every`` frames and keeps
    them in between (the selection is the costly part of building the features);
 3. encodes the window with the checkpoint's representation (the anchor representation is
@@ -51,6 +54,7 @@ class OnlineDenoiser:
         reselect_every: int = 10,
         seed: int = 0,
         device: str | torch.device = "cpu",
+        fps: float | None = None,
     ) -> None:
         from gshoi.denoiser import shipped_checkpoint
         from gshoi.diffusion import load_diffusion
@@ -66,6 +70,10 @@ class OnlineDenoiser:
         rcfg = dict(cfg.get("representation", {}))
         self.repr = get_representation(**rcfg.get("config", {"name": rcfg.get("name")}))
         self.window = int(self.model.cfg.frames)
+        trained_fps = (rcfg.get("pairs") or {}).get("fps", 30.0)  # the training data's frame rate
+        self.fps = float(fps if fps is not None else trained_fps)
+        if not self.fps > 0:
+            raise GshoiError(f"fps must be positive, got {self.fps}")
         inference = cfg.get("inference") or {}
         self.t0 = int(t0 if t0 is not None else inference.get("t0", self.diffusion.T - 1))
         if reselect_every < 1:
@@ -81,13 +89,38 @@ class OnlineDenoiser:
         after a reset give the same output."""
         self._gen = torch.Generator().manual_seed(self._seed)
         self._frames: deque[torch.Tensor] = deque(maxlen=self.window)
+        self._timed: deque[tuple[float, torch.Tensor]] = deque()
         self._anchors: torch.Tensor | None = None
         self._since = 0
         self.frames_done = 0
         self.seconds = 0.0
 
-    def step(self, keypoints) -> np.ndarray:
-        """Denoise one frame: keypoints [21, 3] (object frame, metres) → [21, 3] float64."""
+    def _window_at(self, t: float, kp: torch.Tensor) -> torch.Tensor:
+        """The W-frame window ending at time t, sampled at ``fps`` from the timed frames [W, 21, 3]."""
+        hist = self._timed
+        if hist and t <= hist[-1][0]:
+            raise GshoiError(f"frame times must increase: got {t} after {hist[-1][0]}")
+        hist.append((t, kp))
+        span = (self.window - 1) / self.fps
+        while len(hist) > 2 and hist[1][0] <= t - span:
+            hist.popleft()
+        times = np.array([h[0] for h in hist])
+        frames = torch.stack([h[1] for h in hist])  # [H, 21, 3]
+        want = t - (self.window - 1 - np.arange(self.window)) / self.fps
+        want = np.clip(want, times[0], times[-1])  # before the first frame: the first frame
+        j = np.clip(np.searchsorted(times, want, side="right"), 1, len(times) - 1) if len(times) > 1 else None
+        if j is None:
+            return frames[[0] * self.window]
+        t0, t1 = times[j - 1], times[j]
+        w = torch.as_tensor(np.clip((want - t0) / np.maximum(t1 - t0, 1e-12), 0.0, 1.0), dtype=frames.dtype)
+        return frames[j - 1] + w[:, None, None] * (frames[j] - frames[j - 1])
+
+    def step(self, keypoints, t: float | None = None) -> np.ndarray:
+        """Denoise one frame: keypoints [21, 3] (object frame, metres) → [21, 3] float64.
+
+        ``t`` (s): the frame's time, for frames that do not come at ``fps`` (module docstring);
+        without it every frame is one step of ``1 / fps``. Use one way for a whole track.
+        """
         kp = torch.as_tensor(np.asarray(keypoints, dtype=np.float32))
         if kp.shape != (21, 3):
             raise ShapeError(
@@ -95,13 +128,16 @@ class OnlineDenoiser:
             )
         if not bool(torch.isfinite(kp).all()):
             raise GshoiError("the frame's keypoints contain NaN or Inf; skip the frame or reset()")
-        t = time.perf_counter()
+        clock = time.perf_counter()
         kp = kp.to(self.device)
-        if not self._frames:
-            self._frames.extend([kp] * self.window)
+        if t is not None:
+            J = self._window_at(float(t), kp)
         else:
-            self._frames.append(kp)
-        J = torch.stack(list(self._frames))  # [W, 21, 3]
+            if not self._frames:
+                self._frames.extend([kp] * self.window)
+            else:
+                self._frames.append(kp)
+            J = torch.stack(list(self._frames))  # [W, 21, 3]
         with torch.no_grad():
             if self._anchors is None or self._since >= self.reselect_every:
                 ctx = self.repr.context(J, self.gaussians, generator=self._gen)
@@ -114,7 +150,7 @@ class OnlineDenoiser:
             delta = self.diffusion.denoise(self.model, x, t0=self.t0, sampler="ddim", steps=1, generator=g)
         out = (J[-1] + delta[0, -1]).double().cpu().numpy()
         self.frames_done += 1
-        self.seconds += time.perf_counter() - t
+        self.seconds += time.perf_counter() - clock
         return out
 
     def run(self, keypoints) -> np.ndarray:

@@ -201,7 +201,8 @@ def load_pair_data(
         "name": rep.name,
         "config": dict(rep.config),
         "pairs": {"noise": list(noise), "corruptions": corruptions, "window": window, "stride": stride,
-                  "seed": seed, "train_sequences": train_sids, "val_sequences": val_sids},
+                  "seed": seed, "fps": float(ds.manifest.get("preset_config", {}).get("fps", 30.0)),
+                  "train_sequences": train_sids, "val_sequences": val_sids},
     }  # fmt: skip
     return training_pairs(train), val, rc
 

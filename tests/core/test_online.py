@@ -83,3 +83,22 @@ def test_bad_frames_and_checkpoints_are_refused(tmp_path, ball):
     live.step(_track(1)[0])  # still usable after a refused frame
     with pytest.raises(GshoiError, match="not a causal"):
         OnlineDenoiser(ball, _checkpoint(tmp_path / "full", causal=False))
+
+
+def test_timed_frames_are_resampled_at_the_model_rate(tmp_path, ball):
+    live = OnlineDenoiser(ball, _checkpoint(tmp_path / "c"), fps=30.0)
+    kp = _track(8, seed=1)
+    plain = live.run(kp)
+    live.reset()
+    timed = np.stack([live.step(f, t=2.0 + i / 30.0) for i, f in enumerate(kp)])
+    np.testing.assert_allclose(timed, plain, atol=1e-6)  # frames at the model's rate: the same windows
+    live.reset()
+    for i in range(7):  # a 60 Hz tracker: the window takes every other frame, interpolating between
+        last = live._window_at(i / 60.0, torch.as_tensor(kp[i], dtype=torch.float32))
+    torch.testing.assert_close(last[-1], torch.as_tensor(kp[6], dtype=torch.float32))
+    torch.testing.assert_close(last[-2], torch.as_tensor(kp[4], dtype=torch.float32))
+    torch.testing.assert_close(last[0], torch.as_tensor(kp[0], dtype=torch.float32))  # before the first: held
+    mid = live._window_at(6.5 / 60.0, torch.as_tensor(kp[7], dtype=torch.float32))
+    torch.testing.assert_close(mid[-2], torch.as_tensor((kp[4] + kp[5]) / 2, dtype=torch.float32))
+    with pytest.raises(GshoiError, match="increase"):
+        live.step(kp[0], t=0.0)
