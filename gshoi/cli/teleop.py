@@ -168,6 +168,21 @@ def _denoise_fn(args, cfg, gaussians_path: str | None):
     return make_denoise_fn(Denoiser(args.checkpoint), gaussians, to_target, object_pose=pose, side=cfg.side)
 
 
+def _online_fn(args, gaussians_path: str | None):
+    from gshoi.errors import GshoiError
+    from gshoi.gaussians.ply import read_ply
+    from gshoi.online import OnlineDenoiser
+    from hardware.teleop.denoise import make_online_fn
+
+    if not gaussians_path:
+        raise GshoiError(
+            "--denoise online needs --object OBJ.ply (the object's Gaussians; fit them from a mesh with "
+            "`gshoi object fit`)"
+        )
+    pose = parse_object_pose(args.object_pose) if args.object_pose else None
+    return make_online_fn(OnlineDenoiser(read_ply(gaussians_path), args.checkpoint), object_pose=pose)
+
+
 @contextlib.contextmanager
 def _signals_stop(loop, servo):
     """SIGINT/SIGTERM: the first asks the loop to stop (torque off follows at once); a second
@@ -279,11 +294,6 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     from hardware.trackers.factory import open_tracker
     from hardware.trackers.replay import ReplayTracker
 
-    if args.denoise == "online":
-        raise GshoiError(
-            "--denoise online is not available yet: it needs the causal denoiser (the denoiser v2 issue); "
-            "use --denoise trigger, or --filter oneeuro for smoothing"
-        )
     kind, _, _ = parse_servo_spec(args.servo)
     mesh_spec, gaussians_path = split_objects(args.object)
     pose = parse_object_pose(args.object_pose) if args.object_pose else None
@@ -332,6 +342,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     else:
         servo = open_servo(args.servo, hand_cfg)
     denoise_fn = _denoise_fn(args, cfg, gaussians_path) if cfg.denoise == "trigger" else None
+    online_fn = _online_fn(args, gaussians_path) if cfg.denoise == "online" else None
     header = {"tracker": args.tracker, "servo": args.servo, "hand": str(args.hand)}
     observers, extras = [], {}
     video = ff = None
@@ -356,6 +367,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         servo,
         cfg,
         denoise_fn=denoise_fn,
+        online_fn=online_fn,
         record=args.record,
         header=header,
         status=not args.quiet,
@@ -438,7 +450,7 @@ def register(subparsers) -> None:
         help="X,Y,Z,RX,RY,RZ: the object's pose (m, axis-angle) in the tracker frame; in the sim scene, "
         "whose world is the robot palm frame, the same pose places it relative to the palm",
     )
-    p.add_argument("--checkpoint", help="denoiser checkpoint directory (default: the shipped one)")
+    p.add_argument("--checkpoint", help="denoiser checkpoint dir (default: shipped; online: the causal one)")
     p.add_argument("--denoise", choices=("off", "trigger", "online"), default=None, help="default off")
     p.add_argument("--filter", choices=("off", "oneeuro"), default=None, help="default off")
     p.add_argument(

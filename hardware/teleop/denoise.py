@@ -11,6 +11,10 @@ then eases back to the live target. The safety supervisor still has the last wor
 
 In stepped (replay) mode the worker runs inline (``synchronous=True``), so a replay is
 deterministic; the denoise time is measured either way (``stats()["denoise_ms"]``).
+
+``--denoise online`` (:func:`make_online_fn`): every accepted frame's keypoints go through the
+causal denoiser (:class:`gshoi.online.OnlineDenoiser`) in the control thread, before the
+retargeting, in the object's frame; the loop times it as its own ``online`` stage.
 """
 
 from __future__ import annotations
@@ -33,7 +37,25 @@ log = logging.getLogger(__name__)
 #: (poses [F, 16, 3], trans [F, 3], fps) → the denoised last frame: (joint targets [J], pose
 #: [16, 3], trans [3]) in the tracker's frame.
 DenoiseFn = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
+#: (keypoints [21, 3] in the tracker's frame, frame time s) → denoised keypoints [21, 3], same frame.
+OnlineFn = Callable[[np.ndarray, float], np.ndarray]
 PHASES = ("idle", "pending", "ease_in", "hold", "ease_out")
+
+
+def make_online_fn(online: Any, object_pose: np.ndarray | None = None) -> OnlineFn:
+    """An :data:`OnlineFn` over a :class:`gshoi.online.OnlineDenoiser` (``online.step(kp, t)``).
+
+    ``object_pose`` [4, 4] maps the object's frame into the tracker's (default identity); each
+    frame goes into the object's frame, is denoised with its time, and comes back.
+    """
+    M = np.eye(4) if object_pose is None else np.asarray(object_pose, dtype=np.float64)
+    R, t = M[:3, :3], M[:3, 3]
+
+    def fn(keypoints: np.ndarray, t_frame: float) -> np.ndarray:
+        kp_obj = (np.asarray(keypoints, dtype=np.float64) - t) @ R  # Rᵀ (x − t), row vectors
+        return online.step(kp_obj, t=t_frame) @ R.T + t
+
+    return fn
 
 
 class TriggerDenoise:

@@ -1,4 +1,5 @@
-"""The teleop control loop: tracker → streaming IK → filter → retarget → denoise → safety → servo.
+"""The teleop control loop: tracker → streaming IK → filter → online denoise → retarget → trigger
+denoise → safety → servo.
 
 Threads (docs/teleop.md has the diagram): the tracker's reader thread publishes frames; the
 control thread (:meth:`TeleopLoop.start`) ticks at ``rate_hz`` and runs :meth:`TeleopLoop.tick`
@@ -39,7 +40,7 @@ from hardware.servo.playback import leap_to_config
 from hardware.trackers.base import HandFrame
 
 from .config import TeleopConfig
-from .denoise import TriggerDenoise
+from .denoise import OnlineFn, TriggerDenoise
 from .oneeuro import HandOneEuro
 from .record import FLAG_CONNECTED, FLAG_NEW_FRAME, FLAG_TRIGGER, Recorder
 from .safety import STATE_CODE, STATES, Supervisor
@@ -47,7 +48,19 @@ from .timing import Ring, StageTimes, StatusLine, set_rt_priority
 
 log = logging.getLogger(__name__)
 
-STAGES = ("read", "ik", "filter", "retarget", "denoise", "safety", "send", "observe", "record", "tick")
+STAGES = (
+    "read",
+    "ik",
+    "filter",
+    "online",
+    "retarget",
+    "denoise",
+    "safety",
+    "send",
+    "observe",
+    "record",
+    "tick",
+)
 #: A tick observer: called on the control thread after the servo write with the tick's time, the
 #: command in effect and the hand keypoints (IK, after the filter; tracker frame) of this tick's
 #: accepted frame (None otherwise). It must
@@ -79,6 +92,8 @@ class TeleopLoop:
         ik: a :class:`gshoi.hand.stream_ik.StreamingIK` (default: built for ``config.side``).
         retargeter: a :class:`hardware.retarget.LeapRetargeter` (default: a new one).
         denoise_fn: the trigger mode's :data:`hardware.teleop.denoise.DenoiseFn`.
+        online_fn: the online mode's :data:`hardware.teleop.denoise.OnlineFn` (its failures on a
+            frame are counted as ``online_failed`` and the frame goes on undenoised).
         record: write a recording here (:mod:`hardware.teleop.record`).
         header: extra header fields for the recording (tracker and servo specs...).
         status: show the one-line status on stderr.
@@ -96,17 +111,15 @@ class TeleopLoop:
         ik=None,
         retargeter=None,
         denoise_fn=None,
+        online_fn: OnlineFn | None = None,
         record: str | Path | None = None,
         header: dict[str, Any] | None = None,
         status: bool = True,
         clock: Callable[[], float] = time.monotonic,
         observers: Iterable[Observer] = (),
     ) -> None:
-        if config.denoise == "online":
-            raise GshoiError(
-                "--denoise online is not available yet: it needs the causal denoiser (the denoiser v2 "
-                "issue); use --denoise trigger or --denoise off, with --filter oneeuro for smoothing"
-            )
+        if config.denoise == "online" and online_fn is None:
+            raise GshoiError("--denoise online needs the causal denoiser and an object (--object OBJ.ply)")
         if config.denoise == "trigger" and denoise_fn is None:
             raise GshoiError("--denoise trigger needs the denoiser and an object (--object OBJ.ply)")
         self.tracker = tracker
@@ -136,6 +149,7 @@ class TeleopLoop:
             else None
         )
         self._denoise_fn = denoise_fn
+        self.online = online_fn if config.denoise == "online" else None
         self.denoise: TriggerDenoise | None = None
         self._record_path = None if record is None else Path(record)
         self._header = dict(header or {})
@@ -389,6 +403,12 @@ class TeleopLoop:
             return "low_confidence"
         return None
 
+    def _refuse_once(self, why: str, exc: Exception) -> None:
+        """Count a stage that failed on a frame the loop still uses; log the first of each kind."""
+        if self.refused.get(why, 0) == 0:
+            log.warning("%s: %s (counted; later ones are not logged)", why, exc)
+        self.refused[why] = self.refused.get(why, 0) + 1
+
     def _refuse(self, why: str) -> None:
         self.counts["refused"] += 1
         self.refused[why] = self.refused.get(why, 0) + 1
@@ -436,6 +456,13 @@ class TeleopLoop:
                         else self.filter(ik_res.keypoints, frame.timestamp)
                     )
                     T.add("filter", time.perf_counter() - a)
+                    if self.online is not None:
+                        a = time.perf_counter()
+                        try:
+                            kp = self.online(kp, frame.timestamp)
+                        except GshoiError as exc:  # keep the loop alive: this frame goes on undenoised
+                            self._refuse_once("online_failed", exc)
+                        T.add("online", time.perf_counter() - a)
                     hand_kp = kp
                     a = time.perf_counter()
                     q_leap = self.retargeter.retarget(kp, side=self.cfg.side)

@@ -129,6 +129,48 @@ def test_the_trigger_worker_never_blocks_the_control_thread():
         den.close()
 
 
-def test_online_denoise_is_a_clear_error():
-    with pytest.raises(GshoiError, match="online is not available yet"):
+def test_online_mode_denoises_every_accepted_frame_and_survives_its_failures():
+    with pytest.raises(GshoiError, match="online needs the causal denoiser"):
         TeleopLoop(None, NullServoHand(HAND), TeleopConfig(denoise="online"), status=False)
+    seen = []
+
+    def online(kp, t):  # a stand-in for OnlineDenoiser.step: curls the fingertips, fails once
+        seen.append(t)
+        if len(seen) == 7:
+            raise GshoiError("the hand is 150 mm from the object")
+        out = kp.copy()
+        out[[4, 8, 12, 16, 20]] += 0.3 * (kp[0] - kp[[4, 8, 12, 16, 20]])
+        return out
+
+    cfg = TeleopConfig(reengage_s=0.1, ramp_s=0.2, denoise="online")
+    off, _, _ = run(demo_steps())
+    on, stats, loop = run(demo_steps(), cfg, online_fn=online)
+    frames = 40 - len(BAD)  # every accepted frame once, with its own time
+    assert len(seen) == frames and seen == sorted(seen) and seen[0] == 100.0
+    assert stats["refused_by_reason"]["online_failed"] == 1 and not np.allclose(off, on)
+    assert np.all(np.abs(np.diff(on, axis=0)) <= HAND.max_step_rad + 1e-12)  # the safety layer still caps
+    assert loop.times.summary()["online"]["count"] == frames
+
+
+def test_make_online_fn_works_in_the_object_frame():
+    import torch
+
+    from gshoi.geometry import axis_angle_to_matrix
+    from hardware.teleop.denoise import make_online_fn
+
+    M = np.eye(4)
+    M[:3, :3] = axis_angle_to_matrix(torch.tensor([0.3, -0.2, 1.1], dtype=torch.float64)).numpy()
+    M[:3, 3] = [0.1, -0.05, 0.3]
+    got = []
+
+    class Probe:
+        def step(self, kp, t):
+            got.append((kp.copy(), t))
+            return kp + np.array([0.0, 0.0, 0.01])  # +1 cm along the object's z
+
+    kp_obj = np.random.default_rng(0).normal(size=(21, 3)) * 0.02
+    kp_trk = kp_obj @ M[:3, :3].T + M[:3, 3]
+    out = make_online_fn(Probe(), M)(kp_trk, 5.0)
+    np.testing.assert_allclose(got[0][0], kp_obj, atol=1e-12)
+    assert got[0][1] == 5.0
+    np.testing.assert_allclose(out, kp_trk + M[:3, :3] @ np.array([0.0, 0.0, 0.01]), atol=1e-12)
