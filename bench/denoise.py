@@ -5,6 +5,9 @@ Breakdown: representation (anchor selection + J2GS depth maps + unprojection), d
 the few-step DDIM sampler and the full DDPM chain from t0. ``fit_alone``: the pose fit of
 the window on its own, with the autodiff (JVP, the old) and the analytic Jacobian, and with
 the legacy and the metric smoothness, timed in this process (ratios are what to compare).
+``online``: the causal live model (:class:`gshoi.online.OnlineDenoiser`, the shipped
+``anchor_causal`` checkpoint or ``--online-checkpoint``) frame by frame over the demo track:
+median and p99 milliseconds per frame (goal ≤ 10 ms on 1 thread).
 The window is the first 10 frames of the bundled demo sequence (gshoi/assets/demo) when it
 exists, else a grasp hovering over a synthetic box.
 The checkpoint is the shipped one (``--checkpoint`` to change); without one, a randomly
@@ -73,6 +76,7 @@ def main() -> None:
     p.add_argument("--checkpoint")
     p.add_argument("--repr", default="j2gs")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--online-checkpoint", help="causal checkpoint for the online timing (default: shipped)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--ddim-steps", type=int, default=None, help="default: the checkpoint's")
     p.add_argument("--t0", type=int, default=None, help="default: the checkpoint's")
@@ -119,12 +123,44 @@ def main() -> None:
         med["fit_share"] = med["fit_s"] / med["total_s"]
         result["samplers"][name] = med
     result["fit_alone"] = _fit_alone(base, track, gaussians, a.repeats)
+    result["online"] = _online(a.online_checkpoint, gaussians)
     result["goal_end_to_end_s"] = 1.0
     result["ddim_meets_goal"] = result["samplers"]["ddim"]["total_s"] <= 1.0
     text = json.dumps(with_versions(result), indent=1, default=float)
     if a.out:
         Path(a.out).write_text(text + "\n")
     print(text)
+
+
+def _online(checkpoint, gaussians) -> dict:
+    """Milliseconds per frame of the causal online denoiser over the demo track (3 passes)."""
+    import numpy as np
+
+    from gshoi.data.track import PoseTrack
+    from gshoi.errors import MissingFileError
+    from gshoi.online import OnlineDenoiser
+
+    try:
+        live = OnlineDenoiser(gaussians, checkpoint)
+    except MissingFileError as exc:
+        return {"skipped": str(exc)}
+    demo = Path(__file__).resolve().parents[1] / "gshoi" / "assets" / "demo" / "noisy.npz"
+    kp = np.asarray(PoseTrack.load(demo).keypoints) if demo.is_file() else np.zeros((0, 21, 3))
+    per = []
+    for _ in range(3):
+        live.reset()
+        for f in kp:
+            t = time.perf_counter()
+            live.step(f)
+            per.append(time.perf_counter() - t)
+    per = np.asarray(per[len(kp) :]) if len(per) > len(kp) else np.asarray(per)  # the first pass warms up
+    return {
+        "checkpoint": str(live.checkpoint), "frames": len(kp), "window": live.window,
+        "reselect_every": live.reselect_every, "t0": live.t0,
+        "per_frame_ms_p50": round(float(np.median(per)) * 1e3, 3) if len(per) else None,
+        "per_frame_ms_p99": round(float(np.percentile(per, 99)) * 1e3, 3) if len(per) else None,
+        "goal_ms": 10.0,
+    }  # fmt: skip
 
 
 def _fit_alone(den, track, gaussians, repeats: int) -> dict:
