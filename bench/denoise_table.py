@@ -1,0 +1,102 @@
+"""The denoiser against its baselines on a benchmark split, stage by stage; prints ONE JSON object.
+
+    python bench/denoise_table.py --data DIR [--split test] [--source noisy|tracker] \
+        --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--out FILE.json]
+
+For every sequence of the split and the chosen noisy track (``noisy``: the paper's noise,
+``tracker``: the tracker-like noise), it writes into the dataset (use a copy you may write to):
+
+* ``lowpass_<source>``: a Gaussian low-pass (σ = 3 frames) of the input keypoints, then the
+  denoiser's pose fit, then GDP fast (the simplest baseline that does the same job);
+* ``fitonly_<source>``: the pose fit of the input keypoints themselves, then GDP (no network);
+* ``<NAME>_<source>`` and ``<NAME>_<source>_gdp``: each checkpoint's denoiser before / after GDP;
+
+and reports the mean MPJPE (mm) over the split of the input, of each baseline and, per
+checkpoint, of the network's joints alone (before the fit), after the fit and after GDP, with
+the checkpoint's inference settings. The physical metrics of the same tracks come from
+``gshoi evaluate --tracks ...`` (docs/denoise.md lists the commands).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gshoi.versions import with_versions
+
+log = logging.getLogger("bench.denoise_table")
+
+
+def _mpjpe(a, b) -> float:
+    return float(np.linalg.norm(np.asarray(a, dtype=np.float64) - b, axis=-1).mean() * 1e3)
+
+
+def main() -> None:
+    from scipy.ndimage import gaussian_filter1d
+    from tqdm import tqdm
+
+    from gshoi.data.dataset import Dataset, check_name
+    from gshoi.denoiser import Denoiser
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--source", default="noisy")
+    p.add_argument("--checkpoint", action="append", default=[], help="NAME=DIR (repeatable)")
+    p.add_argument("--out")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    models = {}
+    for spec in a.checkpoint:
+        name, _, path = spec.partition("=")
+        check_name(name, "--checkpoint NAME")
+        models[name] = Denoiser(path or None)
+    ds = Dataset.open(a.data)
+    sids = ds.sequences(a.split)
+    base = next(iter(models.values()), None) or Denoiser()
+    rows: dict[str, list[float]] = {}
+    t0 = time.perf_counter()
+    for sid in tqdm(sids, desc=f"{a.split}/{a.source}", unit="seq"):
+        track = ds.load_track(sid, a.source)
+        gt = np.asarray(ds.load_track(sid, "gt").keypoints, dtype=np.float64)
+        g = ds.object_gaussians(ds.object_of(sid))
+        rows.setdefault("input", []).append(_mpjpe(track.keypoints, gt))
+        lp = gaussian_filter1d(np.asarray(track.keypoints, np.float64), 3.0, axis=0, mode="nearest")
+        for name, joints in (("lowpass", lp), ("fitonly", np.asarray(track.keypoints))):
+            fitted = base.fit(torch.as_tensor(joints).float(), track)
+            out = base.depenetrate(fitted, g)[0]
+            ds.save_track(sid, f"{name}_{a.source}", out)
+            rows.setdefault(f"{name} + fit", []).append(_mpjpe(fitted.keypoints, gt))
+            rows.setdefault(f"{name} + fit + GDP", []).append(_mpjpe(out.keypoints, gt))
+        for name, den in models.items():
+            res = den(track, g)
+            ds.save_track(sid, f"{name}_{a.source}", res.diffused)
+            ds.save_track(sid, f"{name}_{a.source}_gdp", res.track)
+            rows.setdefault(f"{name}: network joints", []).append(_mpjpe(res.joints, gt))
+            rows.setdefault(f"{name}: + fit", []).append(_mpjpe(res.diffused.keypoints, gt))
+            rows.setdefault(f"{name}: + fit + GDP", []).append(_mpjpe(res.track.keypoints, gt))
+    result = {
+        "benchmark": "denoiser stages against baselines (MPJPE mm, mean over sequences)",
+        "data": a.data, "split": a.split, "source": a.source, "sequences": len(sids),
+        "mpjpe_mm": {k: round(float(np.mean(v)), 3) for k, v in rows.items()},
+        "models": {n: d.describe() for n, d in models.items()},
+        "seconds": round(time.perf_counter() - t0, 1),
+    }  # fmt: skip
+    text = json.dumps(with_versions(result), indent=1, default=float)
+    if a.out:
+        Path(a.out).write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.WARNING)
+    main()
