@@ -55,6 +55,8 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--corruptions", type=int, default=8, help="noisy copies of every train track")
     p.add_argument("--val-fraction", type=float, default=0.2,
                    help="share of the train objects held out for validation (no val split)")  # fmt: skip
+    p.add_argument("--train-fraction", type=float, default=1.0,
+                   help="share of the training sequences to use (learning curves)")  # fmt: skip
     p.add_argument("--patience", type=int, default=6,
                    help="validations without gain before stopping early (0: never)")  # fmt: skip
     p.add_argument("--val-t0", type=int, default=t.val_t0,
@@ -123,7 +125,8 @@ def _train(args: argparse.Namespace, deadline) -> int:
             raise GshoiError("training on noisy/clean pairs needs --data DIR (a gshoi dataset)")
         train_x, val_x, rc = load_pair_data(
             args.data, args.repr, noise=noise, corruptions=args.corruptions, window=args.window,
-            stride=args.stride, seed=args.seed, val_fraction=args.val_fraction, progress=not args.no_progress,
+            stride=args.stride, seed=args.seed, val_fraction=args.val_fraction,
+            train_fraction=args.train_fraction, progress=not args.no_progress,
         )  # fmt: skip
     else:
         train_x, val_x, rc = load_training_data(

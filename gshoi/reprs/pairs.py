@@ -171,6 +171,7 @@ def load_pair_data(
     stride: int = 2,
     seed: int = 0,
     val_fraction: float = 0.2,
+    train_fraction: float = 1.0,
     progress: bool = True,
 ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None, dict]:
     """``(train pairs, val pairs | None, repr_config)`` for :func:`gshoi.diffusion.train.train_diffusion`.
@@ -178,6 +179,8 @@ def load_pair_data(
     Validation pairs come from the dataset's val split, or from ``val_fraction`` of the train
     objects held out whole (:func:`validation_sequences`); they use half the corruptions (at
     least 2) and their own seed, so no validation window repeats a training one.
+    ``train_fraction`` < 1 keeps that share of the training sequences (at least one; for learning
+    curves), the same validation set.
     """
     from gshoi.data.dataset import Dataset
     from gshoi.reprs.registry import get_representation
@@ -185,6 +188,12 @@ def load_pair_data(
     ds = Dataset.open(data)
     rep = get_representation(repr_name)
     train_sids, val_sids = validation_sequences(ds, val_fraction, seed)
+    if not 0 < train_fraction <= 1:
+        raise GshoiError(f"the training fraction must be in (0, 1], got {train_fraction}")
+    if train_fraction < 1:
+        order = sorted(train_sids, key=lambda s: hashlib.sha256(f"{seed}/{s}".encode()).hexdigest())
+        keep = set(order[: max(1, round(train_fraction * len(order)))])
+        train_sids = [s for s in train_sids if s in keep]
     kw = {"noise": tuple(noise), "window": window, "stride": stride, "progress": progress}
     train = build_pairs(data, train_sids, rep, corruptions=corruptions, seed=seed, tag="train", **kw)
     val = None

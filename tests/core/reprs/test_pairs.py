@@ -86,3 +86,20 @@ def test_validation_holds_out_whole_objects(tmp_path, hand):
     assert len(validation_sequences(ds, 0.9)[0]) == 1  # at least one object stays in train
     with pytest.raises(GshoiError, match="fraction"):
         validation_sequences(ds, 1.0)
+
+
+def test_load_pair_data_fractions_and_record(tmp_path, hand):
+    from gshoi.reprs.pairs import load_pair_data
+
+    _dataset(tmp_path, hand)
+    kw = dict(noise=("tracker",), corruptions=2, window=8, stride=6, val_fraction=0.25, progress=False)
+    train, val, rc = load_pair_data(tmp_path, "anchor", **kw)
+    assert len(rc["pairs"]["train_sequences"]) == 3 and len(rc["pairs"]["val_sequences"]) == 1
+    assert train["x"].shape[:3] == train["cond"].shape[:3] and train["x"].shape[-1] == 3
+    assert val["cond"].shape[0] == 1 * 2 * len(window_starts(14, 8, 6))  # val: max(2, K // 2) corruptions
+    part, val2, rc2 = load_pair_data(tmp_path, "anchor", train_fraction=0.34, **kw)
+    assert len(rc2["pairs"]["train_sequences"]) == 1 and torch.equal(val2["cond"], val["cond"])
+    assert part["cond"].shape[0] == train["cond"].shape[0] // 3
+    assert set(rc2["pairs"]["train_sequences"]) < set(rc["pairs"]["train_sequences"])
+    with pytest.raises(GshoiError, match="training fraction"):
+        load_pair_data(tmp_path, "anchor", train_fraction=0.0, **kw)
