@@ -77,3 +77,26 @@ def load_bench(name: str):
     sys.modules[mod_name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def tiny_hand_dataset(root, hand):
+    """Four balls in train, one 14-frame hand track beside each; tracker noise in the manifest."""
+    import torch
+    import trimesh
+
+    from gshoi.data.dataset import DatasetWriter
+    from gshoi.data.noise import TrackerNoise
+    from gshoi.data.track import PoseTrack
+    from gshoi.gaussians.synthetic import synthetic_object_gaussians
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
+    g = synthetic_object_gaussians(mesh, n_surface=600, n_interior=50, seed=0)
+    w = DatasetWriter(root, preset="test", noise={"tracker": TrackerNoise().to_dict()})
+    F = 14
+    for i, oid in enumerate(("ball0", "ball1", "ball2", "ball3")):
+        w.add_object(oid, mesh, g, split="train")
+        pose = torch.zeros(F, 16, 3)
+        pose[:, 1:, 2] = torch.linspace(0.1, 0.4, F)[:, None]  # fingers closing
+        trans = torch.tensor([0.07 + 0.005 * i, 0.0, 0.0]).repeat(F, 1)
+        w.add_sequence(f"s{i}", oid, PoseTrack.from_pose(hand, pose, trans, object_id=oid))
+    w.write_manifest()

@@ -134,7 +134,7 @@ def _train(args: argparse.Namespace, deadline) -> int:
             window=args.window, stride=args.stride, draws=args.draws, seed=args.seed,
             progress=not args.no_progress,
         )  # fmt: skip
-    x = train_x["x"] if isinstance(train_x, dict) else train_x
+    x = train_x["cond"] if isinstance(train_x, dict) else train_x
     if x.dim() != 5:
         raise ShapeError(f"training data must be [N, F, 21, A, C], got {tuple(x.shape)}")
     try:

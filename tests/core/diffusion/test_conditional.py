@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -140,3 +141,32 @@ def test_pairs_and_networks_must_match(tmp_path):
     with pytest.raises(GshoiError, match="pairs need a conditional network"):
         train_diffusion(p, None, cfg, tmp_path / "b", model_cfg=ModelConfig(**TINY),
                         repr_config={"name": "t"}, progress=False)  # fmt: skip
+
+
+def test_cli_trains_the_conditional_denoiser_on_pairs_and_the_denoiser_runs_it(tmp_path, hand):
+    from helpers import tiny_hand_dataset
+
+    from gshoi.cli.main import build_parser
+    from gshoi.data.dataset import Dataset
+    from gshoi.denoiser import DenoiseConfig, Denoiser
+
+    data, out = tmp_path / "ds", tmp_path / "ck"
+    tiny_hand_dataset(data, hand)
+    argv = ["train", "--data", str(data), "--repr", "anchor", "--noise", "tracker", "--corruptions", "2",
+            "--window", "8", "--stride", "6", "--steps", "6", "--batch", "4", "--val-every", "3",
+            "--ckpt-every", "6", "--val-t0", "999", "--val-steps", "1", "--val-fraction", "0.25",
+            "--width", "32", "--layers", "1", "--heads", "2", "--ff", "32", "--anchor-width", "8",
+            "--causal", "--no-progress", "--out", str(out)]  # fmt: skip
+    args = build_parser().parse_args(argv)
+    assert args.func(args) == 0
+    model, cfg = load_checkpoint(out)
+    assert model.conditional and model.causal and cfg["inference"] == {"t0": 999, "steps": 1}
+    assert cfg["representation"]["pairs"]["noise"] == ["tracker"]
+    assert len(cfg["representation"]["pairs"]["val_sequences"]) == 1
+    assert (out / "best" / "model.safetensors").is_file()  # patience on by default for pairs
+    ds = Dataset.open(data)
+    den = Denoiser(out, config=DenoiseConfig(window=8, stride=4, gdp="off"))
+    assert (den.t0, den.steps) == (999, 1)
+    track = ds.load_track("s0", "gt")
+    res = den(track, ds.object_gaussians("ball0"))
+    assert res.joints.shape == (14, 21, 3) and np.isfinite(res.joints).all()

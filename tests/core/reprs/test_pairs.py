@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-import trimesh
+from helpers import tiny_hand_dataset
 
 from gshoi.errors import GshoiError
 from gshoi.reprs import get_representation, window_starts
@@ -13,33 +13,11 @@ from gshoi.reprs.pairs import build_pairs, training_pairs, validation_sequences
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
-OBJECTS = ("ball0", "ball1", "ball2", "ball3")
-
-
-def _dataset(root, hand):
-    """Four balls in train, one 14-frame hand track beside each; tracker noise in the manifest."""
-    from gshoi.data.dataset import DatasetWriter
-    from gshoi.data.noise import TrackerNoise
-    from gshoi.data.track import PoseTrack
-    from gshoi.gaussians.synthetic import synthetic_object_gaussians
-
-    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
-    g = synthetic_object_gaussians(mesh, n_surface=600, n_interior=50, seed=0)
-    w = DatasetWriter(root, preset="test", noise={"tracker": TrackerNoise().to_dict()})
-    F = 14
-    for i, oid in enumerate(OBJECTS):
-        w.add_object(oid, mesh, g, split="train")
-        pose = torch.zeros(F, 16, 3)
-        pose[:, 1:, 2] = torch.linspace(0.1, 0.4, F)[:, None]  # fingers closing
-        trans = torch.tensor([0.07 + 0.005 * i, 0.0, 0.0]).repeat(F, 1)
-        w.add_sequence(f"s{i}", oid, PoseTrack.from_pose(hand, pose, trans, object_id=oid))
-    w.write_manifest()
-
 
 def test_pairs_hold_the_noisy_features_and_the_clean_answer_in_the_noisy_context(tmp_path, hand):
     from gshoi.data.dataset import Dataset
 
-    _dataset(tmp_path, hand)
+    tiny_hand_dataset(tmp_path, hand)
     rep = get_representation("anchor", n_anchors=6)
     sids = ["s0", "s1"]
     p = build_pairs(
@@ -76,7 +54,7 @@ def test_pairs_hold_the_noisy_features_and_the_clean_answer_in_the_noisy_context
 def test_validation_holds_out_whole_objects(tmp_path, hand):
     from gshoi.data.dataset import Dataset
 
-    _dataset(tmp_path, hand)
+    tiny_hand_dataset(tmp_path, hand)
     ds = Dataset.open(tmp_path)
     train, val = validation_sequences(ds, 0.25)
     assert len(val) == 1 and set(train) | set(val) == {f"s{i}" for i in range(4)}
@@ -91,7 +69,7 @@ def test_validation_holds_out_whole_objects(tmp_path, hand):
 def test_load_pair_data_fractions_and_record(tmp_path, hand):
     from gshoi.reprs.pairs import load_pair_data
 
-    _dataset(tmp_path, hand)
+    tiny_hand_dataset(tmp_path, hand)
     kw = dict(noise=("tracker",), corruptions=2, window=8, stride=6, val_fraction=0.25, progress=False)
     train, val, rc = load_pair_data(tmp_path, "anchor", **kw)
     assert len(rc["pairs"]["train_sequences"]) == 3 and len(rc["pairs"]["val_sequences"]) == 1
