@@ -42,10 +42,12 @@ MAX_OBJECT_DISTANCE = 0.10
 __all__ = [
     "GDP_METHODS",
     "SAMPLERS",
+    "SHIPPED",
     "DenoiseConfig",
     "DenoiseResult",
     "Denoiser",
     "denoise_split",
+    "resolve_checkpoint",
     "shipped_checkpoint",
 ]
 
@@ -59,16 +61,30 @@ class DenoiseResult:
     gdp: dict[str, Any] = field(default_factory=dict)
 
 
-def shipped_checkpoint(repr_name: str = "j2gs") -> Path:
-    """The checkpoint directory shipped in the package for a representation."""
-    root = resources.files("gshoi.assets") / "denoiser" / repr_name
+#: The checkpoints shipped in the package (gshoi/assets/denoiser/<name>/, docs/denoise.md):
+#: "j2gs" and "anchor" the conditional denoisers (the defaults), "anchor_causal" the live model
+#: (gshoi.online), "j2gs_prior" and "anchor_prior" the first, unconditional priors (the ablation).
+SHIPPED = ("j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior")
+
+
+def shipped_checkpoint(name: str = "j2gs") -> Path:
+    """The checkpoint directory shipped in the package under ``name`` (:data:`SHIPPED`)."""
+    root = resources.files("gshoi.assets") / "denoiser" / name
     path = Path(str(root))
     if not (path / "model.safetensors").is_file():
         raise MissingFileError(
-            f"no shipped {repr_name!r} denoiser checkpoint in {path}; pass --checkpoint DIR "
-            "(train one with `gshoi train`)"
+            f"no shipped {name!r} denoiser checkpoint in {path} (shipped: {', '.join(SHIPPED)}); pass "
+            "--checkpoint DIR (train one with `gshoi train`)"
         )
     return path
+
+
+def resolve_checkpoint(checkpoint: str | Path | None, default: str = "j2gs") -> Path:
+    """A checkpoint directory from a path, ``"shipped:NAME"`` or None (the shipped ``default``)."""
+    if checkpoint is None:
+        return shipped_checkpoint(default)
+    text = str(checkpoint)
+    return shipped_checkpoint(text[len("shipped:") :]) if text.startswith("shipped:") else Path(text)
 
 
 class Denoiser:
@@ -90,7 +106,7 @@ class Denoiser:
         from gshoi.diffusion import load_diffusion
         from gshoi.reprs import get_representation
 
-        path = Path(checkpoint) if checkpoint is not None else shipped_checkpoint(repr_name or "j2gs")
+        path = resolve_checkpoint(checkpoint, repr_name or "j2gs")
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.model, self.diffusion, self.ckpt_config = load_diffusion(path, device=self.device)
         self.model.eval()
@@ -109,6 +125,8 @@ class Denoiser:
         self.checkpoint = path
         from gshoi.denoiser_config import DEFAULT_STEPS, DEFAULT_T0
 
+        #: a checkpoint trained on pose-fitted inputs (gshoi.reprs.pairs ``prefit``) gets the same fit first
+        self.prefit = (rcfg.get("pairs") or {}).get("prefit")
         inf = self.ckpt_config.get("inference") or {}
         self.inference = {"t0": int(inf.get("t0", DEFAULT_T0)), "steps": int(inf.get("steps", DEFAULT_STEPS))}
         self._hand = hand
@@ -217,19 +235,10 @@ class Denoiser:
 
         ``smooth``: a :class:`~gshoi.hand.fit.Smoothness` instead of the config's (for searches).
         """
-        from gshoi.hand.fit import fit_pose
+        from gshoi.hand.fit import fit_track
 
-        hand = self._hand_for(track)
-        shape = torch.as_tensor(track.shape).float()
-        res = fit_pose(
-            hand, joints.float(), shape=shape,
-            init_pose=track.pose.float(), init_trans=torch.as_tensor(track.trans).float(),
-            smooth=self.smoothness() if smooth is None else smooth, iterations=self.config.fit_iterations,
-        )  # fmt: skip
-        return PoseTrack.from_pose(
-            hand, res.pose.detach(), res.trans.detach(), shape,
-            object_id=track.object_id, fps=track.fps, hand_model=track.hand_model,
-        )  # fmt: skip
+        smooth = self.smoothness() if smooth is None else smooth
+        return fit_track(self._hand_for(track), joints, track, smooth, self.config.fit_iterations)
 
     def smoothness(self):
         """The pose fit's :class:`~gshoi.hand.fit.Smoothness` from the config (metric or legacy)."""
@@ -273,7 +282,15 @@ class Denoiser:
         gen = torch.Generator().manual_seed(self.config.seed if seed is None else seed)
         t_all = time.perf_counter()
         if self.config.diffusion:
-            joints, times = self.denoise_joints(torch.as_tensor(track.keypoints), gaussians, generator=gen)
+            times: dict[str, float] = {}
+            if self.prefit is not None:  # the network was trained on pose-fitted inputs: fit first
+                from gshoi.reprs.pairs import prefit_track
+
+                t = time.perf_counter()
+                track = prefit_track(track, self.prefit)
+                times["prefit_s"] = time.perf_counter() - t
+            joints, more = self.denoise_joints(torch.as_tensor(track.keypoints), gaussians, generator=gen)
+            times.update(more)
             t = time.perf_counter()
             fitted = self.fit(joints, track)
             times["fit_s"] = time.perf_counter() - t

@@ -56,11 +56,11 @@ class OnlineDenoiser:
         device: str | torch.device = "cpu",
         fps: float | None = None,
     ) -> None:
-        from gshoi.denoiser import shipped_checkpoint
+        from gshoi.denoiser import resolve_checkpoint
         from gshoi.diffusion import load_diffusion
         from gshoi.reprs import get_representation
 
-        path = Path(checkpoint) if checkpoint is not None else shipped_checkpoint("anchor_causal")
+        path = resolve_checkpoint(checkpoint, "anchor_causal")
         self.device = torch.device(device)
         self.model, self.diffusion, cfg = load_diffusion(path, device=self.device)
         if not (getattr(self.model, "conditional", False) and getattr(self.model, "causal", False)):

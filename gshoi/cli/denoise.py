@@ -17,7 +17,8 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     from gshoi.denoiser_config import FIT_SMOOTHNESS, GDP_METHODS, SAMPLERS, DenoiseConfig
 
     d = DenoiseConfig()
-    p.add_argument("--checkpoint", help="checkpoint directory (default: the shipped one for --repr)")
+    p.add_argument("--checkpoint",
+                   help="checkpoint dir or shipped:NAME (default: the shipped one for --repr)")  # fmt: skip
     p.add_argument("--repr", default=None, choices=("j2gs", "anchor"), help="representation (default j2gs)")
     p.add_argument("--sampler", default=d.sampler, choices=SAMPLERS, help="ddim (few steps) or ddpm")
     p.add_argument(
@@ -55,7 +56,8 @@ def make_denoiser(args: argparse.Namespace):
         refine=args.refine,
         fit_smoothness=args.fit_smoothness,
     )
-    if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
+    shipped = args.checkpoint is not None and args.checkpoint.startswith("shipped:")
+    if args.checkpoint is not None and not shipped and not Path(args.checkpoint).is_dir():
         raise MissingFileError(f"--checkpoint {args.checkpoint}: no such directory")
     return Denoiser(args.checkpoint, repr_name=args.repr, config=cfg, device=args.device)
 

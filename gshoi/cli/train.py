@@ -55,6 +55,8 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--corruptions", type=int, default=8, help="noisy copies of every train track")
     p.add_argument("--val-fraction", type=float, default=0.2,
                    help="share of the train objects held out for validation (no val split)")  # fmt: skip
+    p.add_argument("--prefit", action="store_true",
+                   help="train on the pose fit of each noisy track (the denoiser fits first)")  # fmt: skip
     p.add_argument("--train-fraction", type=float, default=1.0,
                    help="share of the training sequences to use (learning curves)")  # fmt: skip
     p.add_argument("--patience", type=int, default=6,
@@ -126,7 +128,8 @@ def _train(args: argparse.Namespace, deadline) -> int:
         train_x, val_x, rc = load_pair_data(
             args.data, args.repr, noise=noise, corruptions=args.corruptions, window=args.window,
             stride=args.stride, seed=args.seed, val_fraction=args.val_fraction,
-            train_fraction=args.train_fraction, progress=not args.no_progress,
+            train_fraction=args.train_fraction, prefit=_prefit() if args.prefit else None,
+            progress=not args.no_progress,
         )  # fmt: skip
     else:
         train_x, val_x, rc = load_training_data(
@@ -191,3 +194,12 @@ def _train(args: argparse.Namespace, deadline) -> int:
             f"(loss {summary['final_loss']}, val {val}); checkpoint: {args.out}"
         )
     return 0
+
+
+def _prefit() -> dict:
+    """The pre-fit settings: the denoiser's default pose-fit smoothness and iterations."""
+    from gshoi.denoiser_config import DenoiseConfig
+
+    d = DenoiseConfig()
+    return {"trans": d.smooth_trans, "rot": d.smooth_rot, "fingers": d.smooth_fingers,
+            "order": d.smooth_order, "iterations": d.fit_iterations}  # fmt: skip

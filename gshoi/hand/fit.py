@@ -42,7 +42,7 @@ from gshoi.hand.topology import KEYPOINT_PARENTS, NUM_KEYPOINTS, PALM_KEYPOINTS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PALM_KEYPOINTS", "FitResult", "Smoothness", "calibrate_shape", "fit_pose", "kabsch"]
+__all__ = ["PALM_KEYPOINTS", "FitResult", "Smoothness", "calibrate_shape", "fit_pose", "fit_track", "kabsch"]
 
 _NP = 3 + 3 + 45  # parameters per frame: global orient, trans, Euler angles
 JACOBIANS = ("auto", "analytic", "jvp")
@@ -505,3 +505,19 @@ def calibrate_shape(
         if float(step.abs().max()) < 1e-8:
             break
     return s
+
+
+def fit_track(hand: HandModel, joints: Tensor, track, smooth: Smoothness | None, iterations: int = 30):
+    """A :class:`~gshoi.data.track.PoseTrack` of ``hand`` fitted to joints [F, 21, 3], warm-started
+    from ``track``'s pose (its shape, side, fps and ids are kept): the denoiser's pose fit."""
+    from gshoi.data.track import PoseTrack
+
+    shape = torch.as_tensor(track.shape).float()
+    res = fit_pose(
+        hand, torch.as_tensor(joints).float(), shape=shape, init_pose=track.pose.float(),
+        init_trans=torch.as_tensor(track.trans).float(), smooth=smooth, iterations=iterations,
+    )  # fmt: skip
+    return PoseTrack.from_pose(
+        hand, res.pose.detach(), res.trans.detach(), shape,
+        object_id=track.object_id, fps=track.fps, hand_model=track.hand_model,
+    )  # fmt: skip

@@ -18,6 +18,7 @@ noisy window; ``anchor_idx`` [N, A] long (the context's anchors); ``sequence``, 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -95,12 +96,16 @@ def build_pairs(
     stride: int = 2,
     seed: int = 0,
     tag: str = "train",
+    prefit: dict | None = None,
     progress: bool = True,
 ) -> dict[str, Tensor]:
     """Noisy/clean feature pairs of every window of the sequences ``sids`` (module docstring).
 
     Corruption k of a sequence uses ``noise[k % len(noise)]``; its seed comes from (seed, sid, k),
-    so a rebuild draws the same noise. ``tag`` only names the cache file.
+    so a rebuild draws the same noise. ``tag`` only names the cache file. ``prefit`` (the
+    settings of a :class:`~gshoi.hand.fit.Smoothness` plus ``iterations``): every noisy track is
+    first replaced by the denoiser's pose fit of it, so the network learns to correct what that
+    smoothing leaves (the denoiser then runs the same fit before the network).
     """
     from safetensors.torch import save_file
     from tqdm.auto import tqdm
@@ -115,6 +120,7 @@ def build_pairs(
     ds = Dataset.open(data_dir)
     models = dataset_noise_models(ds, tuple(noise))
     key = {"version": PAIRS_VERSION, "repr": repr.config, "noise": [m.to_dict() for m in models],
+           "prefit": prefit,
            "corruptions": corruptions, "window": window, "stride": stride, "seed": seed,
            "sequences": list(sids)}  # fmt: skip
     path = Path(data_dir) / "cache" / f"pairs-{repr.name}-{tag}-{_hash(key)}.safetensors"
@@ -137,6 +143,8 @@ def build_pairs(
             log.warning("sequence %s has %d frames < window %d; skipped", sid, clean.shape[0], window)
         for k in range(corruptions):
             noisy = apply_noise(gt, models[k % len(models)], _window_seed(seed, sid, -1, k))
+            if prefit is not None:
+                noisy = prefit_track(noisy, prefit)
             nkp = torch.as_tensor(noisy.keypoints, dtype=torch.float32)
             for s in starts:
                 Jn, Jc = nkp[s : s + window], clean[s : s + window]
@@ -172,6 +180,7 @@ def load_pair_data(
     seed: int = 0,
     val_fraction: float = 0.2,
     train_fraction: float = 1.0,
+    prefit: dict | None = None,
     progress: bool = True,
 ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None, dict]:
     """``(train pairs, val pairs | None, repr_config)`` for :func:`gshoi.diffusion.train.train_diffusion`.
@@ -194,7 +203,7 @@ def load_pair_data(
         order = sorted(train_sids, key=lambda s: hashlib.sha256(f"{seed}/{s}".encode()).hexdigest())
         keep = set(order[: max(1, round(train_fraction * len(order)))])
         train_sids = [s for s in train_sids if s in keep]
-    kw = {"noise": tuple(noise), "window": window, "stride": stride, "progress": progress}
+    kw = {"noise": tuple(noise), "window": window, "stride": stride, "progress": progress, "prefit": prefit}
     train = build_pairs(data, train_sids, rep, corruptions=corruptions, seed=seed, tag="train", **kw)
     val = None
     if val_sids:
@@ -211,9 +220,28 @@ def load_pair_data(
         "config": dict(rep.config),
         "pairs": {"noise": list(noise), "corruptions": corruptions, "window": window, "stride": stride,
                   "seed": seed, "fps": float(ds.manifest.get("preset_config", {}).get("fps", 30.0)),
+                  "prefit": prefit,
                   "train_sequences": train_sids, "val_sequences": val_sids},
     }  # fmt: skip
     return training_pairs(train), val, rc
+
+
+def prefit_track(track, prefit: dict):
+    """The denoiser's pose fit of a track's own keypoints, with the ``prefit`` smoothness settings."""
+    from gshoi.hand.fit import Smoothness, fit_track
+
+    if track.hand_model not in ("openhand", "builtin", ""):
+        raise GshoiError(f"the pre-fit needs the built-in hand; this track uses {track.hand_model!r}")
+    kw = dict(prefit)
+    iterations = int(kw.pop("iterations", 30))
+    return fit_track(_open_hand(track.side), track.keypoints, track, Smoothness(**kw), iterations)
+
+
+@functools.lru_cache(maxsize=2)
+def _open_hand(side: str):
+    from gshoi.hand import OpenHand
+
+    return OpenHand(side=side)
 
 
 def training_pairs(p: dict[str, Tensor]) -> dict[str, Tensor]:

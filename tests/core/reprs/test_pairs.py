@@ -81,3 +81,18 @@ def test_load_pair_data_fractions_and_record(tmp_path, hand):
     assert set(rc2["pairs"]["train_sequences"]) < set(rc["pairs"]["train_sequences"])
     with pytest.raises(GshoiError, match="training fraction"):
         load_pair_data(tmp_path, "anchor", train_fraction=0.0, **kw)
+
+
+def test_prefit_pairs_hold_the_pose_fit_of_the_noisy_track(tmp_path, hand):
+    tiny_hand_dataset(tmp_path, hand)
+    rep = get_representation("anchor", n_anchors=6)
+    kw = dict(noise=("tracker",), corruptions=1, window=14, stride=14, progress=False)
+    raw = build_pairs(tmp_path, ["s0"], rep, **kw)
+    pre = {"trans": 30.0, "rot": 10.0, "fingers": 10.0, "order": 2, "iterations": 10}
+    fitted = build_pairs(tmp_path, ["s0"], rep, prefit=pre, **kw)
+    assert torch.equal(raw["joints"], fitted["joints"]) and not torch.allclose(raw["noisy"], fitted["noisy"])
+
+    def jitter(kp):  # mean keypoint acceleration
+        return float((kp[:, 2:] - 2 * kp[:, 1:-1] + kp[:, :-2]).norm(dim=-1).mean())
+
+    assert jitter(fitted["noisy"]) < 0.5 * jitter(raw["noisy"])  # the fit smooths the noise
