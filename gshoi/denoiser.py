@@ -123,12 +123,14 @@ class Denoiser:
             raise FileFormatError(f"{path / 'config.json'}: representation.config: {exc}") from exc
         self.config = config or DenoiseConfig()
         self.checkpoint = path
-        from gshoi.denoiser_config import DEFAULT_STEPS, DEFAULT_T0
+        from gshoi.denoiser_config import DEFAULT_SMOOTH, DEFAULT_STEPS, DEFAULT_T0
 
         #: a checkpoint trained on pose-fitted inputs (gshoi.reprs.pairs ``prefit``) gets the same fit first
         self.prefit = (rcfg.get("pairs") or {}).get("prefit")
         inf = self.ckpt_config.get("inference") or {}
-        self.inference = {"t0": int(inf.get("t0", DEFAULT_T0)), "steps": int(inf.get("steps", DEFAULT_STEPS))}
+        fit = {k: float((inf.get("fit") or {}).get(k, v)) for k, v in DEFAULT_SMOOTH.items()}
+        self.inference = {"t0": int(inf.get("t0", DEFAULT_T0)), "steps": int(inf.get("steps", DEFAULT_STEPS)),
+                          "fit": fit}  # fmt: skip
         self._hand = hand
 
     @property
@@ -247,7 +249,10 @@ class Denoiser:
         c = self.config
         if c.fit_smoothness == "legacy":
             return Smoothness.legacy(c.smooth_weight)
-        return Smoothness(c.smooth_trans, c.smooth_rot, c.smooth_fingers, order=c.smooth_order)
+        w = self.inference["fit"]
+        given = {"trans": c.smooth_trans, "rot": c.smooth_rot, "fingers": c.smooth_fingers}
+        pick = [v if v is not None else w[k] for k, v in given.items()]
+        return Smoothness(*pick, order=c.smooth_order)
 
     def depenetrate(self, track: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
         """Step 5 (GDP) with the configured method; returns the track unchanged for ``gdp="off"``."""
@@ -315,6 +320,7 @@ class Denoiser:
             "representation": self.repr.config,
             "conditional": self.conditional,
             "config": {**asdict(self.config), "t0": self.t0, "steps": self.steps},
+            "fit": self.inference["fit"],
         }
 
 

@@ -11,6 +11,8 @@ __all__ = ["FIT_SMOOTHNESS", "GDP_METHODS", "SAMPLERS", "DenoiseConfig"]
 GDP_METHODS = ("off", "paper", "fast")
 #: t0 and DDIM steps for checkpoints that record no inference setting (the unconditional priors).
 DEFAULT_T0, DEFAULT_STEPS = 300, 10
+#: Pose-fit smoothness (trans, rot, fingers) for checkpoints that record none.
+DEFAULT_SMOOTH = {"trans": 30.0, "rot": 10.0, "fingers": 10.0}
 SAMPLERS = ("ddim", "ddpm")
 FIT_SMOOTHNESS = ("metric", "legacy")
 
@@ -33,10 +35,12 @@ class DenoiseConfig:
     # weights on the keypoint motion each parameter causes, over the p-th frame difference
     # (smooth_order); "legacy": the original single weight smooth_weight on the raw
     # parameters' first differences (the ablation). Chosen on train sequences (docs/denoise.md).
+    # None: the checkpoint's "inference" "fit" setting (chosen on its validation sequences), else
+    # DEFAULT_SMOOTH (chosen for the first priors on train sequences).
     fit_smoothness: str = "metric"
-    smooth_trans: float = 30.0
-    smooth_rot: float = 10.0
-    smooth_fingers: float = 10.0
+    smooth_trans: float | None = None
+    smooth_rot: float | None = None
+    smooth_fingers: float | None = None
     smooth_order: int = 2
     smooth_weight: float = 0.3  # legacy only
     diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
@@ -51,7 +55,8 @@ class DenoiseConfig:
             raise GshoiError(f"fit_smoothness must be one of {FIT_SMOOTHNESS}, got {self.fit_smoothness!r}")
         if self.smooth_order not in (1, 2):
             raise GshoiError(f"smooth_order must be 1 or 2, got {self.smooth_order}")
-        if min(self.smooth_trans, self.smooth_rot, self.smooth_fingers, self.smooth_weight) < 0:
+        given = [v for v in (self.smooth_trans, self.smooth_rot, self.smooth_fingers) if v is not None]
+        if min([*given, self.smooth_weight]) < 0:
             raise GshoiError("smoothness weights must be >= 0")
         if self.gdp not in GDP_METHODS:
             raise GshoiError(f"gdp must be one of {GDP_METHODS}, got {self.gdp!r}")

@@ -201,5 +201,6 @@ def _prefit() -> dict:
     from gshoi.denoiser_config import DenoiseConfig
 
     d = DenoiseConfig()
-    return {"trans": d.smooth_trans, "rot": d.smooth_rot, "fingers": d.smooth_fingers,
-            "order": d.smooth_order, "iterations": d.fit_iterations}  # fmt: skip
+    from gshoi.denoiser_config import DEFAULT_SMOOTH
+
+    return {**DEFAULT_SMOOTH, "order": d.smooth_order, "iterations": d.fit_iterations}
