@@ -8,7 +8,7 @@ import pytest
 import torch
 import trimesh
 
-from gshoi.diffusion.checkpoint import save_checkpoint
+from gshoi.diffusion.checkpoint import load_checkpoint, save_checkpoint
 from gshoi.diffusion.config import ModelConfig
 from gshoi.diffusion.model import DenoiserNet
 from gshoi.errors import GshoiError, ShapeError
@@ -102,3 +102,28 @@ def test_timed_frames_are_resampled_at_the_model_rate(tmp_path, ball):
     torch.testing.assert_close(mid[-2], torch.as_tensor((kp[4] + kp[5]) / 2, dtype=torch.float32))
     with pytest.raises(GshoiError, match="increase"):
         live.step(kp[0], t=0.0)
+
+
+@pytest.mark.parametrize("name", ["j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior"])
+def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
+    from gshoi.denoiser import SHIPPED, Denoiser, shipped_checkpoint
+
+    assert name in SHIPPED
+    net, cfg = load_checkpoint(shipped_checkpoint(name))
+    assert net.conditional == (not name.endswith("_prior")) and net.causal == (name == "anchor_causal")
+    assert cfg["representation"]["name"] == name.split("_")[0]
+    assert (shipped_checkpoint(name) / "model.safetensors").stat().st_size < 20 << 20  # ≤ 20 MB each
+    if name == "anchor_causal":
+        out = OnlineDenoiser(ball).run(_track(3))
+        assert out.shape == (3, 21, 3) and np.isfinite(out).all()
+    elif name == "anchor":  # the cheap representation: run one window end to end
+        from gshoi.data.track import PoseTrack
+        from gshoi.denoiser_config import DenoiseConfig
+
+        den = Denoiser(f"shipped:{name}", config=DenoiseConfig(gdp="off", fit_iterations=3))
+        assert den.conditional and (den.t0, den.steps) == (999, 1)
+        kp = _track(10, seed=3)
+        z = np.zeros((10, 3))
+        track = PoseTrack(z, np.zeros((10, 15, 3)), z, np.zeros(21), kp)
+        res = den(track, ball)
+        assert np.isfinite(res.joints).all() and np.abs(res.joints - kp).max() > 1e-4
