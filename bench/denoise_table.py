@@ -6,9 +6,10 @@
 For every sequence of the split and the chosen noisy track (``noisy``: the paper's noise,
 ``tracker``: the tracker-like noise), it writes into the dataset (use a copy you may write to):
 
-* ``lowpass_<source>``: a Gaussian low-pass (σ = 3 frames) of the input keypoints, then the
-  denoiser's pose fit, then GDP fast (the simplest baseline that does the same job);
-* ``fitonly_<source>``: the pose fit of the input keypoints themselves, then GDP (no network);
+* ``lowpass_<NAME>_<source>``: a Gaussian low-pass (σ = 3 frames) of the input keypoints, then
+  the pose fit of the first checkpoint NAME, then GDP fast (the simplest baseline that does the
+  same job);
+* ``fitonly_<NAME>_<source>``: that pose fit of the input keypoints themselves, then GDP (no network);
 * ``<NAME>_<source>`` and ``<NAME>_<source>_gdp``: each checkpoint's denoiser before / after GDP;
 
 and reports the mean MPJPE (mm) over the split of the input, of each baseline and, per
@@ -63,6 +64,7 @@ def main() -> None:
     ds = Dataset.open(a.data)
     sids = ds.sequences(a.split)
     base = next(iter(models.values()), None) or Denoiser()
+    fit_tag = next(iter(models), "default")  # the baselines use the first checkpoint's pose fit
     rows: dict[str, list[float]] = {}
     t0 = time.perf_counter()
     for sid in tqdm(sids, desc=f"{a.split}/{a.source}", unit="seq"):
@@ -74,7 +76,7 @@ def main() -> None:
         for name, joints in (("lowpass", lp), ("fitonly", np.asarray(track.keypoints))):
             fitted = base.fit(torch.as_tensor(joints).float(), track)
             out = base.depenetrate(fitted, g)[0]
-            ds.save_track(sid, f"{name}_{a.source}", out)
+            ds.save_track(sid, f"{name}_{fit_tag}_{a.source}", out)
             rows.setdefault(f"{name} + fit", []).append(_mpjpe(fitted.keypoints, gt))
             rows.setdefault(f"{name} + fit + GDP", []).append(_mpjpe(out.keypoints, gt))
         for name, den in models.items():
