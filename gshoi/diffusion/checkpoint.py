@@ -195,6 +195,35 @@ def _check_sections(cfg: dict, path: Path) -> None:
                 f"{path}: representation.config.{k} = {short_repr(v)} must be a finite number, a string "
                 "or true/false"
             )
+    pairs = rep.get("pairs", {})
+    if not isinstance(pairs, dict):
+        raise FileFormatError(f"{path}: representation.pairs must be an object, got {type(pairs).__name__}")
+    for key in ("fps",):
+        if key in pairs and not (number(pairs[key]) and pairs[key] > 0):
+            raise FileFormatError(
+                f"{path}: representation.pairs.{key} = {short_repr(pairs[key])} must be > 0"
+            )
+    _check_weights(pairs.get("prefit"), f"{path}: representation.pairs.prefit", optional=True)
+    inf = section("inference")
+    for key, hi in (("t0", T - 1), ("steps", T)):  # t0 indexes this checkpoint's own schedule
+        v = inf.get(key, 1)
+        if isinstance(v, bool) or not isinstance(v, int) or not (0 if key == "t0" else 1) <= v <= hi:
+            raise FileFormatError(f"{path}: inference.{key} = {short_repr(v)} must be an integer in range")
+    _check_weights(inf.get("fit"), f"{path}: inference.fit", optional=True)
+
+
+def _check_weights(v: Any, where: str, *, optional: bool) -> None:
+    """A pose-fit setting: an object of finite, non-negative numbers (``order``/``iterations``: ints)."""
+    if v is None and optional:
+        return
+    if not isinstance(v, dict):
+        raise FileFormatError(f"{where} must be an object, got {type(v).__name__}")
+    for k, x in v.items():
+        ok = finite_number(x) and x >= 0 and (k not in ("order", "iterations") or isinstance(x, int))
+        if k not in ("trans", "rot", "fingers", "order", "iterations") or not ok:
+            raise FileFormatError(
+                f"{where}.{k} = {short_repr(x)}: expected trans/rot/fingers >= 0, order, iterations"
+            )
 
 
 #: safetensors dtypes a weight may be stored in (they are cast to the network's float32).

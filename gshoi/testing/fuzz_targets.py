@@ -269,10 +269,11 @@ def _tiny_checkpoint(rep: str, out: Path) -> dict[str, bytes]:
 
 
 def checkpoint_samples(shipped: bool = True) -> list[Sample]:
-    """Tiny checkpoints (the shipped configs with a small network) and, with ``shipped``, the j2gs one."""
+    """Tiny checkpoints (the shipped configs with a small network: conditional j2gs and anchor, the
+    j2gs prior) and, with ``shipped``, the j2gs one."""
     out = []
     with tempfile.TemporaryDirectory() as tmp:
-        for rep in ("j2gs", "anchor"):
+        for rep in ("j2gs", "anchor", "j2gs_prior"):
             out.append(Sample(_tiny_checkpoint(rep, Path(tmp) / rep), "", f"seed tiny {rep} checkpoint"))
     if shipped:
         files = {p.name: p.read_bytes() for p in sorted((SHIPPED / "j2gs").iterdir()) if p.is_file()}

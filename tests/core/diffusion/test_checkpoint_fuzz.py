@@ -81,6 +81,10 @@ def test_a_valid_tiny_checkpoint_loads(tmp_path, tiny):
             r"representation\.config: .*n_anchors=0",
         ),
         (lambda c: c.update(version="1"), r"'version' must be an integer"),
+        (lambda c: c.update(inference=[1]), r"'inference' must be an object"),
+        (lambda c: c["inference"].update(t0=5000), r"inference\.t0 = 5000 must be an integer"),
+        (lambda c: c["inference"].update(fit={"trans": -1}), r"inference\.fit\.trans = -1"),
+        (lambda c: c["representation"].update(pairs=[]), r"representation\.pairs must be an object"),
     ],
 )
 def test_bad_configs_are_refused_naming_the_field(tmp_path, tiny, edit, match):
@@ -100,10 +104,10 @@ def test_bad_configs_are_refused_naming_the_field(tmp_path, tiny, edit, match):
         (lambda h: h["frame_emb"].update(shape=[10**12]), r"tensor 'frame_emb' has shape \[1000000000000\]"),
         (lambda h: h["frame_emb"].update(dtype="I8"), r"tensor 'frame_emb': entry .* needs a float dtype"),
         (
-            lambda h: h["head_tok.bias"].update(data_offsets=[0, 32]),
+            lambda h: h["anchor_mlp.2.bias"].update(data_offsets=[0, 32]),
             r"tensor '.*' ?'?s? ?data_offsets overlap",
         ),
-        (lambda h: h.pop("head_tok.bias"), r"missing \['head_tok\.bias'\]"),
+        (lambda h: h.pop("anchor_mlp.0.bias"), r"missing \['anchor_mlp\.0\.bias'\]"),
         (lambda h: h["frame_emb"].update(data_offsets=[0, 10**12]), r"tensor 'frame_emb': data_offsets"),
     ],
 )
