@@ -31,22 +31,20 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from gshoi.versions import with_versions
 
 log = logging.getLogger("bench.denoise_table")
 
 
-def _mpjpe(a, b) -> float:
-    return float(np.linalg.norm(np.asarray(a, dtype=np.float64) - b, axis=-1).mean() * 1e3)
-
-
 def main() -> None:
-    from scipy.ndimage import gaussian_filter1d
+    from fit_smoothness import lowpass
     from tqdm import tqdm
 
     from gshoi.data.dataset import Dataset, check_name
     from gshoi.denoiser import Denoiser
+    from gshoi.eval.metrics import mpjpe as _mpjpe
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
@@ -72,7 +70,7 @@ def main() -> None:
         gt = np.asarray(ds.load_track(sid, "gt").keypoints, dtype=np.float64)
         g = ds.object_gaussians(ds.object_of(sid))
         rows.setdefault("input", []).append(_mpjpe(track.keypoints, gt))
-        lp = gaussian_filter1d(np.asarray(track.keypoints, np.float64), 3.0, axis=0, mode="nearest")
+        lp = lowpass(track.keypoints)
         for name, joints in (("lowpass", lp), ("fitonly", np.asarray(track.keypoints))):
             fitted = base.fit(torch.as_tensor(joints).float(), track)
             out = base.depenetrate(fitted, g)[0]

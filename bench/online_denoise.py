@@ -25,14 +25,11 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def _jitter(kp: np.ndarray, fps: float) -> float:
-    return float(np.linalg.norm(kp[2:] - 2 * kp[1:-1] + kp[:-2], axis=-1).mean() * fps**2)
-
-
 def main() -> None:
     from tqdm import tqdm
 
     from gshoi.data.dataset import Dataset
+    from gshoi.eval.metrics import jitter, mpjpe
     from gshoi.online import OnlineDenoiser
     from gshoi.versions import with_versions
     from hardware.teleop.config import TeleopConfig
@@ -50,6 +47,7 @@ def main() -> None:
     c = TeleopConfig()
     rows: dict[str, dict[str, list[float]]] = {}
     per_frame: list[float] = []
+    gt_jitter: list[float] = []
     live = None
     t_all = time.perf_counter()
     for sid in tqdm(ds.sequences(a.split), desc=f"online {a.split}/{a.source}", unit="seq"):
@@ -57,6 +55,7 @@ def main() -> None:
         gt = np.asarray(ds.load_track(sid, "gt").keypoints, dtype=np.float64)
         kp = np.asarray(track.keypoints, dtype=np.float64)
         fps = float(track.fps)
+        gt_jitter.append(jitter(gt, fps))
         g = ds.object_gaussians(ds.object_of(sid))
         live = OnlineDenoiser(g, a.checkpoint)
         one = HandOneEuro(
@@ -73,17 +72,15 @@ def main() -> None:
         for name, out in outs.items():
             out = np.asarray(out)
             r = rows.setdefault(name, {"mpjpe_mm": [], "jitter_mps2": []})
-            r["mpjpe_mm"].append(float(np.linalg.norm(out - gt, axis=-1).mean() * 1e3))
-            r["jitter_mps2"].append(_jitter(out, fps))
-    gt_jitter = float(np.mean([_jitter(np.asarray(ds.load_track(s, "gt").keypoints), 30.0)
-                               for s in ds.sequences(a.split)]))  # fmt: skip
+            r["mpjpe_mm"].append(mpjpe(out, gt))
+            r["jitter_mps2"].append(jitter(out, fps))
     pf = np.asarray(per_frame[len(per_frame) // 10 :])  # the first tenth warms up
     result = {
         "benchmark": "causal frame-by-frame denoising against causal filters",
         "data": a.data, "split": a.split, "source": a.source, "sequences": len(ds.sequences(a.split)),
         "checkpoint": str(live.checkpoint) if live else None,
         "methods": {k: {m: round(float(np.mean(v)), 3) for m, v in r.items()} for k, r in rows.items()},
-        "gt_jitter_mps2": round(gt_jitter, 3),
+        "gt_jitter_mps2": round(float(np.mean(gt_jitter)), 3),
         "online_ms_per_frame_p50": round(float(np.median(pf)) * 1e3, 3),
         "online_ms_per_frame_p99": round(float(np.percentile(pf, 99)) * 1e3, 3),
         "threads": 1, "seconds": round(time.perf_counter() - t_all, 1),

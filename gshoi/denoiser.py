@@ -292,7 +292,7 @@ class Denoiser:
                 from gshoi.reprs.pairs import prefit_track
 
                 t = time.perf_counter()
-                track = prefit_track(track, self.prefit)
+                track = prefit_track(track, self.prefit, self._hand_for(track))
                 times["prefit_s"] = time.perf_counter() - t
             joints, more = self.denoise_joints(torch.as_tensor(track.keypoints), gaussians, generator=gen)
             times.update(more)

@@ -104,13 +104,13 @@ class OnlineDenoiser:
         span = (self.window - 1) / self.fps
         while len(hist) > 2 and hist[1][0] <= t - span:
             hist.popleft()
+        if len(hist) == 1:  # the first frame: held over the whole window
+            return kp.expand(self.window, *kp.shape).clone()
         times = np.array([h[0] for h in hist])
         frames = torch.stack([h[1] for h in hist])  # [H, 21, 3]
         want = t - (self.window - 1 - np.arange(self.window)) / self.fps
         want = np.clip(want, times[0], times[-1])  # before the first frame: the first frame
-        j = np.clip(np.searchsorted(times, want, side="right"), 1, len(times) - 1) if len(times) > 1 else None
-        if j is None:
-            return frames[[0] * self.window]
+        j = np.clip(np.searchsorted(times, want, side="right"), 1, len(times) - 1)
         t0, t1 = times[j - 1], times[j]
         w = torch.as_tensor(np.clip((want - t0) / np.maximum(t1 - t0, 1e-12), 0.0, 1.0), dtype=frames.dtype)
         return frames[j - 1] + w[:, None, None] * (frames[j] - frames[j - 1])

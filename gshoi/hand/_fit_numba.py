@@ -29,6 +29,7 @@ from gshoi.hand._stream_ik_numba import (
     keypoint_jacobian,
     normal_equations,
     rodrigues,
+    so3_series,
 )
 
 
@@ -43,17 +44,7 @@ def left_jacobian(w, out):
     else:
         a = (1.0 - math.cos(th)) / th2
         b = (th - math.sin(th)) / (th2 * th)
-    x, y, z = w[0], w[1], w[2]
-    # I + a [w]× + b [w]×², with [w]×² = w wᵀ − θ² I
-    out[0, 0] = 1.0 + b * (x * x - th2)
-    out[1, 1] = 1.0 + b * (y * y - th2)
-    out[2, 2] = 1.0 + b * (z * z - th2)
-    out[0, 1] = -a * z + b * x * y
-    out[1, 0] = a * z + b * x * y
-    out[0, 2] = a * y + b * x * z
-    out[2, 0] = -a * y + b * x * z
-    out[1, 2] = -a * x + b * y * z
-    out[2, 1] = a * x + b * y * z
+    so3_series(w, a, b, out)
 
 
 @_jit

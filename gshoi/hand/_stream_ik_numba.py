@@ -47,16 +47,23 @@ def rodrigues(w, out):
     else:
         k1 = math.sin(th) / th
         k2 = (1.0 - math.cos(th)) / th2
+    so3_series(w, k1, k2, out)
+
+
+@_jit
+def so3_series(w, a, b, out):
+    """out [3, 3] = I + a [w]× + b [w]×² for w [3]: the form of exp (Rodrigues) and of the left
+    Jacobian of SO(3), which differ only in the coefficients a, b."""
     x, y, z = w[0], w[1], w[2]
-    out[0, 0] = 1.0 - k2 * (y * y + z * z)
-    out[1, 1] = 1.0 - k2 * (x * x + z * z)
-    out[2, 2] = 1.0 - k2 * (x * x + y * y)
-    out[0, 1] = -k1 * z + k2 * x * y
-    out[1, 0] = k1 * z + k2 * x * y
-    out[0, 2] = k1 * y + k2 * x * z
-    out[2, 0] = -k1 * y + k2 * x * z
-    out[1, 2] = -k1 * x + k2 * y * z
-    out[2, 1] = k1 * x + k2 * y * z
+    out[0, 0] = 1.0 - b * (y * y + z * z)
+    out[1, 1] = 1.0 - b * (x * x + z * z)
+    out[2, 2] = 1.0 - b * (x * x + y * y)
+    out[0, 1] = -a * z + b * x * y
+    out[1, 0] = a * z + b * x * y
+    out[0, 2] = a * y + b * x * z
+    out[2, 0] = -a * y + b * x * z
+    out[1, 2] = -a * x + b * y * z
+    out[2, 1] = a * x + b * y * z
 
 
 @_jit

@@ -18,7 +18,6 @@ noisy window; ``anchor_idx`` [N, A] long (the context's anchors); ``sequence``, 
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import logging
@@ -226,22 +225,20 @@ def load_pair_data(
     return training_pairs(train), val, rc
 
 
-def prefit_track(track, prefit: dict):
-    """The denoiser's pose fit of a track's own keypoints, with the ``prefit`` smoothness settings."""
+def prefit_track(track, prefit: dict, hand=None):
+    """The denoiser's pose fit of a track's own keypoints, with the ``prefit`` smoothness settings.
+
+    ``hand``: the track's hand model (default: the built-in hand of its side)."""
+    from gshoi.data.noise import _openhand
     from gshoi.hand.fit import Smoothness, fit_track
 
-    if track.hand_model not in ("openhand", "builtin", ""):
-        raise GshoiError(f"the pre-fit needs the built-in hand; this track uses {track.hand_model!r}")
+    if hand is None:
+        if track.hand_model not in ("openhand", "builtin", ""):
+            raise GshoiError(f"the pre-fit of a {track.hand_model!r} track needs its hand: pass hand=...")
+        hand = _openhand(track.side)
     kw = dict(prefit)
     iterations = int(kw.pop("iterations", 30))
-    return fit_track(_open_hand(track.side), track.keypoints, track, Smoothness(**kw), iterations)
-
-
-@functools.lru_cache(maxsize=2)
-def _open_hand(side: str):
-    from gshoi.hand import OpenHand
-
-    return OpenHand(side=side)
+    return fit_track(hand, track.keypoints, track, Smoothness(**kw), iterations)
 
 
 def training_pairs(p: dict[str, Tensor]) -> dict[str, Tensor]:
