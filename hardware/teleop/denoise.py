@@ -13,8 +13,8 @@ In stepped (replay) mode the worker runs inline (``synchronous=True``), so a rep
 deterministic; the denoise time is measured either way (``stats()["denoise_ms"]``).
 
 ``--denoise online`` (:func:`make_online_fn`): every accepted frame's keypoints go through the
-causal denoiser (:class:`gshoi.online.OnlineDenoiser`) in the control thread, before the
-retargeting, in the object's frame; the loop times it as its own ``online`` stage.
+causal denoiser (:class:`gshoi.online.OnlineDenoiser`), before the retargeting, in the object's
+frame, in a worker that the control thread never waits for (:mod:`hardware.teleop.online`).
 """
 
 from __future__ import annotations
@@ -46,16 +46,23 @@ def make_online_fn(online: Any, object_pose: np.ndarray | None = None) -> Online
     """An :data:`OnlineFn` over a :class:`gshoi.online.OnlineDenoiser` (``online.step(kp, t)``).
 
     ``object_pose`` [4, 4] maps the object's frame into the tracker's (default identity); each
-    frame goes into the object's frame, is denoised with its time, and comes back.
+    frame goes into the object's frame, is denoised with its time, and comes back. The
+    function's ``reset()`` resets the denoiser's past (the loop's re-engagement calls it).
     """
-    M = np.eye(4) if object_pose is None else np.asarray(object_pose, dtype=np.float64)
-    R, t = M[:3, :3], M[:3, 3]
+    return _ObjectFrameOnline(online, np.eye(4) if object_pose is None else object_pose)
 
-    def fn(keypoints: np.ndarray, t_frame: float) -> np.ndarray:
-        kp_obj = (np.asarray(keypoints, dtype=np.float64) - t) @ R  # Rᵀ (x − t), row vectors
-        return online.step(kp_obj, t=t_frame) @ R.T + t
 
-    return fn
+class _ObjectFrameOnline:
+    def __init__(self, online: Any, object_pose: np.ndarray) -> None:
+        M = np.asarray(object_pose, dtype=np.float64)
+        self.online, self.R, self.t = online, M[:3, :3], M[:3, 3]
+
+    def __call__(self, keypoints: np.ndarray, t_frame: float) -> np.ndarray:
+        kp_obj = (np.asarray(keypoints, dtype=np.float64) - self.t) @ self.R  # Rᵀ (x − t), row vectors
+        return self.online.step(kp_obj, t=t_frame) @ self.R.T + self.t
+
+    def reset(self) -> None:
+        self.online.reset()
 
 
 class TriggerDenoise:

@@ -42,6 +42,7 @@ from hardware.trackers.base import HandFrame
 from .config import TeleopConfig
 from .denoise import OnlineFn, TriggerDenoise
 from .oneeuro import HandOneEuro
+from .online import OnlineStage
 from .record import FLAG_CONNECTED, FLAG_NEW_FRAME, FLAG_TRIGGER, Recorder
 from .safety import STATE_CODE, STATES, Supervisor
 from .timing import Ring, StageTimes, StatusLine, set_rt_priority
@@ -92,8 +93,8 @@ class TeleopLoop:
         ik: a :class:`gshoi.hand.stream_ik.StreamingIK` (default: built for ``config.side``).
         retargeter: a :class:`hardware.retarget.LeapRetargeter` (default: a new one).
         denoise_fn: the trigger mode's :data:`hardware.teleop.denoise.DenoiseFn`.
-        online_fn: the online mode's :data:`hardware.teleop.denoise.OnlineFn` (its failures on a
-            frame are counted as ``online_failed`` and the frame goes on undenoised).
+        online_fn: the online mode's :data:`hardware.teleop.denoise.OnlineFn`, run by an
+            :class:`hardware.teleop.online.OnlineStage` (a worker; inline in stepped mode).
         record: write a recording here (:mod:`hardware.teleop.record`).
         header: extra header fields for the recording (tracker and servo specs...).
         status: show the one-line status on stderr.
@@ -149,7 +150,8 @@ class TeleopLoop:
             else None
         )
         self._denoise_fn = denoise_fn
-        self.online = online_fn if config.denoise == "online" else None
+        self._online_fn = online_fn if config.denoise == "online" else None
+        self.online: OnlineStage | None = None
         self.denoise: TriggerDenoise | None = None
         self._record_path = None if record is None else Path(record)
         self._header = dict(header or {})
@@ -207,6 +209,10 @@ class TeleopLoop:
         self.last_command = self.supervisor.command.copy()
         if self._denoise_fn is not None and self.cfg.denoise == "trigger":
             self.denoise = TriggerDenoise(self._denoise_fn, self.cfg, synchronous=stepped, deferred=deferred)
+        if self._online_fn is not None:
+            self.online = OnlineStage(
+                self._online_fn, synchronous=stepped, max_age_s=self.cfg.online_max_age_s
+            )
         if self._record_path is not None:
             header = {
                 **self._header,
@@ -299,6 +305,8 @@ class TeleopLoop:
                     log.exception("tracker close failed")
             if self.denoise is not None:
                 self.denoise.close()
+            if self.online is not None:
+                self.online.close()
             if self.recorder is not None:
                 try:
                     self.recorder.close(self._end_summary())
@@ -403,12 +411,6 @@ class TeleopLoop:
             return "low_confidence"
         return None
 
-    def _refuse_once(self, why: str, exc: Exception) -> None:
-        """Count a stage that failed on a frame the loop still uses; log the first of each kind."""
-        if self.refused.get(why, 0) == 0:
-            log.warning("%s: %s (counted; later ones are not logged)", why, exc)
-        self.refused[why] = self.refused.get(why, 0) + 1
-
     def _refuse(self, why: str) -> None:
         self.counts["refused"] += 1
         self.refused[why] = self.refused.get(why, 0) + 1
@@ -456,12 +458,9 @@ class TeleopLoop:
                         else self.filter(ik_res.keypoints, frame.timestamp)
                     )
                     T.add("filter", time.perf_counter() - a)
-                    if self.online is not None:
+                    if self.online is not None:  # never waits (a worker, or inline in stepped mode)
                         a = time.perf_counter()
-                        try:
-                            kp = self.online(kp, frame.timestamp)
-                        except GshoiError as exc:  # keep the loop alive: this frame goes on undenoised
-                            self._refuse_once("online_failed", exc)
+                        kp = self.online(kp, frame.timestamp)
                         T.add("online", time.perf_counter() - a)
                     hand_kp = kp
                     a = time.perf_counter()
@@ -519,6 +518,8 @@ class TeleopLoop:
             self.retargeter.reset()
             if self.filter is not None:
                 self.filter.reset()
+            if self.online is not None:
+                self.online.reset()
         self.state_ticks[dec.state] += 1
         a = time.perf_counter()
         if self.recorder is not None:
@@ -624,6 +625,8 @@ class TeleopLoop:
         }
         if self.denoise is not None:
             out["trigger"] = self.denoise.stats()
+        if self.online is not None:
+            out["online"] = self.online.stats()
         if self.recorder is not None:
             out["recording"] = {"path": str(self.recorder.path), **self.recorder.counts}
         if not brief:

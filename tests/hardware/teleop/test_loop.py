@@ -147,9 +147,35 @@ def test_online_mode_denoises_every_accepted_frame_and_survives_its_failures():
     on, stats, loop = run(demo_steps(), cfg, online_fn=online)
     frames = 40 - len(BAD)  # every accepted frame once, with its own time
     assert len(seen) == frames and seen == sorted(seen) and seen[0] == 100.0
-    assert stats["refused_by_reason"]["online_failed"] == 1 and not np.allclose(off, on)
+    assert stats["online"]["failures"] == 1 and not np.allclose(off, on)
+    # the failed frame gets the previous frame's correction (33 ms old), so every frame has one
+    assert stats["online"]["synchronous"] and stats["online"]["applied"] == frames
     assert np.all(np.abs(np.diff(on, axis=0)) <= HAND.max_step_rad + 1e-12)  # the safety layer still caps
     assert loop.times.summary()["online"]["count"] == frames
+
+
+def test_the_loop_resets_the_online_denoiser_when_tracking_re_engages():
+    resets = []
+
+    class Fn:
+        def __call__(self, kp, t):
+            return kp
+
+        def reset(self):
+            resets.append(True)
+
+    steps = demo_steps()
+    for s in steps:  # 0.4 s without frames (frames 12..23): the watchdog holds, then re-engages
+        if s.frame is not None and 12 <= s.frame.seq <= 23:
+            s.frame, s.new_frames = None, []
+    cfg = TeleopConfig(reengage_s=0.1, ramp_s=0.2, denoise="online")
+    loop = TeleopLoop(None, NullServoHand(HAND), cfg, online_fn=Fn(), status=False)
+    ik_resets = []
+    ik_reset = loop.ik.reset
+    loop.ik.reset = lambda: ik_resets.append(True) or ik_reset()
+    stats = loop.run_stepped(steps)
+    # the denoiser's past is reset with the IK's warm start, each time the watchdog asks for it
+    assert stats["reengages"] >= 1 and len(resets) == len(ik_resets) >= stats["reengages"]
 
 
 def test_make_online_fn_works_in_the_object_frame():
