@@ -20,6 +20,7 @@ from packaging.utils import canonicalize_name
 
 ROOT = Path(__file__).resolve().parents[1]
 BUILD_TOOLS = ("pip", "setuptools")  # installed from the lock before gshoi; nothing requires them
+LOCKED_EXTRA = "dev"  # what `make` installs (`pip install -e ".[dev]"`); the lock covers exactly it
 
 
 def read_lock(path: Path) -> tuple[dict[str, str], list[str]]:
@@ -41,13 +42,25 @@ def read_lock(path: Path) -> tuple[dict[str, str], list[str]]:
     return pins, problems
 
 
-def declared(pyproject: Path) -> list[Requirement]:
-    """Every requirement of gshoi and all its extras, with self-references (gshoi[sim]) expanded."""
+def declared(pyproject: Path, root_extra: str = LOCKED_EXTRA) -> list[Requirement]:
+    """Every requirement of gshoi and of the extras that ``gshoi[root_extra]`` pulls in, with
+    self-references (gshoi[sim]) expanded. An extra outside it (``viz``: rerun-sdk, 187 MB) is
+    optional and not locked."""
     project = tomllib.loads(pyproject.read_text())["project"]
+    extras = project.get("optional-dependencies", {})
     reqs = [Requirement(r) for r in project["dependencies"]]
-    for extra in project.get("optional-dependencies", {}).values():
-        reqs += [Requirement(r) for r in extra]
-    return [r for r in reqs if canonicalize_name(r.name) != "gshoi"]
+    todo, seen = [root_extra], set()
+    while todo:
+        extra = todo.pop()
+        if extra in seen:
+            continue
+        seen.add(extra)
+        for r in map(Requirement, extras.get(extra, [])):
+            if canonicalize_name(r.name) == "gshoi":
+                todo += sorted(r.extras)
+            else:
+                reqs.append(r)
+    return reqs
 
 
 def lock_problems(pyproject: Path, lock: Path, makefile: Path) -> list[str]:
@@ -123,6 +136,8 @@ def test_checker_catches_each_kind_of_disagreement(tmp_path):
         "\n".join(f"{k}=={v}" for k, v in bad.items()) + "\nnumpy==2.4.6\nnot a pin\ngshoi==0.2.0\n"
     )
     problems = "\n".join(lock_problems(ROOT / "pyproject.toml", lock, ROOT / "Makefile"))
+    names = {canonicalize_name(r.name) for r in declared(ROOT / "pyproject.toml")}
+    assert {"mcap", "av", "mujoco", "pytest"} <= names and "rerun-sdk" not in names  # [viz] is not locked
     for expected in (
         "scipy>=1.11 is declared",
         "pins manifold3d==5.0.0, outside",

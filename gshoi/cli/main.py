@@ -32,6 +32,7 @@ from gshoi.cli import (
     servo,
     sim,
     teleop,
+    teleop_export,
     tracker,
     train,
 )
@@ -48,6 +49,7 @@ COMMANDS = (
     train,
     render,
     teleop,
+    teleop_export,
     hand,
     object_cmd,
     dataset,
