@@ -14,8 +14,10 @@ Offscreen GL: MuJoCo picks its backend from ``MUJOCO_GL`` when first imported; t
 software rasteriser, where there is no GPU, would otherwise take every core from the control
 thread); the worker also lowers its own priority (``nice``). If the renderer cannot be
 created the video is given up with a logged error and the run goes on (``error`` in
-:meth:`stats`). Formats: ``.gif`` (Pillow, palette per frame) and ``.mp4`` (imageio with an
-ffmpeg plugin, when installed; :func:`check_video_path` says up front if it is not).
+:meth:`stats`). Formats: ``.gif`` (Pillow, palette per frame, one frame per 1/fps) and ``.mp4``
+(H.264, yuv420p, through PyAV, the ``video`` extra: :func:`check_video_path` says up front if it
+is missing; each frame is stamped at its run time on the 1/fps grid, so dropped snapshots
+leave the video in real time instead of speeding it up).
 """
 
 from __future__ import annotations
@@ -38,12 +40,6 @@ VIDEO_SUFFIXES = (".gif", ".mp4")
 
 def _mp4_writer_available() -> bool:
     try:
-        import imageio_ffmpeg  # noqa: F401
-
-        return True
-    except ImportError:
-        pass
-    try:
         import av  # noqa: F401
 
         return True
@@ -59,8 +55,8 @@ def check_video_path(path: str | Path) -> Path:
         raise GshoiError(f"--video {p}: use a .gif or .mp4 file name")
     if suffix == ".mp4" and not _mp4_writer_available():
         raise GshoiError(
-            f"--video {p}: writing MP4 needs imageio-ffmpeg or PyAV, which are not installed; "
-            "write a .gif instead (Pillow)"
+            f"--video {p}: writing MP4 needs PyAV, which is not installed: pip install 'gshoi[video]' "
+            "(or write a .gif, with Pillow)"
         )
     if not p.parent.exists():
         raise GshoiError(f"--video {p}: folder {p.parent} does not exist")
@@ -101,6 +97,10 @@ class SimVideo:
         w, h = (int(size[0]), int(size[1]))
         if not (16 <= w <= 4096 and 16 <= h <= 4096):
             raise GshoiError(f"video size must be 16…4096 pixels per side, got {size}")
+        if Path(path).suffix.lower() == ".mp4" and (w % 2 or h % 2):
+            raise GshoiError(
+                f"--video {path}: MP4 (H.264, yuv420p) needs an even width and height, got {w}x{h}"
+            )
         if w > int(model.vis.global_.offwidth) or h > int(model.vis.global_.offheight):
             model.vis.global_.offwidth, model.vis.global_.offheight = max(w, 640), max(h, 480)
         self.model = model
@@ -256,11 +256,7 @@ class SimVideo:
                         loop=0,
                     )
                 else:
-                    import imageio.v2 as imageio
-
-                    with imageio.get_writer(tmp, format="FFMPEG", fps=self.fps) as w:
-                        for f in frames:
-                            w.append_data(np.asarray(f))
+                    write_mp4(tmp, [np.asarray(f) for f in frames], self._times[: len(frames)], self.fps)
             log.info("--video: wrote %d frames to %s", len(frames), self.path)
         elif self.error is None:
             self.error = "no frames were rendered"
@@ -277,6 +273,28 @@ class SimVideo:
             "written": bool(n) and self.path.exists(),
             "error": self.error,
         }
+
+
+def write_mp4(path: str | Path, frames: list[np.ndarray], times: list[float], fps: float) -> None:
+    """Write RGB ``frames`` [H, W, 3] uint8 as an H.264 MP4 (PyAV); frame ``k`` is shown from
+    ``times[k]`` (seconds, rounded to the 1/fps grid; a dropped snapshot is a longer frame)."""
+    from fractions import Fraction
+
+    av = require("av", "video")
+    rate = Fraction(fps).limit_denominator(1001)
+    h, w = frames[0].shape[:2]
+    with av.open(str(path), mode="w", format="mp4") as out:
+        stream = out.add_stream("libx264", rate=rate)
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        stream.codec_context.time_base = 1 / rate
+        stream.options = {"crf": "23", "preset": "veryfast"}
+        last = -1
+        for img, t in zip(frames, times, strict=True):
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img, dtype=np.uint8), format="rgb24")
+            last = frame.pts = max(last + 1, round((t - times[0]) * rate))
+            frame.time_base = 1 / rate
+            out.mux(stream.encode(frame))
+        out.mux(stream.encode(None))
 
 
 #: Seconds the renderer process may take for its first frame (GL start-up) and for each later one.

@@ -4,6 +4,8 @@ torque off; the video writer (sim/video.py)."""
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -161,6 +163,48 @@ def test_video_writes_a_gif_of_the_motion_without_blocking(sphere_model, tmp_pat
         im.seek(im.n_frames - 1)
         last = np.asarray(im.convert("RGB"), dtype=np.float64)
     assert np.abs(first - last).mean() > 1.0  # the hand moved between the first and last frame
+
+
+def test_video_writes_an_mp4_that_decodes_to_every_rendered_frame(sphere_model, tmp_path):
+    av = pytest.importorskip("av")
+    from sim import constants as C
+    from sim.video import SimVideo
+
+    sim = _sim(sphere_model)
+    sim.reset(np.zeros(16))
+    sim.set_torque(True)
+    path = tmp_path / "run.mp4"
+    video = SimVideo(sphere_model.model, path, fps=10, size=(96, 72), camera=C.LEAP_CAMERA, block=True)
+    for k in range(16):  # 1.6 s offered at 10 Hz, every one due and kept (block)
+        sim.set_target(np.full(16, 0.08 * k))
+        sim.advance(0.1)
+        video.offer(0.1 * k, sim.snapshot)
+    stats = video.close()
+    if stats["error"] and "unavailable" in stats["error"]:
+        pytest.skip(f"no offscreen GL here: {stats['error']}")
+    assert stats["rendered"] == 16 and stats["written"]
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264"
+        frames = list(container.decode(stream))
+        pts = [float(f.pts * f.time_base) for f in frames]
+        rgb = [f.to_ndarray(format="rgb24").astype(np.float64) for f in frames]
+    assert len(frames) == 16 and all(f.width == 96 and f.height == 72 for f in frames)
+    assert pts == pytest.approx([0.1 * k for k in range(16)], abs=1e-6)  # the run's times
+    assert np.abs(rgb[0] - rgb[-1]).mean() > 1.0  # the hand moved
+
+
+def test_mp4_video_needs_pyav_and_even_sizes(hand_model, tmp_path, monkeypatch):
+    from gshoi.errors import GshoiError
+    from sim.video import SimVideo, check_video_path
+
+    pytest.importorskip("av")
+    assert check_video_path(tmp_path / "a.mp4").suffix == ".mp4"
+    with pytest.raises(GshoiError, match="even width and height"):
+        SimVideo(hand_model.model, tmp_path / "a.mp4", size=(65, 48))
+    monkeypatch.setitem(sys.modules, "av", None)  # as if the extra were not installed
+    with pytest.raises(GshoiError, match=r"pip install 'gshoi\[video\]'"):
+        check_video_path(tmp_path / "a.mp4")
 
 
 def test_video_path_checks(tmp_path):
