@@ -6,7 +6,8 @@ recording in stepped mode (its recorded ticks, the same commands); ``replay:TRAC
 through a pose track at ``--rate``. ``--servo sim`` injects the MuJoCo LEAP hand of
 :mod:`sim.leap_hand` (with ``--object`` in its scene) into the hardware layer's servo adapter
 (:mod:`hardware.servo.plant`); ``--video`` renders it (:mod:`sim.video`); ``--force-feedback``
-drives a LucidGloves glove from the contact depth (:mod:`hardware.teleop.haptics`).
+drives a LucidGloves glove from the contact depth (:mod:`hardware.teleop.haptics`); ``--view
+rerun[:FILE.rrd]`` shows the run live in rerun (:mod:`hardware.teleop.viz`).
 ``--seconds``, SIGINT and SIGTERM end the run cleanly: the control thread stops, torque goes
 off, the recording is closed and the stats are written; a run stopped by a signal exits 3
 (``gshoi: stopped: ...``), like ``gshoi dataset make``.
@@ -307,6 +308,10 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         from sim.video import check_video_path
 
         check_video_path(args.video)
+    if args.view:
+        from hardware.teleop.viz import parse_view_spec
+
+        view_save = parse_view_spec(args.view)
     tracker = open_tracker(args.tracker)
     if args.force_feedback and not hasattr(tracker, "send_force_feedback"):
         raise GshoiError(
@@ -345,7 +350,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     online_fn = _online_fn(args, gaussians_path) if cfg.denoise == "online" else None
     header = {"tracker": args.tracker, "servo": args.servo, "hand": str(args.hand)}
     observers, extras = [], {}
-    video = ff = None
+    video = ff = view = None
     if args.video:
         from sim import constants as SC
         from sim.video import SimVideo
@@ -362,6 +367,19 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     if args.force_feedback:
         ff, observer = _force_feedback(tracker, servo, kind, mesh_spec, pose, args.config)
         observers.append(observer)
+    if args.view:
+        from hardware.teleop.viz import make_view
+
+        view = make_view(
+            view_save,
+            hand_cfg.joint_names,
+            tracker=tracker,
+            side=cfg.side,
+            object_spec=mesh_spec,
+            gaussians_path=gaussians_path,
+            object_pose=pose,
+        )
+        observers.append(view)
     loop = TeleopLoop(
         tracker,
         servo,
@@ -404,6 +422,8 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     finally:
         if video is not None:
             extras["video"] = video.close()
+        if view is not None:
+            extras["view"] = view.close()
         if stats is None:
             stats = loop.stats()
             stats["error"] = True
@@ -459,10 +479,14 @@ def register(subparsers) -> None:
     p.add_argument("--rate", type=float, default=None, help="control rate in Hz (default 120)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--record", help="write a recording (.gstl) here")
-    p.add_argument("--video", help="--servo sim: write a video of the run (.gif; .mp4 with imageio-ffmpeg)")
+    p.add_argument("--video", help="--servo sim: write a video of the run (.gif; .mp4 with gshoi[video])")
     p.add_argument("--video-fps", type=float, default=15.0, help="video frames per second (default 15)")
     p.add_argument(
         "--video-size", type=_video_size, default=(320, 240), help="video WIDTHxHEIGHT (default 320x240)"
+    )
+    p.add_argument(
+        "--view",
+        help="rerun: a live view in the rerun viewer (spawned); rerun:FILE.rrd: save it (gshoi[viz])",
     )
     p.add_argument(
         "--force-feedback",
