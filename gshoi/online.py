@@ -1,9 +1,10 @@
-"""Live, frame-by-frame denoising with a causal conditional network (issue 15, item 4).
+"""Live, frame-by-frame denoising with a conditional network (issue 15, item 4).
 
 :class:`OnlineDenoiser` takes one noisy keypoint frame [21, 3] at a time and returns its
-denoised version at once, using only that frame and the ``W − 1`` before it (the network's
-attention is causal, ``ModelConfig.causal``, so the last frame of a window never saw the
-future in training either). Per frame it:
+denoised version at once, using only that frame and the ``W − 1`` before it: the network sees
+a window that *ends* at the present frame, and the present frame's correction is used. That is
+causal whatever the network's attention: the last frame of every training window had no
+later frames either. Per frame it:
 
 1. appends the frame to a ring of the last W frames (at the start of a track the first
    frame is repeated in front, so the window is always full). Frames given with their time
@@ -14,8 +15,17 @@ future in training either). Per frame it:
    them in between (the selection is the costly part of building the features);
 3. encodes the window with the checkpoint's representation (the anchor representation is
    the live default: J2GS renders thousands of joint cameras per window);
-4. runs the network once (one DDIM step from ``t0``, the checkpoint's inference setting) and
-   adds the predicted correction of the last frame to it.
+4. runs the network once (one DDIM step from ``t0``, the checkpoint's inference setting) from
+   the same starting noise every frame, and adds the predicted correction of the last frame
+   to it. The same noise makes the output a deterministic function of the window: on the
+   shipped ``anchor`` checkpoint's validation tracks (tracker noise) a new draw per frame gave
+   the same MPJPE (8.58 against 8.61 mm) at twice the jitter (5.2 against 2.4 m/s²).
+
+The default checkpoint is the shipped bidirectional ``anchor``: used this way it beat the
+causally trained ``anchor_causal`` (``gshoi train --causal``, each frame attending only to
+itself and earlier ones) by 0.9 mm on those tracks (8.61 against 9.54 mm; the input is 9.02):
+a causal mask takes from the present frame what the earlier frames learned from the frames
+after them inside the window. docs/teleop.md has the measurement.
 
 There is no pose fit and no GDP here: the teleop loop's streaming IK and its own safety layers
 come after it. ``bench/denoise.py`` measures the per-frame time.
@@ -60,12 +70,13 @@ class OnlineDenoiser:
         from gshoi.diffusion import load_diffusion
         from gshoi.reprs import get_representation
 
-        path = resolve_checkpoint(checkpoint, "anchor_causal")
+        path = resolve_checkpoint(checkpoint, "anchor")
         self.device = torch.device(device)
         self.model, self.diffusion, cfg = load_diffusion(path, device=self.device)
-        if not (getattr(self.model, "conditional", False) and getattr(self.model, "causal", False)):
+        if not getattr(self.model, "conditional", False):
             raise GshoiError(
-                f"{path} is not a causal conditional checkpoint (train one with `gshoi train --causal`)"
+                f"{path} is an unconditional prior; online denoising needs a conditional checkpoint "
+                "(the default, shipped:anchor, or one from `gshoi train --noise ...`)"
             )
         rcfg = dict(cfg.get("representation", {}))
         self.repr = get_representation(**rcfg.get("config", {"name": rcfg.get("name")}))
@@ -146,7 +157,7 @@ class OnlineDenoiser:
                 ctx = self.repr.context(J, self.gaussians, anchor_idx=self._anchors)
             self._since += 1
             x = self.repr.encode(J, ctx)[None]  # [1, W, 21, A, C]
-            g = torch.Generator().manual_seed(self._seed + self.frames_done)
+            g = torch.Generator().manual_seed(self._seed)  # the same noise every frame (docstring)
             delta = self.diffusion.denoise(self.model, x, t0=self.t0, sampler="ddim", steps=1, generator=g)
         out = (J[-1] + delta[0, -1]).double().cpu().numpy()
         self.frames_done += 1

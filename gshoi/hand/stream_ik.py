@@ -38,6 +38,7 @@ bad tracker frame never stops a control loop.
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, replace
 
@@ -242,6 +243,13 @@ class StreamingIK:
         self.reset()
 
     # -- state ------------------------------------------------------------------------------
+    def clone(self) -> StreamingIK:
+        """A solver with these settings and constants and a track of its own (the teleop loop's
+        online mode solves the denoised frames apart from the raw ones)."""
+        other = copy.copy(self)
+        other.reset()
+        return other
+
     def reset(self) -> None:
         """Forget the track: the next frame starts from a Kabsch fit of its palm keypoints."""
         self._R: np.ndarray | None = None  # [3, 3] previous solution

@@ -51,8 +51,6 @@ class TeleopConfig:
         denoise: "off", "trigger" (denoise the last window on a trigger, ease into it, hold
             until released) or "online" (the causal denoiser on every frame, in a worker:
             :mod:`hardware.teleop.online`).
-        online_max_age_s: the online mode applies the denoiser's newest correction only while it
-            is at most this old (its frame's time to the present frame's); older: undenoised.
         denoise_frames: frames of the window the trigger denoises (sampled at ``denoise_fps``).
         denoise_fps: frame rate the window is resampled to (the denoiser's training rate).
         trigger_ease_s: duration of the ease into (and back out of) the denoised pose.
@@ -87,7 +85,6 @@ class TeleopConfig:
     denoise_frames: int = 10
     denoise_fps: float = 30.0
     trigger_ease_s: float = 0.3
-    online_max_age_s: float = 0.25
     ik_iterations: int = 4
     status_interval_s: float = 0.5
     record_flush_s: float = 0.05
@@ -118,7 +115,6 @@ class TeleopConfig:
         number("oneeuro_beta_wrist", 0.0, 1e6)
         number("oneeuro_beta_fingers", 0.0, 1e6)
         number("denoise_fps", 0.0, 1e4, open_lo=True)
-        number("online_max_age_s", 0.0, 60.0, open_lo=True)
         if self.rest_after_s < self.hold_after_s:
             raise TeleopConfigError(
                 f"teleop config: rest_after_s ({self.rest_after_s}) must be ≥ hold_after_s "

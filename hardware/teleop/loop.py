@@ -1,10 +1,19 @@
-"""The teleop control loop: tracker → streaming IK → filter → online denoise → retarget → trigger
-denoise → safety → servo.
+"""The teleop control loop: tracker → streaming IK → filter → retarget → trigger denoise → safety
+→ servo, with the online denoiser beside it.
 
 Threads (docs/teleop.md has the diagram): the tracker's reader thread publishes frames; the
 control thread (:meth:`TeleopLoop.start`) ticks at ``rate_hz`` and runs :meth:`TeleopLoop.tick`
-on the newest frame; the trigger denoiser's worker, the recorder's writer and the status line
-each have their own thread, so that nothing slow or blocking runs on the control thread.
+on the newest frame; the online and trigger denoisers' workers, the recorder's writer and the
+status line each have their own thread, so that nothing slow or blocking runs on the control
+thread.
+
+Online mode (:mod:`hardware.teleop.online`): a new frame goes out at once through the IK, and
+its tracker keypoints go to the online denoiser's worker; when the denoised keypoints are back
+(a later tick, or at once in stepped mode) they go through an IK and filter of their own (warm
+starts and filter state that see only denoised frames) and the frame goes out again, denoised.
+The denoiser takes the tracker's keypoints, as it was trained: on the shipped ``anchor``
+checkpoint's validation tracks, denoising before the IK gave 8.17 mm against 8.43 after it
+(IK alone 8.68).
 
 Each tick is timed per stage (:data:`STAGES`); a tick that ends after the next one was due is an
 overrun (counted, and the missed ticks are skipped rather than bunched). Latency is measured
@@ -23,6 +32,7 @@ thread and disables torque (:meth:`close`).
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import threading
@@ -150,8 +160,13 @@ class TeleopLoop:
             else None
         )
         self._denoise_fn = denoise_fn
+        #: the online mode's own IK and filter, for the denoised frames (module docstring)
+        self.online_ik = self.ik.clone() if config.denoise == "online" else None
+        self.online_filter = copy.deepcopy(self.filter) if config.denoise == "online" else None
         self._online_fn = online_fn if config.denoise == "online" else None
         self.online: OnlineStage | None = None
+        self._online_wait: int | None = None  # the frame sent undenoised whose result is due
+        self._online_sent: float | None = None
         self.denoise: TriggerDenoise | None = None
         self._record_path = None if record is None else Path(record)
         self._header = dict(header or {})
@@ -180,6 +195,9 @@ class TeleopLoop:
         self._opened = False
         self.mode = "live"
         self.last_command: np.ndarray | None = None
+        #: the frame whose keypoints this tick used (None on ticks without an accepted frame);
+        #: an observer reads it to know which frame its ``keypoints`` came from
+        self.accepted_frame: HandFrame | None = None
         self.observers: list[Observer] = list(observers)
         self.observer_errors = 0
         self.rt_priority_applied = 0  # the control thread's SCHED_FIFO priority (0: normal)
@@ -191,6 +209,8 @@ class TeleopLoop:
         """Connect the servo hand (torque on) and read where it is; set up the recorder."""
         self.mode = "stepped" if stepped else "live"
         self.ik.warmup()
+        if self.online_ik is not None:
+            self.online_ik.warmup()
         warm_retarget = getattr(self.retargeter, "warmup", None)
         if warm_retarget is not None:  # compile (or load) the kernel before the first tick
             warm_retarget()
@@ -210,9 +230,7 @@ class TeleopLoop:
         if self._denoise_fn is not None and self.cfg.denoise == "trigger":
             self.denoise = TriggerDenoise(self._denoise_fn, self.cfg, synchronous=stepped, deferred=deferred)
         if self._online_fn is not None:
-            self.online = OnlineStage(
-                self._online_fn, synchronous=stepped, max_age_s=self.cfg.online_max_age_s
-            )
+            self.online = OnlineStage(self._online_fn, synchronous=stepped)
         if self._record_path is not None:
             header = {
                 **self._header,
@@ -433,9 +451,11 @@ class TeleopLoop:
         self._t_first = t if self._t_first is None else self._t_first
         self._t_last = t
         event, target, ik_res, hand_kp = "none", None, None, None
+        self.accepted_frame, online_result = None, False
         new = frame is not None and frame.seq != self._last_seq
         if new:
             self._last_seq = frame.seq
+            self._online_wait = None
             self.counts["frames"] += 1
             if self.mode == "live" and frame.data:
                 self._button_edge(frame)
@@ -460,18 +480,25 @@ class TeleopLoop:
                     T.add("filter", time.perf_counter() - a)
                     if self.online is not None:  # never waits (a worker, or inline in stepped mode)
                         a = time.perf_counter()
-                        kp = self.online(kp, frame.timestamp)
+                        self.online.submit(frame.keypoints, frame.timestamp, frame.seq)
+                        clean = self.online.result(frame.seq)
                         T.add("online", time.perf_counter() - a)
-                    hand_kp = kp
-                    a = time.perf_counter()
-                    q_leap = self.retargeter.retarget(kp, side=self.cfg.side)
-                    if self.retargeter.last_info.get("held"):
-                        self._refuse("retarget_held")
-                        event = "refused"
-                    else:
-                        target = leap_to_config(q_leap[None], self.servo.config)[0]
-                        event = "valid"
-                    T.add("retarget", time.perf_counter() - a)
+                        if clean is not None:
+                            kp = self._online_keypoints(clean, frame, kp)
+                        elif not self.online.synchronous:  # sent as it is now, and again
+                            self._online_wait = frame.seq  # denoised when the result is there
+                    hand_kp, self.accepted_frame = kp, frame
+                    event, target = self._retarget(kp)
+        elif self._online_wait is not None and frame is not None and frame.seq == self._online_wait:
+            a = time.perf_counter()
+            clean = self.online.result(frame.seq)
+            T.add("online", time.perf_counter() - a)
+            if clean is not None:  # this tick's frame, denoised: the same frame, sent again
+                self._online_wait, online_result = None, True
+                kp = self._online_keypoints(clean, frame, None)
+                if kp is not None:
+                    hand_kp, self.accepted_frame = kp, frame
+                    event, target = self._retarget(kp)
         a = time.perf_counter()
         triggered = synthetic = False
         if self.denoise is not None:
@@ -500,6 +527,10 @@ class TeleopLoop:
         command = self.servo.send(dec.command)
         done = time.perf_counter()
         T.add("send", done - a)
+        if self._online_wait is not None and new:
+            self._online_sent = done  # the undenoised write of the frame that waits
+        elif online_result and self.mode == "live" and self._online_sent is not None:
+            self.online.added.add(done - self._online_sent)
         self.last_command = command  # in effect on the device (e.g. rounded to encoder ticks)
         if self.observers:
             a = time.perf_counter()
@@ -520,6 +551,10 @@ class TeleopLoop:
                 self.filter.reset()
             if self.online is not None:
                 self.online.reset()
+                self.online_ik.reset()
+                if self.online_filter is not None:
+                    self.online_filter.reset()
+                self._online_wait = None
         self.state_ticks[dec.state] += 1
         a = time.perf_counter()
         if self.recorder is not None:
@@ -548,6 +583,31 @@ class TeleopLoop:
         T.add("tick", time.perf_counter() - tick_t0)
         self.counts["ticks"] += 1
         return command
+
+    def _online_keypoints(self, clean: np.ndarray, frame: HandFrame, fallback):
+        """The denoised tracker keypoints through the online chain's own IK (and filter): the
+        hand keypoints to retarget, or ``fallback`` when the IK cannot solve them."""
+        a = time.perf_counter()
+        res = self.online_ik.step(clean, frame.confidence_array())
+        self.times.add("ik", time.perf_counter() - a)
+        if not res.solved:
+            self._refuse("online_ik_failed")
+            return fallback
+        if self.online_filter is None:
+            return res.keypoints
+        return self.online_filter(res.keypoints, frame.timestamp)
+
+    def _retarget(self, kp: np.ndarray) -> tuple[str, np.ndarray | None]:
+        """Keypoints [21, 3] → ("valid", joint targets [J]), or ("refused", None) when held."""
+        a = time.perf_counter()
+        q_leap = self.retargeter.retarget(kp, side=self.cfg.side)
+        if self.retargeter.last_info.get("held"):
+            self._refuse("retarget_held")
+            out = "refused", None
+        else:
+            out = "valid", leap_to_config(q_leap[None], self.servo.config)[0]
+        self.times.add("retarget", time.perf_counter() - a)
+        return out
 
     def _observe(self, t: float, command: np.ndarray, keypoints) -> None:
         for obs in list(self.observers):

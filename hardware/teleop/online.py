@@ -1,23 +1,24 @@
-"""``--denoise online``: the causal denoiser in a worker that the control thread never waits for.
+"""``--denoise online``: the online denoiser in a worker that the control thread never waits for.
 
-The control thread hands every accepted frame's keypoints to :meth:`OnlineStage.__call__`,
-which returns at once. A worker thread runs the :data:`~hardware.teleop.denoise.OnlineFn`
-(the causal denoiser, :func:`~hardware.teleop.denoise.make_online_fn`) on the newest frame
-it has been given; frames that arrive while it is busy are superseded (counted as
-``superseded``), so a slow denoiser lowers its own rate, never the loop's.
+Each accepted frame's keypoints go to :meth:`OnlineStage.submit`, which returns at once; a
+worker thread runs the :data:`~hardware.teleop.denoise.OnlineFn` (the online denoiser,
+:func:`~hardware.teleop.denoise.make_online_fn`) on the newest frame it has been given. Frames
+that arrive while it is busy replace the waiting one (``superseded``), so a slow denoiser lowers
+its own rate, never the loop's.
 
-What the control thread applies is the newest result's *correction*: for a result computed on
-the frame at time t_r, with input k_r and output d_r, the live frame k_t leaves as
-k_t + (d_r − k_r). The correction (a joint offset that changes slowly: a bias, a contact) is
-carried onto the present frame instead of sending the old frame itself, so denoising adds no
-motion delay; what it adds is the correction's age, t − t_r, which the stats report
-(``age_p50/p99_ms``) beside the worker's own latency (submit → result, ``latency_p50/p99_ms``).
-A result older than ``max_age_s`` is not applied (``stale``: the frame goes on undenoised), nor
-is one from before a :meth:`reset` (the watchdog's re-engagement resets the denoiser's past).
+The control loop sends a new frame at once, undenoised, and sends its denoised version on the
+first tick after :meth:`result` has it (usually one or two ticks later). A result that comes
+after a newer frame has arrived is dropped (``late``): a correction belongs to its own frame.
+Carrying the newest correction onto later frames was measured and rejected: on the shipped
+``anchor`` checkpoint's validation tracks (tracker noise) a correction one frame old left the
+MPJPE where the input was (8.98 against 9.02 mm, the frame's own correction 8.58) and doubled
+the jitter, because the corrections undo per-frame noise, which does not carry over.
 
-In stepped (replay) mode the stage runs inline (``synchronous=True``): each frame gets its own
-result, so a replay is deterministic. A failing denoiser (any exception) is counted
-(``failures``) and logged once; its frame goes on undenoised.
+The stats give the worker's latency (submit → result) and, in live mode, the *added latency*:
+from the frame's undenoised servo write to its denoised one. In stepped (replay) mode the stage
+runs inline (``synchronous=True``): each frame is sent denoised on its own tick, so a replay is
+deterministic. A failing denoiser (any exception, or a non-finite or misshaped result) is
+counted (``failures``) and logged once; its frame stays undenoised.
 """
 
 from __future__ import annotations
@@ -38,71 +39,70 @@ __all__ = ["OnlineStage"]
 
 
 class OnlineStage:
-    """The online mode's worker and correction transfer (module docstring).
+    """The online mode's worker (module docstring).
 
     Args:
         fn: keypoints [21, 3] (tracker frame), frame time (s) → denoised keypoints [21, 3].
-            An optional ``fn.reset()`` is called by :meth:`reset`.
-        synchronous: run ``fn`` inline (stepped mode).
-        max_age_s: a correction older than this (frame time to frame time) is not applied.
+            An optional ``fn.reset()`` is called (on the worker) after :meth:`reset`.
+        synchronous: run ``fn`` inline in :meth:`submit` (stepped mode).
     """
 
-    def __init__(self, fn: OnlineFn, *, synchronous: bool = False, max_age_s: float = 0.25) -> None:
-        if not max_age_s > 0:
-            raise ValueError(f"max_age_s must be positive, got {max_age_s}")
+    def __init__(self, fn: OnlineFn, *, synchronous: bool = False) -> None:
         self.fn = fn
         self.synchronous = synchronous
-        self.max_age_s = float(max_age_s)
         self._lock = threading.Lock()
-        self._job: tuple[int, np.ndarray, float, float] | None = None  # epoch, kp, t, submitted at
-        self._result: tuple[int, float, np.ndarray] | None = None  # epoch, frame time, correction
+        self._job: tuple[int, int, np.ndarray, float, float] | None = None  # epoch, key, kp, t, submitted
+        self._result: tuple[int, int, np.ndarray] | None = None  # epoch, key, denoised keypoints
+        self._newest_key: int | None = None
         self._epoch = 0
         self._reset_fn = False
         self._wake = threading.Event()
         self._stop = threading.Event()
         self.latency = Ring(4096)  # submit → result (s)
         self.compute = Ring(4096)  # fn's own time (s)
-        self.age = Ring(4096)  # the applied correction's age (s)
-        self.counts = {"submitted": 0, "results": 0, "superseded": 0, "applied": 0, "stale": 0,
-                       "failures": 0}  # fmt: skip
+        self.added = Ring(4096)  # the frame's undenoised servo write → its denoised one (s, live)
+        self.counts = {"submitted": 0, "results": 0, "applied": 0, "superseded": 0, "late": 0, "failures": 0}
         self.last_error: str | None = None
-        self._t_first_result: float | None = None
-        self._t_last_result: float | None = None
+        self._t_results: list[float] = []
         self._thread: threading.Thread | None = None
         if not synchronous:
             self._thread = threading.Thread(target=self._worker, name="teleop-online", daemon=True)
             self._thread.start()
 
     # -- control thread ------------------------------------------------------------------------
-    def __call__(self, keypoints: np.ndarray, t: float) -> np.ndarray:
-        """Submit the frame and return it with the newest applicable correction (never waits)."""
-        kp = np.asarray(keypoints, dtype=np.float64)
+    def submit(self, keypoints: np.ndarray, t: float, key: int) -> None:
+        """Hand over the frame ``key`` (its sequence number) at time ``t``; never waits
+        (synchronous: denoises it before returning)."""
+        kp = np.array(keypoints, dtype=np.float64)
         self.counts["submitted"] += 1
+        with self._lock:
+            self._newest_key = key
+            if self.synchronous:
+                job = (self._epoch, key, kp, float(t), time.perf_counter())
+            else:
+                if self._job is not None:
+                    self.counts["superseded"] += 1
+                self._job = (self._epoch, key, kp, float(t), time.perf_counter())
         if self.synchronous:
             if self._reset_fn:
                 self._call_reset()
-            self._run_job(self._epoch, kp, float(t), time.perf_counter())
+            self._run_job(*job)
         else:
-            with self._lock:
-                if self._job is not None:
-                    self.counts["superseded"] += 1
-                self._job = (self._epoch, kp.copy(), float(t), time.perf_counter())
             self._wake.set()
+
+    def result(self, key: int) -> np.ndarray | None:
+        """The denoised keypoints [21, 3] of frame ``key`` once, when they are there (else None)."""
         with self._lock:
             res = self._result
-        if res is None or res[0] != self._epoch:
-            return kp
-        age = float(t) - res[1]
-        if age > self.max_age_s:
-            self.counts["stale"] += 1
-            return kp
+            if res is None or res[0] != self._epoch or res[1] != key:
+                return None
+            self._result = None
         self.counts["applied"] += 1
-        self.age.add(max(age, 0.0))
-        return kp + res[2]
+        return res[2]
 
     def reset(self) -> None:
-        """Forget the past (tracking re-engaged): drop the pending job and the current correction,
-        and reset the denoiser's history before its next frame."""
+        """Forget the past (tracking re-engaged): drop the waiting frame and any result, and reset
+        the denoiser's history before its next frame."""
         with self._lock:
             self._epoch += 1
             self._job = None
@@ -122,15 +122,15 @@ class OnlineStage:
     def _fail(self, exc: BaseException) -> None:
         self.counts["failures"] += 1
         if self.last_error is None:
-            log.warning("online denoiser failed (frames go on undenoised; counted): %s", exc)
+            log.warning("online denoiser failed (frames stay undenoised; counted): %s", exc)
         self.last_error = f"{type(exc).__name__}: {exc}"
 
-    def _run_job(self, epoch: int, kp: np.ndarray, t: float, submitted: float) -> None:
+    def _run_job(self, epoch: int, key: int, kp: np.ndarray, t: float, submitted: float) -> None:
         a = time.perf_counter()
         try:
             out = np.asarray(self.fn(kp, t), dtype=np.float64)
             if out.shape != kp.shape or not np.isfinite(out).all():
-                raise ValueError(f"the denoiser returned {out.shape} with non-finite values or a wrong shape")
+                raise ValueError(f"the denoiser returned a non-finite or {out.shape} result for [21, 3]")
         except Exception as exc:
             self._fail(exc)
             return
@@ -138,12 +138,15 @@ class OnlineStage:
         with self._lock:
             if epoch != self._epoch:  # reset while computing: the result belongs to the old past
                 return
-            self._result = (epoch, t, out - kp)
             self.counts["results"] += 1
+            if key != self._newest_key:  # a newer frame is already out
+                self.counts["late"] += 1
+            else:
+                self._result = (epoch, key, out)
         self.compute.add(done - a)
         self.latency.add(done - submitted)
-        self._t_first_result = done if self._t_first_result is None else self._t_first_result
-        self._t_last_result = done
+        self._t_results.append(done)
+        del self._t_results[:-1000]
 
     def _worker(self) -> None:
         while not self._stop.is_set():
@@ -169,19 +172,18 @@ class OnlineStage:
     def stats(self) -> dict[str, Any]:
         lat50, lat99 = self.latency.percentiles_ms()
         c50, c99 = self.compute.percentiles_ms()
-        age50, age99 = self.age.percentiles_ms()
-        n = self.counts["results"]
-        span = (self._t_last_result or 0.0) - (self._t_first_result or 0.0)
+        add50, add99 = self.added.percentiles_ms()
+        ts = self._t_results
+        span = ts[-1] - ts[0] if len(ts) > 1 else 0.0
         return {
             **self.counts,
             "synchronous": self.synchronous,
-            "rate_hz": round((n - 1) / span, 2) if n > 1 and span > 0 else None,
+            "rate_hz": round((len(ts) - 1) / span, 2) if span > 0 else None,
             "latency_p50_ms": lat50,
             "latency_p99_ms": lat99,
             "compute_p50_ms": c50,
             "compute_p99_ms": c99,
-            "age_p50_ms": age50,
-            "age_p99_ms": age99,
-            "max_age_s": self.max_age_s,
+            "added_latency_p50_ms": add50,
+            "added_latency_p99_ms": add99,
             "last_error": self.last_error,
         }

@@ -1,5 +1,5 @@
 """gshoi.online.OnlineDenoiser: frame-by-frame, causal, equal to the network run on the window
-of past frames; clear errors for bad frames and for checkpoints that could look ahead."""
+of past frames from the same noise; clear errors for bad frames and unconditional checkpoints."""
 
 from __future__ import annotations
 
@@ -47,8 +47,9 @@ def _track(F=9, seed=0):
     return np.array([0.06, 0.0, 0.0]) + 0.01 * rng.normal(size=(F, 21, 3))
 
 
-def test_each_frame_is_the_network_on_its_past_window(tmp_path, ball):
-    live = OnlineDenoiser(ball, _checkpoint(tmp_path / "c"), reselect_every=1)
+@pytest.mark.parametrize("causal", [True, False])
+def test_each_frame_is_the_network_on_its_past_window(tmp_path, ball, causal):
+    live = OnlineDenoiser(ball, _checkpoint(tmp_path / "c", causal=causal), reselect_every=1)
     kp = _track()
     out = live.run(kp)
     assert out.shape == kp.shape and live.frames_done == len(kp)
@@ -65,8 +66,8 @@ def test_each_frame_is_the_network_on_its_past_window(tmp_path, ball):
         ctx = live.repr.context(J, live.gaussians, anchor_idx=live._anchors)
         x = live.repr.encode(J, ctx)[None]
         delta = live.diffusion.denoise(
-            live.model, x, t0=999, steps=1, generator=torch.Generator().manual_seed(f)
-        )
+            live.model, x, t0=999, steps=1, generator=torch.Generator().manual_seed(0)
+        )  # the same starting noise for every frame
         np.testing.assert_allclose(got, (J[-1] + delta[0, -1]).double().numpy(), atol=1e-6)
         # causal: what comes after frame f does not change frame f
         np.testing.assert_allclose(out[f], got, atol=1e-6)
@@ -81,8 +82,12 @@ def test_bad_frames_and_checkpoints_are_refused(tmp_path, ball):
     with pytest.raises(ShapeError, match=r"\[21, 3\]"):
         live.step(np.zeros((20, 3)))
     live.step(_track(1)[0])  # still usable after a refused frame
-    with pytest.raises(GshoiError, match="not a causal"):
-        OnlineDenoiser(ball, _checkpoint(tmp_path / "full", causal=False))
+    prior = DenoiserNet(ModelConfig(**TINY))
+    cfg = {"model": prior.cfg.to_dict(), "representation": {"name": "anchor", "config": live.repr.config},
+           "diffusion": {"T": 1000}}  # fmt: skip
+    save_checkpoint(tmp_path / "prior", prior, config=cfg, step=1)
+    with pytest.raises(GshoiError, match="unconditional prior"):
+        OnlineDenoiser(ball, tmp_path / "prior")
 
 
 def test_timed_frames_are_resampled_at_the_model_rate(tmp_path, ball):
@@ -114,9 +119,13 @@ def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
     assert cfg["representation"]["name"] == name.split("_")[0]
     assert (shipped_checkpoint(name) / "model.safetensors").stat().st_size < 20 << 20  # ≤ 20 MB each
     if name == "anchor_causal":
-        out = OnlineDenoiser(ball).run(_track(3))
+        out = OnlineDenoiser(ball, f"shipped:{name}").run(_track(3))
         assert out.shape == (3, 21, 3) and np.isfinite(out).all()
-    elif name == "anchor":  # the cheap representation: run one window end to end
+    elif name == "anchor":
+        out = OnlineDenoiser(ball).run(_track(3))  # the online default
+        assert (
+            out.shape == (3, 21, 3) and np.isfinite(out).all()
+        )  # the cheap representation: run one window end to end
         from gshoi.data.track import PoseTrack
         from gshoi.denoiser_config import DenoiseConfig
 

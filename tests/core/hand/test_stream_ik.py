@@ -196,6 +196,21 @@ def test_tracking_stays_within_1mm_of_fit_pose(hands, side):
     assert to_truth <= np.linalg.norm(fit_kp - truth, axis=-1).mean() + 1e-3
 
 
+def test_a_clone_tracks_on_its_own(hands):
+    hand = hands["right"]
+    y = smooth_motion(hand, 12, 120.0, seed=2).keypoints.astype(np.float64)
+    ik = StreamingIK(hand, iterations=3)
+    fresh = StreamingIK(hand, iterations=3)
+    alone = [fresh.step(f).keypoints for f in y[6:]]
+    for f in y[:6]:
+        ik.step(f)
+    twin = ik.clone()  # same settings, empty track
+    assert twin.iterations == 3 and not twin.tracking and ik.tracking
+    cloned = [twin.step(f).keypoints for f in y[6:]]
+    np.testing.assert_array_equal(np.stack(cloned), np.stack(alone))  # as a fresh solver
+    assert ik.step(y[6]).status == "tracked"  # the original kept its own warm start
+
+
 def test_result_fields_and_pose_format(hand):
     g = torch.Generator().manual_seed(7)
     euler, go = random_pose(hand, 1, g, torch.float32)

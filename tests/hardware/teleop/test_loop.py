@@ -148,8 +148,8 @@ def test_online_mode_denoises_every_accepted_frame_and_survives_its_failures():
     frames = 40 - len(BAD)  # every accepted frame once, with its own time
     assert len(seen) == frames and seen == sorted(seen) and seen[0] == 100.0
     assert stats["online"]["failures"] == 1 and not np.allclose(off, on)
-    # the failed frame gets the previous frame's correction (33 ms old), so every frame has one
-    assert stats["online"]["synchronous"] and stats["online"]["applied"] == frames
+    # stepped: each frame is sent denoised on its own tick, the failed one as it is
+    assert stats["online"]["synchronous"] and stats["online"]["applied"] == frames - 1
     assert np.all(np.abs(np.diff(on, axis=0)) <= HAND.max_step_rad + 1e-12)  # the safety layer still caps
     assert loop.times.summary()["online"]["count"] == frames
 
@@ -176,6 +176,40 @@ def test_the_loop_resets_the_online_denoiser_when_tracking_re_engages():
     stats = loop.run_stepped(steps)
     # the denoiser's past is reset with the IK's warm start, each time the watchdog asks for it
     assert stats["reengages"] >= 1 and len(resets) == len(ik_resets) >= stats["reengages"]
+
+
+def test_live_online_mode_sends_the_frame_then_its_denoised_version_without_waiting():
+    import dataclasses
+
+    def slow(kp, t):  # a 40 ms denoiser that moves the hand 2 cm along x
+        time.sleep(0.04)
+        return kp + np.array([0.02, 0.0, 0.0])
+
+    steps = demo_steps()[:60]  # stepped ticks past the ramp, then two by hand
+    cfg = TeleopConfig(reengage_s=0.1, ramp_s=0.2, denoise="online")
+    loop = TeleopLoop(None, NullServoHand(HAND), cfg, online_fn=slow, status=False)
+    loop.open()  # live mode: the worker runs in its own thread
+    try:
+        for s in steps:
+            loop.tick(s)
+        time.sleep(0.1)  # the worker is idle again
+        seen = []
+        loop.observers.append(lambda t, c, kp: seen.append(None if kp is None else kp.copy()))
+        frame = dataclasses.replace(steps[-1].frame, seq=999, timestamp=steps[-1].t)
+        a = time.perf_counter()
+        loop.tick(Step(steps[-1].t + 1e-3, frame, True, []))  # a new frame: sent at once, undenoised
+        assert time.perf_counter() - a < 0.03 and seen[-1] is not None
+        raw = seen[-1]
+        loop.tick(Step(steps[-1].t + 2e-3, frame, True, []))  # the result is not there yet
+        assert seen[-1] is None
+        time.sleep(0.1)
+        loop.tick(Step(steps[-1].t + 3e-3, frame, True, []))  # the same frame, now denoised
+        # the denoised tracker keypoints, through the online chain's own IK: the hand moved 2 cm
+        np.testing.assert_allclose(seen[-1] - raw, np.broadcast_to([0.02, 0.0, 0.0], (21, 3)), atol=1e-3)
+        st = loop.stats(brief=True)["online"]
+        assert not st["synchronous"] and st["added_latency_p50_ms"] >= 40
+    finally:
+        loop.close()
 
 
 def test_make_online_fn_works_in_the_object_frame():

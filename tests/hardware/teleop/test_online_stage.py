@@ -1,4 +1,5 @@
-"""The online mode's worker: never waits, carries the newest correction, drops stale and reset ones."""
+"""The online mode's worker: never waits, gives each frame its own result once, drops late and
+reset results, survives a failing denoiser."""
 
 from __future__ import annotations
 
@@ -13,11 +14,6 @@ from hardware.teleop.online import OnlineStage
 KP = np.random.default_rng(3).normal(size=(21, 3)) * 0.03
 
 
-def offset(t: float) -> np.ndarray:
-    """The stand-in denoiser's correction for the frame at time t (a different one per frame)."""
-    return np.full((21, 3), 1e-3 * t)
-
-
 def wait_for(cond, timeout: float = 5.0) -> None:
     end = time.monotonic() + timeout
     while not cond():
@@ -25,65 +21,69 @@ def wait_for(cond, timeout: float = 5.0) -> None:
         time.sleep(0.002)
 
 
-def test_the_worker_never_blocks_and_carries_the_newest_correction_onto_the_live_frame():
+def test_the_worker_never_blocks_and_each_result_is_its_own_frame():
     def slow(kp, t):
         time.sleep(0.03)
-        return kp + offset(t)
+        return kp + 1e-3 * t  # the result says which frame it was computed from
 
-    stage = OnlineStage(slow, max_age_s=10.0)
+    stage = OnlineStage(slow)
     try:
-        worst, outs = 0.0, []
-        for k in range(40):
-            t = 1.0 + 0.005 * k
-            live = KP + k  # every frame differs, so a sent-back old frame would show
+        worst, got = 0.0, {}
+        for k in range(1, 41):
+            t = 0.005 * k
+            live = KP + k
             a = time.perf_counter()
-            outs.append((t, live, stage(live, t)))
+            stage.submit(live, t, key=k)
+            for key in (k - 1, k):  # the loop asks for the frame it is on
+                out = stage.result(key)
+                if out is not None:
+                    got[key] = out
             worst = max(worst, time.perf_counter() - a)
             time.sleep(0.005)
-        wait_for(lambda: stage.counts["results"] >= 2)
+        wait_for(lambda: stage.result(40) is not None or 40 in got or stage.counts["results"] >= 6)
         assert worst < 0.01  # the control thread never waited for the 30 ms denoiser
-        applied = 0
-        for t, live, out in outs:
-            corr = out - live
-            if np.allclose(corr, 0):
-                continue
-            applied += 1
-            t_r = corr[0, 0] / 1e-3  # the result's frame time, read back from its correction
-            np.testing.assert_allclose(corr, offset(t_r), atol=1e-12)
-            # the correction of a frame that was submitted no later than this one
-            assert any(abs(t_r - tt) < 1e-6 and tt <= t for tt, _, _ in outs)
+        for key, out in got.items():  # each result is its own frame's, denoised
+            np.testing.assert_allclose(out, KP + key + 1e-3 * 0.005 * key, atol=1e-12)
         s = stage.stats()
-        assert applied == s["applied"] > 0 and s["superseded"] > 0  # newest-only: frames were skipped
-        assert s["results"] + s["superseded"] <= s["submitted"]
+        assert s["superseded"] > 0  # newest-only: frames came faster than the denoiser
+        assert s["results"] + s["superseded"] <= s["submitted"] == 40
+        assert s["applied"] == len(got) and s["applied"] <= s["results"]
         assert s["compute_p50_ms"] >= 30 and s["latency_p99_ms"] >= s["compute_p50_ms"]
-        assert 0 <= s["age_p50_ms"] <= s["age_p99_ms"]
     finally:
         stage.close()
 
 
-def test_a_stale_correction_is_not_applied():
+def test_a_result_is_given_once_and_only_for_its_frame():
+    stage = OnlineStage(lambda kp, t: kp + 0.01, synchronous=True)
+    stage.submit(KP, 0.0, key=7)
+    assert stage.result(6) is None  # another frame's
+    np.testing.assert_allclose(stage.result(7), KP + 0.01)
+    assert stage.result(7) is None  # once
+
+
+def test_a_result_that_comes_after_a_newer_frame_is_dropped():
     gate = threading.Event()
-    calls = []
 
     def fn(kp, t):
-        calls.append(t)
-        if len(calls) > 1:
-            gate.wait(5)  # the denoiser hangs after its first frame
+        if t == 0.0:
+            gate.wait(5)  # the denoiser is still on frame 1 when frame 2 arrives
         return kp + 0.01
 
-    stage = OnlineStage(fn, max_age_s=0.1)
+    stage = OnlineStage(fn)
     try:
-        stage(KP, 0.0)
-        wait_for(lambda: stage.counts["results"] == 1)
-        np.testing.assert_allclose(stage(KP, 0.05), KP + 0.01)  # 50 ms old: applied
-        np.testing.assert_array_equal(stage(KP, 0.5), KP)  # 500 ms old: the frame goes on as it is
-        assert stage.counts["stale"] == 1 and stage.counts["applied"] == 1
+        stage.submit(KP, 0.0, key=1)
+        time.sleep(0.05)
+        stage.submit(KP, 0.1, key=2)
+        gate.set()
+        wait_for(lambda: stage.counts["results"] == 2)
+        assert stage.result(1) is None and stage.counts["late"] == 1
+        np.testing.assert_allclose(stage.result(2), KP + 0.01)
     finally:
         gate.set()
         stage.close()
 
 
-def test_reset_drops_the_old_correction_and_resets_the_denoiser_first():
+def test_reset_drops_the_pending_result_and_resets_the_denoiser_first():
     events = []
 
     class Fn:
@@ -95,31 +95,34 @@ def test_reset_drops_the_old_correction_and_resets_the_denoiser_first():
             events.append(("reset",))
 
     stage = OnlineStage(Fn(), synchronous=True)
-    np.testing.assert_allclose(stage(KP, 0.0), KP + 0.02)
+    stage.submit(KP, 0.0, key=1)
     stage.reset()
-    np.testing.assert_allclose(stage(KP, 0.1), KP + 0.02)  # inline: its own, new result
+    assert stage.result(1) is None  # from before the reset
+    stage.submit(KP, 0.1, key=2)
+    np.testing.assert_allclose(stage.result(2), KP + 0.02)
     assert events == [("step", 0.0), ("reset",), ("step", 0.1)]
 
     gate = threading.Event()
 
-    def hang_after_first(kp, t):
-        if t > 0:
-            gate.wait(5)
+    def hang(kp, t):
+        gate.wait(5)
         return kp + 0.02
 
-    live = OnlineStage(hang_after_first)
+    live = OnlineStage(hang)
     try:
-        live(KP, 0.0)
-        wait_for(lambda: live.counts["results"] == 1)
-        live.reset()
-        np.testing.assert_array_equal(live(KP, 0.01), KP)  # the pre-reset correction is gone
+        live.submit(KP, 0.0, key=1)
+        time.sleep(0.02)
+        live.reset()  # while the worker computes frame 1
+        gate.set()
+        time.sleep(0.1)
+        assert live.result(1) is None and live.counts["results"] == 0
     finally:
         gate.set()
         live.close()
 
 
 @pytest.mark.parametrize("bad", ["raise", "nan", "shape"])
-def test_a_failing_denoiser_is_counted_and_its_frame_goes_on_undenoised(bad):
+def test_a_failing_denoiser_is_counted_and_its_frame_stays_undenoised(bad):
     def fn(kp, t):
         if t >= 1.0:
             if bad == "raise":
@@ -127,10 +130,11 @@ def test_a_failing_denoiser_is_counted_and_its_frame_goes_on_undenoised(bad):
             return np.full_like(kp, np.nan) if bad == "nan" else kp[:5]
         return kp + 0.01
 
-    stage = OnlineStage(fn, synchronous=True, max_age_s=0.5)
-    np.testing.assert_allclose(stage(KP, 0.9), KP + 0.01)
+    stage = OnlineStage(fn, synchronous=True)
+    stage.submit(KP, 0.5, key=1)
+    assert stage.result(1) is not None
     for k in range(3):
-        out = stage(KP, 1.0 + k)  # the last good correction is ≥ 0.1 s old, then stale
-        assert np.isfinite(out).all()
+        stage.submit(KP, 1.0 + k, key=2 + k)
+        assert stage.result(2 + k) is None
     s = stage.stats()
-    assert s["failures"] == 3 and s["last_error"] and s["stale"] >= 2
+    assert s["failures"] == 3 and s["last_error"] and s["applied"] == 1
