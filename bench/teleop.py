@@ -13,6 +13,9 @@
   and with ``--rt-priority N`` (default 50) once more with the teleop config's ``rt_priority``,
   the control thread on the real-time scheduler (``live_loop_denoise_off_rt_priority``: what a
   tuned deployment gets on a busy machine; ``rt_priority`` 0 in it means it was refused);
+* the same live loop with ``--denoise online`` (``live_loop_denoise_online``): the loop's own
+  figures, and the online worker's result rate, its latency (submit → result) and the added
+  latency (a frame's undenoised servo write → its denoised one; target ≥ 30 Hz, p99 ≤ 50 ms);
 * streaming IK frames/s (one thread) on the emulator's keypoints;
 * trigger mode: the full denoise pipeline (J2GS + diffusion + GDP, shipped checkpoint, the
   demo object) on one window, median of three (target ≤ 1 s).
@@ -38,10 +41,14 @@ sys.path.insert(0, ROOT)  # the repository's `hardware` package, not bench/hardw
 from gshoi.versions import with_versions  # noqa: E402
 
 
-def live_loop(seconds: float, rate: float, emulators: str = "process", rt_priority: int = 0) -> dict:
+def live_loop(
+    seconds: float, rate: float, emulators: str = "process", rt_priority: int = 0, online: bool = False
+) -> dict:
     """The live loop against the Leap and bus emulators, run in child processes (``"process"``:
     like real devices, outside the loop's GIL) or as threads of this process (``"inprocess"``:
-    they then compete with the loop for the GIL, which no real device does)."""
+    they then compete with the loop for the GIL, which no real device does). ``online``: with
+    ``--denoise online`` (the shipped online denoiser and the demo object, placed where the
+    emulator's hand is)."""
     from contextlib import ExitStack
 
     from hardware.emulators.dynamixel_bus import DynamixelBusEmulator
@@ -72,17 +79,26 @@ def live_loop(seconds: float, rate: float, emulators: str = "process", rt_priori
             emu = stack.enter_context(DynamixelBusEmulator(**bus_opts))
             leap_emu = stack.enter_context(LeapWsEmulator(**leap_opts))
             port, url = emu.port, leap_emu.url
+        online_fn = _demo_online_fn(leap_opts) if online else None
         loop = TeleopLoop(
             open_tracker(f"leap-ws:{url}"),
             DynamixelServoHand(hand, port=port),
-            TeleopConfig(rate_hz=rate, reengage_s=0.1, ramp_s=0.3, rt_priority=rt_priority),
+            TeleopConfig(
+                rate_hz=rate, reengage_s=0.1, ramp_s=0.3, rt_priority=rt_priority,
+                denoise="online" if online else "off",
+            ),
             status=False,
-        )
+            online_fn=online_fn,
+        )  # fmt: skip
         with loop:
             time.sleep(1.0)  # warm-up: re-engage, ramp, the retargeter's cold start
             loop.times = type(loop.times)(loop.times.stages)  # measure the steady state only
             loop.latency = type(loop.latency)()
             loop.frame_age, loop.wake_late = type(loop.latency)(), type(loop.latency)()
+            if loop.online is not None:
+                st = loop.online.stage
+                st.latency, st.compute, st.added = type(st.latency)(), type(st.compute)(), type(st.added)()
+                st._t_results.clear()
             n0, o0, w0 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
             c0 = time.process_time()
             time.sleep(seconds)
@@ -111,10 +127,31 @@ def live_loop(seconds: float, rate: float, emulators: str = "process", rt_priori
         "tracking_lost": s["tracking_lost"],
         "servo_comm_errors": s["servo"].get("comm_errors"),
     }
+    if online:
+        keys = ("rate_hz", "latency_p50_ms", "latency_p99_ms", "compute_p50_ms", "compute_p99_ms",
+                "added_latency_p50_ms", "added_latency_p99_ms", "submitted", "applied", "superseded", "late",
+                "failures")  # fmt: skip
+        out["online"] = {k: s["online"][k] for k in keys}
     if emulators == "process":
         wire = (bus.result or {}).get("wire_safety")
         out["wire_safety"] = None if wire is None else {k: v for k, v in wire.items() if k != "violations"}
     return out
+
+
+def _demo_online_fn(leap_opts: dict):
+    """The online denoiser over the demo object, placed at the emulator hand's mean palm position
+    (so that the anchors are near the hand, as in a grasp)."""
+    from gshoi.gaussians.ply import read_ply
+    from gshoi.online import OnlineDenoiser
+    from hardware.emulators.leap_ws_server import LeapWsEmulator
+    from hardware.teleop.denoise import make_online_fn
+
+    emu = LeapWsEmulator(**{k: v for k, v in leap_opts.items() if k in ("fps", "seed", "synthetic_seconds")})
+    kp = np.stack([emu.hands_at(i)[0][0] for i in range(0, 200, 10)]).astype(np.float64)
+    pose = np.eye(4)
+    pose[:3, 3] = kp[:, [0, 5, 9, 13, 17]].reshape(-1, 3).mean(0)
+    g = read_ply(os.path.join(ROOT, "gshoi", "assets", "demo", "gaussians.ply"))
+    return make_online_fn(OnlineDenoiser(g), pose)
 
 
 def stream_ik(frames: int = 3000) -> dict:
@@ -192,8 +229,9 @@ def main() -> None:
         },
         "live_loop_denoise_off": live_loop(a.seconds, a.rate, "process"),
         "stream_ik": stream_ik(),
-        "online_mode": "not available yet (needs the causal denoiser of the denoiser v2 issue)",
     }
+    if not a.skip_denoise:  # the online mode: its worker's rate and the latency it adds
+        out["live_loop_denoise_online"] = live_loop(a.seconds, a.rate, "process", online=True)
     if a.rt_priority > 0:  # the same, with the control thread on the real-time scheduler
         out["live_loop_denoise_off_rt_priority"] = live_loop(a.seconds, a.rate, "process", a.rt_priority)
     if a.emulators == "both":  # second figure: the emulators' threads share the loop's GIL

@@ -47,19 +47,23 @@ BETA = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0)
 OBJECT_POSE = np.array([[1, 0, 0, 0.16], [0, 1, 0, 0.06], [0, 0, 1, -0.0375], [0, 0, 0, 1.0]])
 
 
-def ik_keypoints(track) -> np.ndarray:
-    """The loop's streaming IK over a track's tracker keypoints, frame by frame: [F, 21, 3]."""
+def ik_keypoints(keypoints: np.ndarray, side: str = "right") -> np.ndarray:
+    """The loop's streaming IK over tracker keypoints [F, 21, 3], frame by frame: [F, 21, 3]."""
     from gshoi.hand import OpenHand
     from gshoi.hand.stream_ik import StreamingIK
     from hardware.teleop.config import TeleopConfig
 
-    ik = StreamingIK(OpenHand(side=track.side), iterations=TeleopConfig().ik_iterations)
-    kp = np.asarray(track.extras.get("tracker_keypoints", track.keypoints), dtype=np.float64)
+    ik = StreamingIK(OpenHand(side=side), iterations=TeleopConfig().ik_iterations)
     out = []
-    for f in kp:
+    for f in np.asarray(keypoints, dtype=np.float64):
         r = ik.step(f, np.ones(21))
         out.append(r.keypoints if r.solved else (out[-1] if out else f))
     return np.asarray(out)
+
+
+def tracker_keypoints(track) -> np.ndarray:
+    """What a replayed track's tracker plays: [F, 21, 3] (as :class:`ReplayTracker`)."""
+    return np.asarray(track.extras.get("tracker_keypoints", track.keypoints), dtype=np.float64)
 
 
 def one_euro(kp: np.ndarray, fps: float, mc: float, bw: float, bf: float) -> np.ndarray:
@@ -78,7 +82,8 @@ def tune(ds, split: str, source: str) -> dict:
     data = []
     for sid in tqdm(ds.sequences(split), desc=f"IK {split}", unit="seq"):
         tr = ds.load_track(sid, source)
-        data.append((ik_keypoints(tr), np.asarray(ds.load_track(sid, "gt").keypoints), float(tr.fps)))
+        gt = np.asarray(ds.load_track(sid, "gt").keypoints)
+        data.append((ik_keypoints(tracker_keypoints(tr), tr.side), gt, float(tr.fps)))
     grid = {}
     for mc, bw, bf in tqdm(list(itertools.product(MIN_CUTOFF, BETA, BETA)), desc="One Euro grid"):
         grid[(mc, bw, bf)] = float(np.mean([mpjpe(one_euro(k, fps, mc, bw, bf), g) for k, g, fps in data]))

@@ -16,10 +16,15 @@ later frames either. Per frame it:
 3. encodes the window with the checkpoint's representation (the anchor representation is
    the live default: J2GS renders thousands of joint cameras per window);
 4. runs the network once (one DDIM step from ``t0``, the checkpoint's inference setting) from
-   the same starting noise every frame, and adds the predicted correction of the last frame
-   to it. The same noise makes the output a deterministic function of the window: on the
+   the same starting noise every frame, and adds ``gain`` × the predicted correction of the
+   last frame to it. The same noise makes the output a deterministic function of the window: on the
    shipped ``anchor`` checkpoint's validation tracks (tracker noise) a new draw per frame gave
    the same MPJPE (8.58 against 8.61 mm) at twice the jitter (5.2 against 2.4 m/s²).
+
+``gain`` (default: the checkpoint's ``inference.online_gain``, else 1) scales the correction.
+A network trained on strong noise over-corrects a milder one: the shipped ``anchor`` (trained
+on paper and tracker noise) has 0.6, chosen on its validation tracks with tracker noise by
+``python bench/online_gain.py --write`` (8.17 mm at gain 1, 7.49 at 0.6, the IK alone 8.68).
 
 The default checkpoint is the shipped bidirectional ``anchor``: used this way it beat the
 causally trained ``anchor_causal`` (``gshoi train --causal``, each frame attending only to
@@ -51,7 +56,7 @@ log = logging.getLogger(__name__)
 class OnlineDenoiser:
     """Causal per-frame denoising near one object (module docstring).
 
-    >>> live = OnlineDenoiser(object_gaussians)            # shipped causal checkpoint
+    >>> live = OnlineDenoiser(object_gaussians)            # the shipped anchor checkpoint
     >>> clean = live.step(noisy_keypoints)                  # [21, 3] in → [21, 3] out
     """
 
@@ -65,6 +70,7 @@ class OnlineDenoiser:
         seed: int = 0,
         device: str | torch.device = "cpu",
         fps: float | None = None,
+        gain: float | None = None,
     ) -> None:
         from gshoi.denoiser import resolve_checkpoint
         from gshoi.diffusion import load_diffusion
@@ -87,6 +93,9 @@ class OnlineDenoiser:
             raise GshoiError(f"fps must be positive, got {self.fps}")
         inference = cfg.get("inference") or {}
         self.t0 = int(t0 if t0 is not None else inference.get("t0", self.diffusion.T - 1))
+        self.gain = float(gain if gain is not None else inference.get("online_gain", 1.0))
+        if not 0.0 <= self.gain <= 2.0:
+            raise GshoiError(f"gain must be in [0, 2], got {self.gain}")
         if reselect_every < 1:
             raise GshoiError(f"reselect_every must be >= 1, got {reselect_every}")
         self.reselect_every = int(reselect_every)
@@ -159,7 +168,7 @@ class OnlineDenoiser:
             x = self.repr.encode(J, ctx)[None]  # [1, W, 21, A, C]
             g = torch.Generator().manual_seed(self._seed)  # the same noise every frame (docstring)
             delta = self.diffusion.denoise(self.model, x, t0=self.t0, sampler="ddim", steps=1, generator=g)
-        out = (J[-1] + delta[0, -1]).double().cpu().numpy()
+        out = (J[-1] + self.gain * delta[0, -1]).double().cpu().numpy()
         self.frames_done += 1
         self.seconds += time.perf_counter() - clock
         return out

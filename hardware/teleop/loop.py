@@ -32,7 +32,6 @@ thread and disables torque (:meth:`close`).
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import threading
@@ -49,10 +48,11 @@ from hardware.servo.base import ServoHand
 from hardware.servo.playback import leap_to_config
 from hardware.trackers.base import HandFrame
 
+from . import report
 from .config import TeleopConfig
 from .denoise import OnlineFn, TriggerDenoise
 from .oneeuro import HandOneEuro
-from .online import OnlineStage
+from .online import OnlineChain
 from .record import FLAG_CONNECTED, FLAG_NEW_FRAME, FLAG_TRIGGER, Recorder
 from .safety import STATE_CODE, STATES, Supervisor
 from .timing import Ring, StageTimes, StatusLine, set_rt_priority
@@ -104,7 +104,7 @@ class TeleopLoop:
         retargeter: a :class:`hardware.retarget.LeapRetargeter` (default: a new one).
         denoise_fn: the trigger mode's :data:`hardware.teleop.denoise.DenoiseFn`.
         online_fn: the online mode's :data:`hardware.teleop.denoise.OnlineFn`, run by an
-            :class:`hardware.teleop.online.OnlineStage` (a worker; inline in stepped mode).
+            :class:`hardware.teleop.online.OnlineChain` (a worker; inline in stepped mode).
         record: write a recording here (:mod:`hardware.teleop.record`).
         header: extra header fields for the recording (tracker and servo specs...).
         status: show the one-line status on stderr.
@@ -160,13 +160,8 @@ class TeleopLoop:
             else None
         )
         self._denoise_fn = denoise_fn
-        #: the online mode's own IK and filter, for the denoised frames (module docstring)
-        self.online_ik = self.ik.clone() if config.denoise == "online" else None
-        self.online_filter = copy.deepcopy(self.filter) if config.denoise == "online" else None
         self._online_fn = online_fn if config.denoise == "online" else None
-        self.online: OnlineStage | None = None
-        self._online_wait: int | None = None  # the frame sent undenoised whose result is due
-        self._online_sent: float | None = None
+        self.online: OnlineChain | None = None
         self.denoise: TriggerDenoise | None = None
         self._record_path = None if record is None else Path(record)
         self._header = dict(header or {})
@@ -209,8 +204,6 @@ class TeleopLoop:
         """Connect the servo hand (torque on) and read where it is; set up the recorder."""
         self.mode = "stepped" if stepped else "live"
         self.ik.warmup()
-        if self.online_ik is not None:
-            self.online_ik.warmup()
         warm_retarget = getattr(self.retargeter, "warmup", None)
         if warm_retarget is not None:  # compile (or load) the kernel before the first tick
             warm_retarget()
@@ -230,7 +223,8 @@ class TeleopLoop:
         if self._denoise_fn is not None and self.cfg.denoise == "trigger":
             self.denoise = TriggerDenoise(self._denoise_fn, self.cfg, synchronous=stepped, deferred=deferred)
         if self._online_fn is not None:
-            self.online = OnlineStage(self._online_fn, synchronous=stepped)
+            self.online = OnlineChain(self._online_fn, self.ik, self.filter, self.times, synchronous=stepped)
+            self.online.warmup()
         if self._record_path is not None:
             header = {
                 **self._header,
@@ -451,11 +445,10 @@ class TeleopLoop:
         self._t_first = t if self._t_first is None else self._t_first
         self._t_last = t
         event, target, ik_res, hand_kp = "none", None, None, None
-        self.accepted_frame, online_result = None, False
+        self.accepted_frame, denoised = None, False
         new = frame is not None and frame.seq != self._last_seq
         if new:
             self._last_seq = frame.seq
-            self._online_wait = None
             self.counts["frames"] += 1
             if self.mode == "live" and frame.data:
                 self._button_edge(frame)
@@ -479,26 +472,14 @@ class TeleopLoop:
                     )
                     T.add("filter", time.perf_counter() - a)
                     if self.online is not None:  # never waits (a worker, or inline in stepped mode)
-                        a = time.perf_counter()
-                        self.online.submit(frame.keypoints, frame.timestamp, frame.seq)
-                        clean = self.online.result(frame.seq)
-                        T.add("online", time.perf_counter() - a)
-                        if clean is not None:
-                            kp = self._online_keypoints(clean, frame, kp)
-                        elif not self.online.synchronous:  # sent as it is now, and again
-                            self._online_wait = frame.seq  # denoised when the result is there
+                        kp = self.online.new_frame(frame, kp)
                     hand_kp, self.accepted_frame = kp, frame
                     event, target = self._retarget(kp)
-        elif self._online_wait is not None and frame is not None and frame.seq == self._online_wait:
-            a = time.perf_counter()
-            clean = self.online.result(frame.seq)
-            T.add("online", time.perf_counter() - a)
-            if clean is not None:  # this tick's frame, denoised: the same frame, sent again
-                self._online_wait, online_result = None, True
-                kp = self._online_keypoints(clean, frame, None)
-                if kp is not None:
-                    hand_kp, self.accepted_frame = kp, frame
-                    event, target = self._retarget(kp)
+        elif self.online is not None:
+            kp = self.online.poll(frame)
+            if kp is not None:  # this tick's frame, denoised: the same frame, sent again
+                denoised, hand_kp, self.accepted_frame = True, kp, frame
+                event, target = self._retarget(kp)
         a = time.perf_counter()
         triggered = synthetic = False
         if self.denoise is not None:
@@ -527,10 +508,8 @@ class TeleopLoop:
         command = self.servo.send(dec.command)
         done = time.perf_counter()
         T.add("send", done - a)
-        if self._online_wait is not None and new:
-            self._online_sent = done  # the undenoised write of the frame that waits
-        elif online_result and self.mode == "live" and self._online_sent is not None:
-            self.online.added.add(done - self._online_sent)
+        if self.online is not None:
+            self.online.sent(done, new=new, denoised=denoised, live=self.mode == "live")
         self.last_command = command  # in effect on the device (e.g. rounded to encoder ticks)
         if self.observers:
             a = time.perf_counter()
@@ -551,10 +530,6 @@ class TeleopLoop:
                 self.filter.reset()
             if self.online is not None:
                 self.online.reset()
-                self.online_ik.reset()
-                if self.online_filter is not None:
-                    self.online_filter.reset()
-                self._online_wait = None
         self.state_ticks[dec.state] += 1
         a = time.perf_counter()
         if self.recorder is not None:
@@ -584,19 +559,6 @@ class TeleopLoop:
         self.counts["ticks"] += 1
         return command
 
-    def _online_keypoints(self, clean: np.ndarray, frame: HandFrame, fallback):
-        """The denoised tracker keypoints through the online chain's own IK (and filter): the
-        hand keypoints to retarget, or ``fallback`` when the IK cannot solve them."""
-        a = time.perf_counter()
-        res = self.online_ik.step(clean, frame.confidence_array())
-        self.times.add("ik", time.perf_counter() - a)
-        if not res.solved:
-            self._refuse("online_ik_failed")
-            return fallback
-        if self.online_filter is None:
-            return res.keypoints
-        return self.online_filter(res.keypoints, frame.timestamp)
-
     def _retarget(self, kp: np.ndarray) -> tuple[str, np.ndarray | None]:
         """Keypoints [21, 3] → ("valid", joint targets [J]), or ("refused", None) when held."""
         a = time.perf_counter()
@@ -621,80 +583,12 @@ class TeleopLoop:
     # -- reporting -----------------------------------------------------------------------------------
     def status_text(self) -> str:
         """The one-line status: rate, latency, state, drops and holds."""
-        n = self.counts["ticks"]
-        span = (time.perf_counter() - self._wall0) if self._wall0 else 0.0
-        hz = n / span if span > 0 else 0.0
-        p50, p99 = self.latency.percentiles()
-        sup = self.supervisor
-        c = sup.counts if sup is not None else {}
-        lat = "-" if p50 is None else f"{p50 * 1e3:.1f}/{p99 * 1e3:.1f}"
-        den = f" | denoise {self.denoise.phase}" if self.denoise is not None else ""
-        return (
-            f"teleop {hz:5.1f} Hz | latency p50/p99 {lat} ms | {sup.state if sup else '-'} | "
-            f"frames {self.counts['frames']} refused {self.counts['refused']} | holds {c.get('holds', 0)} "
-            f"lost {c.get('tracking_lost', 0)} | overruns {self.counts['overruns']}{den}"
-        )
+        return report.status_text(self)
 
     def _end_summary(self) -> dict[str, Any]:
         s = self.stats(brief=True)
         return {k: v for k, v in s.items() if k not in ("tracker", "servo")}
 
     def stats(self, brief: bool = False) -> dict[str, Any]:
-        """The run's statistics (the ``--stats`` JSON)."""
-        n = self.counts["ticks"]
-        if self.mode == "live":
-            span = time.perf_counter() - self._wall0 if self._wall0 else 0.0
-        else:
-            span = (self._t_last - self._t_first) if self._t_first is not None else 0.0
-        p50, p99 = self.latency.percentiles()
-        lat = self.latency.values()
-        sup = self.supervisor.counts if self.supervisor is not None else {}
-        age50, age99 = self.frame_age.percentiles_ms()
-        late50, late99 = self.wake_late.percentiles_ms()
-        out: dict[str, Any] = {
-            "mode": self.mode,
-            "rate_hz": self.cfg.rate_hz,
-            "ticks": n,
-            "seconds": round(span, 4),
-            "loop_hz": round((n - 1) / span, 2) if n > 1 and span > 0 else 0.0,
-            "latency_p50_ms": None if p50 is None else round(p50 * 1e3, 3),
-            "latency_p99_ms": None if p99 is None else round(p99 * 1e3, 3),
-            "latency_max_ms": round(float(np.nanmax(lat)) * 1e3, 3) if len(lat) else None,
-            "frame_age_p50_ms": age50,
-            "frame_age_p99_ms": age99,
-            "wake_late_p50_ms": late50,
-            "wake_late_p99_ms": late99,
-            "stages": self.times.summary(),
-            "overruns": self.counts["overruns"],
-            "tracking_lost": sup.get("tracking_lost", 0),
-            "holds": sup.get("holds", 0),
-            "rests": sup.get("rests", 0),
-            "reengages": sup.get("reengages", 0),
-            "ramps": sup.get("ramps", 0),
-            "held_ticks": sup.get("held_ticks", 0),
-            "frames": self.counts["frames"],
-            "refused": self.counts["refused"],
-            "refused_by_reason": dict(self.refused),
-            "ticks_by_state": dict(self.state_ticks),
-            "final_state": self.supervisor.state if self.supervisor is not None else None,
-            "stop_reason": self.stop_reason,
-            "filter": self.cfg.filter,
-            "denoise": self.cfg.denoise,
-            "observer_errors": self.observer_errors,
-            "rt_priority": self.rt_priority_applied,
-        }
-        if self.denoise is not None:
-            out["trigger"] = self.denoise.stats()
-        if self.online is not None:
-            out["online"] = self.online.stats()
-        if self.recorder is not None:
-            out["recording"] = {"path": str(self.recorder.path), **self.recorder.counts}
-        if not brief:
-            if self.tracker is not None:
-                try:
-                    out["tracker"] = self.tracker.stats()
-                except Exception as exc:
-                    out["tracker"] = {"error": repr(exc)}
-            out["servo"] = self.servo.stats()
-            out["torque_enabled_at_end"] = bool(self.servo.torque_enabled)
-        return out
+        """The run's statistics (the ``--stats`` JSON; :func:`hardware.teleop.report.loop_stats`)."""
+        return report.loop_stats(self, brief)

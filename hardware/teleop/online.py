@@ -7,12 +7,16 @@ that arrive while it is busy replace the waiting one (``superseded``), so a slow
 its own rate, never the loop's.
 
 The control loop sends a new frame at once, undenoised, and sends its denoised version on the
-first tick after :meth:`result` has it (usually one or two ticks later). A result that comes
-after a newer frame has arrived is dropped (``late``): a correction belongs to its own frame.
-Carrying the newest correction onto later frames was measured and rejected: on the shipped
-``anchor`` checkpoint's validation tracks (tracker noise) a correction one frame old left the
-MPJPE where the input was (8.98 against 9.02 mm, the frame's own correction 8.58) and doubled
-the jitter, because the corrections undo per-frame noise, which does not carry over.
+first tick after :meth:`result` has it (usually one or two ticks later). A result is the
+correction d − k of its frame (denoised minus input). One that comes after a newer frame has
+arrived is applied to that frame only while the two frames are at most ``max_carry_s`` apart
+(``carried``; default 20 ms, so a 110 fps Leap, whose frames come faster than the denoiser,
+still gets denoised frames), else dropped (``late``). A correction carried further was measured
+and rejected: on the shipped ``anchor`` checkpoint's validation tracks (tracker noise, 30 fps) a
+correction one frame (33 ms) old left the MPJPE where the input was (8.98 against 9.02 mm, the
+frame's own correction 8.58) and doubled the jitter: the corrections undo per-frame noise,
+which does not carry over. Whether a 10–20 ms carry helps at 110 fps is not measured (the
+benchmark's tracks are 30 fps); ``bench/teleop.py`` counts how often it happens.
 
 The stats give the worker's latency (submit → result) and, in live mode, the *added latency*:
 from the frame's undenoised servo write to its denoised one. In stepped (replay) mode the stage
@@ -23,6 +27,7 @@ counted (``failures``) and logged once; its frame stays undenoised.
 
 from __future__ import annotations
 
+import copy
 import logging
 import threading
 import time
@@ -35,7 +40,7 @@ from .timing import Ring
 
 log = logging.getLogger(__name__)
 
-__all__ = ["OnlineStage"]
+__all__ = ["OnlineChain", "OnlineStage"]
 
 
 class OnlineStage:
@@ -45,15 +50,20 @@ class OnlineStage:
         fn: keypoints [21, 3] (tracker frame), frame time (s) → denoised keypoints [21, 3].
             An optional ``fn.reset()`` is called (on the worker) after :meth:`reset`.
         synchronous: run ``fn`` inline in :meth:`submit` (stepped mode).
+        max_carry_s: the largest frame-time gap over which a correction is carried (module
+            docstring); 0 never carries.
     """
 
-    def __init__(self, fn: OnlineFn, *, synchronous: bool = False) -> None:
+    def __init__(self, fn: OnlineFn, *, synchronous: bool = False, max_carry_s: float = 0.02) -> None:
+        if not max_carry_s >= 0:
+            raise ValueError(f"max_carry_s must be ≥ 0, got {max_carry_s}")
         self.fn = fn
         self.synchronous = synchronous
+        self.max_carry_s = float(max_carry_s)
         self._lock = threading.Lock()
         self._job: tuple[int, int, np.ndarray, float, float] | None = None  # epoch, key, kp, t, submitted
-        self._result: tuple[int, int, np.ndarray] | None = None  # epoch, key, denoised keypoints
-        self._newest_key: int | None = None
+        self._result: tuple[int, int, float, np.ndarray] | None = None  # epoch, key, t, correction
+        self._newest: tuple[int, float] | None = None  # the newest frame submitted: key, t
         self._epoch = 0
         self._reset_fn = False
         self._wake = threading.Event()
@@ -61,7 +71,8 @@ class OnlineStage:
         self.latency = Ring(4096)  # submit → result (s)
         self.compute = Ring(4096)  # fn's own time (s)
         self.added = Ring(4096)  # the frame's undenoised servo write → its denoised one (s, live)
-        self.counts = {"submitted": 0, "results": 0, "applied": 0, "superseded": 0, "late": 0, "failures": 0}
+        self.counts = {"submitted": 0, "results": 0, "applied": 0, "superseded": 0, "carried": 0, "late": 0,
+                       "failures": 0}  # fmt: skip
         self.last_error: str | None = None
         self._t_results: list[float] = []
         self._thread: threading.Thread | None = None
@@ -76,7 +87,7 @@ class OnlineStage:
         kp = np.array(keypoints, dtype=np.float64)
         self.counts["submitted"] += 1
         with self._lock:
-            self._newest_key = key
+            self._newest = (key, float(t))
             if self.synchronous:
                 job = (self._epoch, key, kp, float(t), time.perf_counter())
             else:
@@ -90,15 +101,22 @@ class OnlineStage:
         else:
             self._wake.set()
 
-    def result(self, key: int) -> np.ndarray | None:
-        """The denoised keypoints [21, 3] of frame ``key`` once, when they are there (else None)."""
+    def result(self, key: int) -> tuple[np.ndarray, bool] | None:
+        """(correction [21, 3], carried) for frame ``key``, once, when there is one: the denoised
+        minus the input keypoints of ``key`` itself (carried False) or of an older frame at most
+        ``max_carry_s`` before it (carried True); else None."""
         with self._lock:
-            res = self._result
-            if res is None or res[0] != self._epoch or res[1] != key:
+            res, newest = self._result, self._newest
+            if res is None or res[0] != self._epoch or newest is None or newest[0] != key:
+                return None
+            if res[1] != key and newest[1] - res[2] > self.max_carry_s:
+                self._result = None
+                self.counts["late"] += 1
                 return None
             self._result = None
-        self.counts["applied"] += 1
-        return res[2]
+            carried = res[1] != key
+            self.counts["carried" if carried else "applied"] += 1
+        return res[3], carried
 
     def reset(self) -> None:
         """Forget the past (tracking re-engaged): drop the waiting frame and any result, and reset
@@ -139,10 +157,7 @@ class OnlineStage:
             if epoch != self._epoch:  # reset while computing: the result belongs to the old past
                 return
             self.counts["results"] += 1
-            if key != self._newest_key:  # a newer frame is already out
-                self.counts["late"] += 1
-            else:
-                self._result = (epoch, key, out)
+            self._result = (epoch, key, t, out - kp)
         self.compute.add(done - a)
         self.latency.add(done - submitted)
         self._t_results.append(done)
@@ -187,3 +202,88 @@ class OnlineStage:
             "added_latency_p99_ms": add99,
             "last_error": self.last_error,
         }
+
+
+class OnlineChain:
+    """The control loop's side of the online mode: the worker (:class:`OnlineStage`), and an IK
+    and filter of its own for the denoised frames (warm starts and filter state that see only
+    denoised frames), plus the bookkeeping of the frame that waits for its result.
+
+    Args:
+        fn: the online denoiser (:data:`~hardware.teleop.denoise.OnlineFn`).
+        ik: the loop's :class:`~gshoi.hand.stream_ik.StreamingIK` (cloned, not shared).
+        filt: the loop's filter or None (copied, not shared).
+        times: the loop's :class:`~hardware.teleop.timing.StageTimes` (stages ``online``, ``ik``).
+        synchronous: stepped mode (the stage runs inline).
+    """
+
+    def __init__(self, fn: OnlineFn, ik, filt, times, *, synchronous: bool) -> None:
+        self.stage = OnlineStage(fn, synchronous=synchronous)
+        self.ik = ik.clone()
+        self.filter = copy.deepcopy(filt)
+        self.times = times
+        self.waiting: int | None = None  # the frame sent undenoised whose result is due
+        self._sent: float | None = None  # when that frame's undenoised write returned
+        self.ik_failed = 0
+
+    def warmup(self) -> None:
+        self.ik.warmup()
+
+    def new_frame(self, frame, keypoints: np.ndarray) -> np.ndarray:
+        """A new accepted frame (its IK keypoints given): hand it to the worker; returns the
+        keypoints to send now (denoised at once in stepped mode, else these)."""
+        self.waiting = None
+        a = time.perf_counter()
+        self.stage.submit(frame.keypoints, frame.timestamp, frame.seq)
+        res = self.stage.result(frame.seq)
+        self.times.add("online", time.perf_counter() - a)
+        if not self.stage.synchronous and (res is None or res[1]):
+            self.waiting = frame.seq  # sent as it is now, and again when its own result is there
+        if res is not None:
+            return self._solve(frame.keypoints + res[0], frame, keypoints)
+        return keypoints
+
+    def poll(self, frame) -> np.ndarray | None:
+        """On a tick without a new frame: the waiting frame's denoised keypoints when a result
+        for it is there (a carried one first, then its own), else None."""
+        if self.waiting is None or frame is None or frame.seq != self.waiting:
+            return None
+        a = time.perf_counter()
+        res = self.stage.result(frame.seq)
+        self.times.add("online", time.perf_counter() - a)
+        if res is None:
+            return None
+        if not res[1]:
+            self.waiting = None  # its own result: nothing more to wait for
+        return self._solve(frame.keypoints + res[0], frame, None)
+
+    def sent(self, done: float, *, new: bool, denoised: bool, live: bool) -> None:
+        """After the servo write (``done``, perf_counter): time the added latency of denoised
+        sends (live mode)."""
+        if new and self.waiting is not None:
+            self._sent = done
+        elif denoised and live and self._sent is not None:
+            self.stage.added.add(done - self._sent)
+
+    def _solve(self, clean: np.ndarray, frame, fallback):
+        a = time.perf_counter()
+        res = self.ik.step(clean, frame.confidence_array())
+        self.times.add("ik", time.perf_counter() - a)
+        if not res.solved:
+            self.ik_failed += 1
+            return fallback
+        return res.keypoints if self.filter is None else self.filter(res.keypoints, frame.timestamp)
+
+    def reset(self) -> None:
+        """Tracking re-engaged: reset the denoiser's past, the IK's warm start and the filter."""
+        self.stage.reset()
+        self.ik.reset()
+        if self.filter is not None:
+            self.filter.reset()
+        self.waiting = None
+
+    def close(self) -> None:
+        self.stage.close()
+
+    def stats(self) -> dict[str, Any]:
+        return {**self.stage.stats(), "ik_failed": self.ik_failed}

@@ -136,3 +136,15 @@ def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
         track = PoseTrack(z, np.zeros((10, 15, 3)), z, np.zeros(21), kp)
         res = den(track, ball)
         assert np.isfinite(res.joints).all() and np.abs(res.joints - kp).max() > 1e-4
+
+
+def test_the_gain_scales_the_correction(tmp_path, ball):
+    ck = _checkpoint(tmp_path / "c")
+    kp = _track(5, seed=4)
+    full = OnlineDenoiser(ball, ck, gain=1.0).run(kp)
+    np.testing.assert_allclose(OnlineDenoiser(ball, ck, gain=0.0).run(kp), kp, atol=1e-6)  # the input
+    half = OnlineDenoiser(ball, ck, gain=0.5).run(kp)
+    np.testing.assert_allclose(half, kp + 0.5 * (full - kp), atol=1e-6)
+    assert OnlineDenoiser(ball, ck).gain == 1.0  # no online_gain in this checkpoint's config
+    with pytest.raises(GshoiError, match="gain"):
+        OnlineDenoiser(ball, ck, gain=-0.1)

@@ -170,12 +170,12 @@ def test_the_loop_resets_the_online_denoiser_when_tracking_re_engages():
             s.frame, s.new_frames = None, []
     cfg = TeleopConfig(reengage_s=0.1, ramp_s=0.2, denoise="online")
     loop = TeleopLoop(None, NullServoHand(HAND), cfg, online_fn=Fn(), status=False)
-    ik_resets = []
-    ik_reset = loop.ik.reset
-    loop.ik.reset = lambda: ik_resets.append(True) or ik_reset()
+    warm_resets = []
+    retarget_reset = loop.retargeter.reset
+    loop.retargeter.reset = lambda: warm_resets.append(True) or retarget_reset()
     stats = loop.run_stepped(steps)
-    # the denoiser's past is reset with the IK's warm start, each time the watchdog asks for it
-    assert stats["reengages"] >= 1 and len(resets) == len(ik_resets) >= stats["reengages"]
+    # the denoiser's past is reset with the warm starts, each time the watchdog asks for it
+    assert stats["reengages"] >= 1 and len(resets) == len(warm_resets) >= stats["reengages"]
 
 
 def test_live_online_mode_sends_the_frame_then_its_denoised_version_without_waiting():

@@ -1,5 +1,5 @@
-"""The online mode's worker: never waits, gives each frame its own result once, drops late and
-reset results, survives a failing denoiser."""
+"""The online mode's worker: never waits, gives each frame its own correction once, carries one
+only over a short gap, drops reset results, survives a failing denoiser."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def test_the_worker_never_blocks_and_each_result_is_its_own_frame():
         time.sleep(0.03)
         return kp + 1e-3 * t  # the result says which frame it was computed from
 
-    stage = OnlineStage(slow)
+    stage = OnlineStage(slow, max_carry_s=0.0)
     try:
         worst, got = 0.0, {}
         for k in range(1, 41):
@@ -34,20 +34,20 @@ def test_the_worker_never_blocks_and_each_result_is_its_own_frame():
             live = KP + k
             a = time.perf_counter()
             stage.submit(live, t, key=k)
-            for key in (k - 1, k):  # the loop asks for the frame it is on
-                out = stage.result(key)
-                if out is not None:
-                    got[key] = out
+            res = stage.result(k)  # the loop asks for the frame it is on
+            if res is not None:
+                got[k] = res
             worst = max(worst, time.perf_counter() - a)
             time.sleep(0.005)
-        wait_for(lambda: stage.result(40) is not None or 40 in got or stage.counts["results"] >= 6)
+        wait_for(lambda: stage.counts["results"] >= 6)
         assert worst < 0.01  # the control thread never waited for the 30 ms denoiser
-        for key, out in got.items():  # each result is its own frame's, denoised
-            np.testing.assert_allclose(out, KP + key + 1e-3 * 0.005 * key, atol=1e-12)
+        for key, (corr, carried) in got.items():  # each result is its own frame's correction
+            assert not carried
+            np.testing.assert_allclose(corr, np.full((21, 3), 1e-3 * 0.005 * key), atol=1e-12)
         s = stage.stats()
         assert s["superseded"] > 0  # newest-only: frames came faster than the denoiser
         assert s["results"] + s["superseded"] <= s["submitted"] == 40
-        assert s["applied"] == len(got) and s["applied"] <= s["results"]
+        assert s["applied"] == len(got) and s["applied"] <= s["results"] and s["carried"] == 0
         assert s["compute_p50_ms"] >= 30 and s["latency_p99_ms"] >= s["compute_p50_ms"]
     finally:
         stage.close()
@@ -57,29 +57,40 @@ def test_a_result_is_given_once_and_only_for_its_frame():
     stage = OnlineStage(lambda kp, t: kp + 0.01, synchronous=True)
     stage.submit(KP, 0.0, key=7)
     assert stage.result(6) is None  # another frame's
-    np.testing.assert_allclose(stage.result(7), KP + 0.01)
-    assert stage.result(7) is None  # once
+    corr, carried = stage.result(7)
+    np.testing.assert_allclose(corr, np.full((21, 3), 0.01), atol=1e-12)
+    assert not carried and stage.result(7) is None  # once
 
 
-def test_a_result_that_comes_after_a_newer_frame_is_dropped():
-    gate = threading.Event()
+@pytest.mark.parametrize("gap", [0.01, 0.1])
+def test_a_result_that_comes_after_a_newer_frame_is_carried_only_over_a_short_gap(gap):
+    gate, gate2 = threading.Event(), threading.Event()
 
     def fn(kp, t):
-        if t == 0.0:
-            gate.wait(5)  # the denoiser is still on frame 1 when frame 2 arrives
-        return kp + 0.01
+        (gate if t == 0.0 else gate2).wait(5)  # frame 1 is still on when frame 2 arrives
+        return kp + 0.01 + t
 
-    stage = OnlineStage(fn)
+    stage = OnlineStage(fn, max_carry_s=0.02)
     try:
         stage.submit(KP, 0.0, key=1)
         time.sleep(0.05)
-        stage.submit(KP, 0.1, key=2)
+        stage.submit(KP, gap, key=2)
         gate.set()
+        wait_for(lambda: stage.counts["results"] >= 1)
+        res = stage.result(2)
+        if gap <= 0.02:  # frame 1's correction, carried onto frame 2
+            np.testing.assert_allclose(res[0], np.full((21, 3), 0.01), atol=1e-12)
+            assert res[1] and stage.counts["carried"] == 1
+        else:  # too old for frame 2: dropped
+            assert res is None and stage.counts["late"] == 1
+        gate2.set()
         wait_for(lambda: stage.counts["results"] == 2)
-        assert stage.result(1) is None and stage.counts["late"] == 1
-        np.testing.assert_allclose(stage.result(2), KP + 0.01)
+        corr, carried = stage.result(2)  # then frame 2's own
+        np.testing.assert_allclose(corr, np.full((21, 3), 0.01 + gap), atol=1e-12)
+        assert not carried and stage.result(1) is None
     finally:
         gate.set()
+        gate2.set()
         stage.close()
 
 
@@ -99,7 +110,7 @@ def test_reset_drops_the_pending_result_and_resets_the_denoiser_first():
     stage.reset()
     assert stage.result(1) is None  # from before the reset
     stage.submit(KP, 0.1, key=2)
-    np.testing.assert_allclose(stage.result(2), KP + 0.02)
+    np.testing.assert_allclose(stage.result(2)[0], np.full((21, 3), 0.02), atol=1e-12)
     assert events == [("step", 0.0), ("reset",), ("step", 0.1)]
 
     gate = threading.Event()
