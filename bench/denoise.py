@@ -5,8 +5,8 @@ Breakdown: representation (anchor selection + J2GS depth maps + unprojection), d
 the few-step DDIM sampler and the full DDPM chain from t0. ``fit_alone``: the pose fit of
 the window on its own, with the autodiff (JVP, the old) and the analytic Jacobian, and with
 the legacy and the metric smoothness, timed in this process (ratios are what to compare).
-``online``: the causal live model (:class:`gshoi.online.OnlineDenoiser`, the shipped
-``anchor_causal`` checkpoint or ``--online-checkpoint``) frame by frame over the demo track:
+``online``: the live model (:class:`gshoi.online.OnlineDenoiser`, the shipped ``anchor``
+checkpoint or ``--online-checkpoint``) frame by frame over the demo track:
 median and p99 milliseconds per frame (goal ≤ 10 ms on 1 thread).
 The window is the first 10 frames of the bundled demo sequence (gshoi/assets/demo) when it
 exists, else a grasp hovering over a synthetic box.
@@ -76,7 +76,7 @@ def main() -> None:
     p.add_argument("--checkpoint")
     p.add_argument("--repr", default="j2gs")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--online-checkpoint", help="causal checkpoint for the online timing (default: shipped)")
+    p.add_argument("--online-checkpoint", help="checkpoint for the online timing (default: shipped:anchor)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--ddim-steps", type=int, default=None, help="default: the checkpoint's")
     p.add_argument("--t0", type=int, default=None, help="default: the checkpoint's")
@@ -133,7 +133,7 @@ def main() -> None:
 
 
 def _online(checkpoint, gaussians) -> dict:
-    """Milliseconds per frame of the causal online denoiser over the demo track (3 passes)."""
+    """Milliseconds per frame of the online denoiser over the demo track (3 passes)."""
     import numpy as np
 
     from gshoi.data.track import PoseTrack

@@ -1,7 +1,7 @@
 """The live (causal) denoiser against causal filters on a benchmark split; prints ONE JSON object.
 
     python bench/online_denoise.py --data DIR [--split test] [--source tracker] \
-        [--checkpoint DIR|shipped:anchor_causal] [--out FILE.json]
+        [--checkpoint DIR|shipped:anchor] [--out FILE.json]
 
 Every method sees each sequence frame by frame, only the current and past frames, as the
 teleop loop's online mode does: the input itself, the One Euro filter with the teleop defaults

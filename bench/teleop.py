@@ -92,13 +92,7 @@ def live_loop(
         )  # fmt: skip
         with loop:
             time.sleep(1.0)  # warm-up: re-engage, ramp, the retargeter's cold start
-            loop.times = type(loop.times)(loop.times.stages)  # measure the steady state only
-            loop.latency = type(loop.latency)()
-            loop.frame_age, loop.wake_late = type(loop.latency)(), type(loop.latency)()
-            if loop.online is not None:
-                st = loop.online.stage
-                st.latency, st.compute, st.added = type(st.latency)(), type(st.compute)(), type(st.added)()
-                st._t_results.clear()
+            loop.clear_measures()  # measure the steady state only
             n0, o0, w0 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
             c0 = time.process_time()
             time.sleep(seconds)
@@ -129,8 +123,8 @@ def live_loop(
     }
     if online:
         keys = ("rate_hz", "latency_p50_ms", "latency_p99_ms", "compute_p50_ms", "compute_p99_ms",
-                "added_latency_p50_ms", "added_latency_p99_ms", "submitted", "applied", "superseded", "late",
-                "failures")  # fmt: skip
+                "added_latency_p50_ms", "added_latency_p99_ms", "submitted", "applied", "carried",
+                "superseded", "late", "failures")  # fmt: skip
         out["online"] = {k: s["online"][k] for k in keys}
     if emulators == "process":
         wire = (bus.result or {}).get("wire_safety")

@@ -77,8 +77,7 @@ def live(kind: str, seconds: float, rate: float, video_dir: str) -> dict:
     )
     with loop:
         time.sleep(1.0)
-        loop.times = type(loop.times)(loop.times.stages)
-        loop.latency = type(loop.latency)()
+        loop.clear_measures()
         n0, o0, w0 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()
         time.sleep(seconds)
         n1, o1, w1 = loop.counts["ticks"], loop.counts["overruns"], time.perf_counter()

@@ -470,7 +470,9 @@ def register(subparsers) -> None:
         help="X,Y,Z,RX,RY,RZ: the object's pose (m, axis-angle) in the tracker frame; in the sim scene, "
         "whose world is the robot palm frame, the same pose places it relative to the palm",
     )
-    p.add_argument("--checkpoint", help="denoiser checkpoint dir (default: shipped; online: the causal one)")
+    p.add_argument(
+        "--checkpoint", help="denoiser checkpoint dir or shipped:NAME (default: shipped j2gs; online: anchor)"
+    )
     p.add_argument("--denoise", choices=("off", "trigger", "online"), default=None, help="default off")
     p.add_argument("--filter", choices=("off", "oneeuro"), default=None, help="default off")
     p.add_argument(

@@ -49,7 +49,7 @@ class TeleopConfig:
         oneeuro_min_cutoff, oneeuro_beta_wrist, oneeuro_beta_fingers, oneeuro_d_cutoff: One Euro
             parameters (Hz, s/m); wrist position and wrist-relative finger keypoints apart.
         denoise: "off", "trigger" (denoise the last window on a trigger, ease into it, hold
-            until released) or "online" (the causal denoiser on every frame, in a worker:
+            until released) or "online" (the online denoiser on every frame, in a worker:
             :mod:`hardware.teleop.online`).
         denoise_frames: frames of the window the trigger denoises (sampled at ``denoise_fps``).
         denoise_fps: frame rate the window is resampled to (the denoiser's training rate).

@@ -13,7 +13,7 @@ In stepped (replay) mode the worker runs inline (``synchronous=True``), so a rep
 deterministic; the denoise time is measured either way (``stats()["denoise_ms"]``).
 
 ``--denoise online`` (:func:`make_online_fn`): every accepted frame's keypoints go through the
-causal denoiser (:class:`gshoi.online.OnlineDenoiser`), before the retargeting, in the object's
+online denoiser (:class:`gshoi.online.OnlineDenoiser`), before the retargeting, in the object's
 frame, in a worker that the control thread never waits for (:mod:`hardware.teleop.online`).
 """
 

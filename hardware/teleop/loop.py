@@ -130,7 +130,7 @@ class TeleopLoop:
         observers: Iterable[Observer] = (),
     ) -> None:
         if config.denoise == "online" and online_fn is None:
-            raise GshoiError("--denoise online needs the causal denoiser and an object (--object OBJ.ply)")
+            raise GshoiError("--denoise online needs the online denoiser and an object (--object OBJ.ply)")
         if config.denoise == "trigger" and denoise_fn is None:
             raise GshoiError("--denoise trigger needs the denoiser and an object (--object OBJ.ply)")
         self.tracker = tracker
@@ -581,6 +581,14 @@ class TeleopLoop:
                 self.observers.remove(obs)
 
     # -- reporting -----------------------------------------------------------------------------------
+    def clear_measures(self) -> None:
+        """Forget the timing samples so far (stages, latencies; counts stay): a benchmark calls it
+        after its warm-up to measure the steady state only."""
+        for ring in (self.times, self.latency, self.frame_age, self.wake_late):
+            ring.clear()
+        if self.online is not None:
+            self.online.clear_measures()
+
     def status_text(self) -> str:
         """The one-line status: rate, latency, state, drops and holds."""
         return report.status_text(self)

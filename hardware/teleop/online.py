@@ -285,5 +285,12 @@ class OnlineChain:
     def close(self) -> None:
         self.stage.close()
 
+    def clear_measures(self) -> None:
+        """Forget the timing samples (not the counts)."""
+        st = self.stage
+        for ring in (st.latency, st.compute, st.added):
+            ring.clear()
+        st._t_results.clear()
+
     def stats(self) -> dict[str, Any]:
         return {**self.stage.stats(), "ik_failed": self.ik_failed}

@@ -32,6 +32,10 @@ class Ring:
         self._buf[self._n % len(self._buf)] = value
         self._n += 1
 
+    def clear(self) -> None:
+        """Forget every sample (a benchmark measuring the steady state only)."""
+        self._n = 0
+
     @property
     def count(self) -> int:
         return self._n
@@ -60,6 +64,10 @@ class StageTimes:
 
     def add(self, stage: str, seconds: float) -> None:
         self._rings[stage].add(seconds)
+
+    def clear(self) -> None:
+        for r in self._rings.values():
+            r.clear()
 
     def summary(self) -> dict[str, dict[str, float | int | None]]:
         out = {}

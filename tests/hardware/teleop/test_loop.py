@@ -130,7 +130,7 @@ def test_the_trigger_worker_never_blocks_the_control_thread():
 
 
 def test_online_mode_denoises_every_accepted_frame_and_survives_its_failures():
-    with pytest.raises(GshoiError, match="online needs the causal denoiser"):
+    with pytest.raises(GshoiError, match="online needs the online denoiser"):
         TeleopLoop(None, NullServoHand(HAND), TeleopConfig(denoise="online"), status=False)
     seen = []
 
@@ -210,6 +210,63 @@ def test_live_online_mode_sends_the_frame_then_its_denoised_version_without_wait
         assert not st["synchronous"] and st["added_latency_p50_ms"] >= 40
     finally:
         loop.close()
+
+
+def test_glove_buttons_toggle_the_trigger_on_their_press_edge():
+    import dataclasses
+
+    calls = []
+
+    def fn(poses, trans, fps):
+        calls.append(len(poses))
+        return np.zeros(HAND.num_joints), poses[-1], trans[-1]
+
+    cfg = TeleopConfig(reengage_s=0.1, ramp_s=0.2, denoise="trigger", denoise_frames=4)
+    loop = TeleopLoop(None, NullServoHand(HAND), cfg, denoise_fn=fn, status=False)
+    loop.open()  # live mode: buttons are read from the frames (a replay uses the recorded events)
+    try:
+        held = {"trigger": range(6, 10), "a": range(14, 16)}  # frames held: 4, then 2 (30 fps)
+        for s in demo_steps()[:80]:
+            if s.frame is not None:
+                k = s.frame.seq
+                buttons = [b for b, r in held.items() if k in r]
+                s = Step(s.t, dataclasses.replace(s.frame, data={"buttons": buttons}), True, [])
+            loop.tick(s)
+            time.sleep(0.002)  # the worker's turn
+        c = loop.denoise.counts
+        assert c["triggers"] == 1 and c["releases"] == 1  # one press each, however long held
+        assert calls == [4]
+    finally:
+        loop.close()
+
+
+def test_trigger_mode_end_to_end_with_the_shipped_denoiser():
+    from gshoi.denoiser import Denoiser
+    from gshoi.denoiser_config import DenoiseConfig
+    from gshoi.gaussians.ply import read_ply
+    from hardware.retarget import LeapRetargeter
+    from hardware.servo.playback import leap_to_config
+    from hardware.teleop.denoise import make_denoise_fn
+
+    rt = LeapRetargeter()
+
+    def to_target(kp):
+        rt.reset()
+        return leap_to_config(rt.retarget(kp)[None], HAND)[0]
+
+    den = Denoiser("shipped:anchor", config=DenoiseConfig(gdp="off", fit_iterations=3))
+    fn = make_denoise_fn(den, read_ply("gshoi/assets/demo/gaussians.ply"), to_target)
+    cfg = TeleopConfig(reengage_s=0.1, ramp_s=0.2, denoise="trigger", trigger_ease_s=0.2)
+    steps = demo_steps()
+    steps[80].events = ("trigger",)
+    steps[140].events = ("release",)
+    cmds, stats, _ = run(steps, cfg, denoise_fn=fn)
+    live, _, _ = run(demo_steps())
+    assert stats["trigger"]["results"] == 1 and stats["trigger"]["failures"] == 0
+    held = cmds[110:140]  # eased in (0.2 s = 24 ticks) and held: one command
+    assert np.ptp(held, axis=0).max() < 1e-12 and not np.allclose(held[0], live[110])
+    assert np.all((cmds >= HAND.lower - 1e-12) & (cmds <= HAND.upper + 1e-12))
+    assert np.all(np.abs(np.diff(cmds, axis=0)) <= HAND.max_step_rad + 1e-12)
 
 
 def test_make_online_fn_works_in_the_object_frame():

@@ -149,3 +149,19 @@ def test_a_failing_denoiser_is_counted_and_its_frame_stays_undenoised(bad):
         assert stage.result(2 + k) is None
     s = stage.stats()
     assert s["failures"] == 3 and s["last_error"] and s["applied"] == 1
+
+
+def test_clear_forgets_the_samples_only():
+    from hardware.teleop.timing import Ring, StageTimes
+
+    r = Ring(4)
+    for v in (1.0, 2.0, 3.0, 4.0, 5.0):
+        r.add(v)
+    r.clear()
+    assert r.values().size == 0 and r.percentiles() == [None, None]
+    r.add(7.0)
+    assert r.values().tolist() == [7.0]
+    st = StageTimes(("ik",))
+    st.add("ik", 0.001)
+    st.clear()
+    assert st.summary()["ik"]["count"] == 0
