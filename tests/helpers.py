@@ -24,6 +24,23 @@ def wait_until(pred: Callable[[], object], timeout: float = 5.0) -> bool:
     return pred()
 
 
+def tick_steps(frames, rate: float, t0: float, ticks: int) -> list:
+    """Stepped-mode ticks (:class:`hardware.teleop.loop.Step`) at ``rate`` from ``t0``, each seeing
+    the newest of ``frames`` (HandFrames in time order) whose timestamp has come, and the new ones."""
+    from hardware.teleop.loop import Step
+
+    steps, j, newest = [], 0, None
+    for n in range(ticks):
+        t = t0 + n / rate
+        new = []
+        while j < len(frames) and frames[j].timestamp <= t + 1e-12:
+            newest = frames[j]
+            new.append(newest)
+            j += 1
+        steps.append(Step(t, newest, True, new))
+    return steps
+
+
 def random_euler(hand, n: int, generator, dtype=None):
     """[n, 15, 3] finger Euler angles drawn uniformly within ``hand.limits`` (one ``torch.rand`` call)."""
     import torch

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import tick_steps
 
 from hardware.servo.config import load_servo_config
 from hardware.servo.null import NullServoHand
@@ -33,15 +34,7 @@ def steps(rate: float = 120.0, fps: float = 30.0) -> list[Step]:
         if i == NAN_FRAME:
             k[8] = np.nan
         frames.append(HandFrame(100.0 + i / fps, k, np.ones(21), "right", "test", i + 1))
-    out, j, newest = [], 0, None
-    for n in range(int(len(kp) / fps * rate) + 1):
-        t = 100.0 + n / rate
-        new = []
-        while j < len(frames) and frames[j].timestamp <= t + 1e-12:
-            newest = frames[j]
-            new.append(newest)
-            j += 1
-        out.append(Step(t, newest, True, new))
+    out = tick_steps(frames, rate, 100.0, int(len(kp) / fps * rate) + 1)
     out[80].events = ("trigger",)
     out[140].events = ("release",)
     return out

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import tick_steps
 
 from gshoi.errors import GshoiError
 from hardware.servo.config import load_servo_config
@@ -37,16 +38,7 @@ def demo_steps(rate: float = 120.0, fps: float = 30.0) -> list[Step]:
         elif BAD.get(i) == "wrong_side":
             side = "left"
         frames.append(HandFrame(100.0 + i / fps, k, conf, side, "test", i + 1))
-    steps, j, newest = [], 0, None
-    for n in range(int(len(kp) / fps * rate) + 1):
-        t = 100.0 + n / rate
-        new = []
-        while j < len(frames) and frames[j].timestamp <= t + 1e-12:
-            newest = frames[j]
-            new.append(newest)
-            j += 1
-        steps.append(Step(t, newest, True, new))
-    return steps
+    return tick_steps(frames, rate, 100.0, int(len(kp) / fps * rate) + 1)
 
 
 def run(steps, cfg=None, record=None, start=None, **kw):

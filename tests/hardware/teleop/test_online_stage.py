@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from hardware.teleop.online import OnlineStage
 
@@ -15,10 +16,7 @@ KP = np.random.default_rng(3).normal(size=(21, 3)) * 0.03
 
 
 def wait_for(cond, timeout: float = 5.0) -> None:
-    end = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < end, "timed out"
-        time.sleep(0.002)
+    assert wait_until(cond, timeout), "timed out"
 
 
 def test_the_worker_never_blocks_and_each_result_is_its_own_frame():
