@@ -132,6 +132,7 @@ class Denoiser:
         self.inference = {"t0": int(inf.get("t0", DEFAULT_T0)), "steps": int(inf.get("steps", DEFAULT_STEPS)),
                           "fit": fit}  # fmt: skip
         self._hand = hand
+        self._hand_gaussians: dict[tuple[int, str], Any] = {}  # contact closing's skin, per hand
 
     @property
     def t0(self) -> int:
@@ -272,6 +273,27 @@ class Denoiser:
         )  # fmt: skip
         return out, dict(res.stats)
 
+    def close_contacts(self, track: PoseTrack, estimate: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
+        """Step 6 (contact closing, :mod:`gshoi.gdp.close`): ``track`` after GDP, ``estimate`` the
+        fitted track before it (which fingers should touch)."""
+        from gshoi.gaussians.hand import HandGaussians
+        from gshoi.gdp.close import close_contacts
+
+        hand = self._hand_for(track)
+        key = (id(hand), hand.side)
+        if key not in self._hand_gaussians:  # as the evaluation builds them (gshoi.eval.dataset)
+            self._hand_gaussians[key] = HandGaussians(hand, num=4000, seed=0)
+        shape = torch.as_tensor(track.shape).float()
+        trans = torch.as_tensor(track.trans).float()
+        pose, stats = close_contacts(
+            self._hand_gaussians[key], track.pose.float(), trans, shape, gaussians, estimate.pose.float(),
+            torch.as_tensor(estimate.trans).float(),
+        )  # fmt: skip
+        out = PoseTrack.from_pose(
+            hand, pose, trans, shape, object_id=track.object_id, fps=track.fps, hand_model=track.hand_model
+        )
+        return out, stats
+
     def __call__(self, track: PoseTrack, gaussians, *, seed: int | None = None) -> DenoiseResult:
         """Denoise a pose track near object Gaussians (expressed in the object's frame)."""
         self.check_inputs(track, gaussians)
@@ -304,6 +326,10 @@ class Denoiser:
         t = time.perf_counter()
         out, gstats = self.depenetrate(fitted, gaussians)
         times["gdp_s"] = time.perf_counter() - t
+        if self.config.close:
+            t = time.perf_counter()
+            out, gstats["close"] = self.close_contacts(out, fitted, gaussians)
+            times["close_s"] = time.perf_counter() - t
         times["total_s"] = time.perf_counter() - t_all
         return DenoiseResult(out, fitted, joints.numpy(), times, gstats)
 

@@ -30,6 +30,9 @@ class DenoiseConfig:
     window: int = 10
     stride: int = 5
     gdp: str = "fast"
+    # Contact closing after GDP (gshoi.gdp.close): curl the fingers the fitted estimate says
+    # touch, and that end within 5 mm of the object, back onto it (docs/denoise.md).
+    close: bool = False
     fit_iterations: int = 30
     # Pose-fit smoothness (gshoi.hand.fit.Smoothness). "metric": per-group, dimensionless
     # weights on the keypoint motion each parameter causes, over the p-th frame difference

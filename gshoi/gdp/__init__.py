@@ -3,7 +3,8 @@
 - :mod:`gshoi.gdp.walk`: the entry point :func:`depenetrate` and the paper's per-finger δz walk;
 - :mod:`gshoi.gdp.batched`: the batched variant that finds the same angles with a few large renders;
 - :mod:`gshoi.gdp.cameras`: PeneDepth (bone cameras) and the per-finger kinematic chain;
-- :mod:`gshoi.gdp.problem`: settings, result, and the per-call problem both methods share.
+- :mod:`gshoi.gdp.problem`: settings, result, and the per-call problem both methods share;
+- :mod:`gshoi.gdp.close`: contact closing after GDP (beyond the paper; ``close_contacts``).
 """
 
 from gshoi.gdp.problem import CAPS, METHODS, GDPConfig, GDPResult
