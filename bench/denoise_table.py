@@ -1,7 +1,7 @@
 """The denoiser against its baselines on a benchmark split, stage by stage; prints ONE JSON object.
 
     python bench/denoise_table.py --data DIR [--split test] [--source noisy|tracker] \
-        --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--out FILE.json]
+        --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--gain G] [--out FILE.json]
 
 For every sequence of the split and the chosen noisy track (``noisy``: the paper's noise,
 ``tracker``: the tracker-like noise), it writes into the dataset (use a copy you may write to):
@@ -43,7 +43,7 @@ def main() -> None:
     from tqdm import tqdm
 
     from gshoi.data.dataset import Dataset, check_name
-    from gshoi.denoiser import Denoiser
+    from gshoi.denoiser import DenoiseConfig, Denoiser
     from gshoi.eval.metrics import mpjpe as _mpjpe
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -51,6 +51,7 @@ def main() -> None:
     p.add_argument("--split", default="test")
     p.add_argument("--source", default="noisy")
     p.add_argument("--checkpoint", action="append", default=[], help="NAME=DIR (repeatable)")
+    p.add_argument("--gain", type=float, default=None, help="DenoiseConfig.gain for every checkpoint")
     p.add_argument("--out")
     a = p.parse_args()
     torch.set_num_threads(1)
@@ -58,7 +59,7 @@ def main() -> None:
     for spec in a.checkpoint:
         name, _, path = spec.partition("=")
         check_name(name, "--checkpoint NAME")
-        models[name] = Denoiser(path or None)
+        models[name] = Denoiser(path or None, config=DenoiseConfig(gain=a.gain))
     ds = Dataset.open(a.data)
     sids = ds.sequences(a.split)
     base = next(iter(models.values()), None) or Denoiser()

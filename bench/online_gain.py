@@ -1,7 +1,8 @@
-"""Choose the online denoiser's gain on a checkpoint's validation tracks; prints ONE JSON object.
+"""Choose a denoiser's gain on a checkpoint's validation tracks; prints ONE JSON object.
 
     python bench/online_gain.py --data DIR [--checkpoint DIR|shipped:anchor] [--source tracker] \
         [--write] [--out FILE.json]
+    python bench/online_gain.py --window --data DIR [--checkpoint ...] [--source noisy,tracker] [--write]
 
 :class:`gshoi.online.OnlineDenoiser` adds ``gain`` × the network's correction to each frame. A
 network trained on stronger noise than it meets over-corrects, and a gain below 1 takes back
@@ -12,6 +13,11 @@ for gains 0 (the IK alone), 0.1, …, 1, and reports the mean MPJPE (mm) and jit
 each. ``--write`` stores the best gain in the checkpoint's ``config.json``
 (``inference.online_gain``, with ``online_gain_chosen_on`` saying how), where the online
 denoiser reads its default.
+
+``--window``: the same for the window denoiser (:class:`gshoi.denoiser.Denoiser`, GDP off): for
+gains 0.5, 0.6, …, 1 the mean MPJPE after the pose fit over the validation tracks of every
+``--source`` (default both noise kinds, one gain for both), and ``--write`` stores the best as
+``inference.gain``, the Denoiser's default.
 """
 
 from __future__ import annotations
@@ -45,7 +51,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
     p.add_argument("--checkpoint", default=None)
-    p.add_argument("--source", default="tracker")
+    p.add_argument("--source", default=None, help="default: tracker (online), noisy,tracker (--window)")
+    p.add_argument("--window", action="store_true", help="the window denoiser's gain (inference.gain)")
     p.add_argument("--write", action="store_true", help="store the best gain in the checkpoint's config")
     p.add_argument("--out")
     a = p.parse_args()
@@ -58,6 +65,9 @@ def main() -> None:
     sids = (cfg.get("representation", {}).get("pairs") or {}).get("val_sequences") or []
     if not sids:
         raise GshoiError(f"{cfg_path} names no validation sequences (representation.pairs.val_sequences)")
+    if a.window:
+        return _window(a, ds, path, cfg, cfg_path, sids, t_all)
+    a.source = a.source or "tracker"
     rows = {g: {"mpjpe_mm": [], "jitter_mps2": []} for g in GAINS}
     for sid in tqdm(sids, desc="online gain (val)", unit="seq"):
         track = ds.load_track(sid, a.source)
@@ -82,6 +92,51 @@ def main() -> None:
         cfg["inference"]["online_gain_chosen_on"] = (
             f"the checkpoint's {len(sids)} validation sequences ({a.source} noise), gains 0-1 by 0.1, "
             "online denoiser then streaming IK (bench/online_gain.py)"
+        )
+        cfg_path.write_text(json.dumps(cfg, indent=1) + "\n")
+    text = json.dumps(with_versions(result), indent=1)
+    if a.out:
+        Path(a.out).write_text(text + "\n")
+    print(text)
+
+
+def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
+    from tqdm import tqdm
+
+    from gshoi.denoiser import DenoiseConfig, Denoiser
+    from gshoi.eval.metrics import mpjpe
+    from gshoi.versions import with_versions
+
+    sources = (a.source or "noisy,tracker").split(",")
+    gains = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+    base = Denoiser(path, config=DenoiseConfig(gdp="off"))
+    rows = {s: {g: {"network_mm": [], "fit_mm": []} for g in gains} for s in sources}
+    inputs = {s: [] for s in sources}
+    for sid in tqdm(sids, desc="window gain (val)", unit="seq"):
+        gt = np.asarray(ds.load_track(sid, "gt").keypoints, dtype=np.float64)
+        g_obj = ds.object_gaussians(ds.object_of(sid))
+        for s in sources:
+            track = ds.load_track(sid, s)
+            inputs[s].append(mpjpe(track.keypoints, gt))
+            for g in gains:
+                res = base.with_config(gain=g)(track, g_obj)
+                rows[s][g]["network_mm"].append(mpjpe(res.joints, gt))
+                rows[s][g]["fit_mm"].append(mpjpe(res.diffused.keypoints, gt))
+    table = {s: {str(g): {k: round(float(np.mean(v)), 3) for k, v in r.items()} for g, r in rs.items()}
+             for s, rs in rows.items()}  # fmt: skip
+    best = min(gains, key=lambda g: np.mean([table[s][str(g)]["fit_mm"] for s in sources]))
+    result = {
+        "benchmark": "window denoiser gain on the validation tracks (after the pose fit, GDP off)",
+        "checkpoint": str(path), "data": a.data, "sources": sources, "sequences": len(sids),
+        "input_mm": {s: round(float(np.mean(v)), 3) for s, v in inputs.items()},
+        "gains": table, "best_gain": best, "written": bool(a.write),
+        "seconds": round(time.perf_counter() - t_all, 1),
+    }  # fmt: skip
+    if a.write:
+        cfg.setdefault("inference", {})["gain"] = best
+        cfg["inference"]["gain_chosen_on"] = (
+            f"the checkpoint's {len(sids)} validation sequences ({', '.join(sources)} noise), gains 0.5-1 "
+            "by 0.1, mean MPJPE after the pose fit (bench/online_gain.py --window)"
         )
         cfg_path.write_text(json.dumps(cfg, indent=1) + "\n")
     text = json.dumps(with_versions(result), indent=1)

@@ -130,9 +130,15 @@ class Denoiser:
         inf = self.ckpt_config.get("inference") or {}
         fit = {k: float((inf.get("fit") or {}).get(k, v)) for k, v in DEFAULT_SMOOTH.items()}
         self.inference = {"t0": int(inf.get("t0", DEFAULT_T0)), "steps": int(inf.get("steps", DEFAULT_STEPS)),
-                          "fit": fit}  # fmt: skip
+                          "fit": fit, "gain": float(inf.get("gain", 1.0))}  # fmt: skip
         self._hand = hand
         self._hand_gaussians: dict[tuple[int, str], Any] = {}  # contact closing's skin, per hand
+
+    @property
+    def gain(self) -> float:
+        """The correction's scale in effect (``DenoiseConfig.gain``, else the checkpoint's, else 1)."""
+        g = self.config.gain
+        return float(g if g is not None else self.inference.get("gain", 1.0))
 
     @property
     def t0(self) -> int:
@@ -222,7 +228,7 @@ class Denoiser:
         cnt = torch.zeros(F, 1, 1, dtype=torch.float64)
         for idx, ctx, x in zip(windows, ctxs, xd, strict=True):
             if self.conditional:  # the network returns the joint correction Δ: exact decode
-                jd = (ctx.joints + x.to(ctx.joints)).double()
+                jd = (ctx.joints + self.gain * x.to(ctx.joints)).double()
             elif cfg.refine and hasattr(self.repr, "decode_refined"):
                 jd = self.repr.decode_refined(x, ctx, gaussians, iterations=cfg.refine).double()
             else:

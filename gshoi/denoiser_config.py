@@ -33,6 +33,10 @@ class DenoiseConfig:
     # Contact closing after GDP (gshoi.gdp.close): curl the fingers the fitted estimate says
     # touch, and that end within 5 mm of the object, back onto it (docs/denoise.md).
     close: bool = False
+    # Scale of the conditional network's correction (noisy + gain · Δ). None: the checkpoint's
+    # "inference" "gain", else 1. A network trained on paper and tracker noise together
+    # over-corrects tracker noise alone; docs/denoise.md has the measured gains.
+    gain: float | None = None
     fit_iterations: int = 30
     # Pose-fit smoothness (gshoi.hand.fit.Smoothness). "metric": per-group, dimensionless
     # weights on the keypoint motion each parameter causes, over the p-th frame difference
@@ -61,6 +65,8 @@ class DenoiseConfig:
         given = [v for v in (self.smooth_trans, self.smooth_rot, self.smooth_fingers) if v is not None]
         if min([*given, self.smooth_weight]) < 0:
             raise GshoiError("smoothness weights must be >= 0")
+        if self.gain is not None and not 0.0 <= self.gain <= 2.0:
+            raise GshoiError(f"gain must be in [0, 2], got {self.gain}")
         if self.gdp not in GDP_METHODS:
             raise GshoiError(f"gdp must be one of {GDP_METHODS}, got {self.gdp!r}")
         if self.t0 is not None and not 0 <= self.t0 < 1000:

@@ -33,6 +33,12 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=d.seeds, help="average over this many noise draws")
     p.add_argument("--gdp", default=d.gdp, choices=GDP_METHODS, help="geometry-aware de-penetration")
     p.add_argument("--close", action="store_true", help="contact closing after GDP (gshoi.gdp.close)")
+    p.add_argument(
+        "--gain",
+        type=float,
+        default=None,
+        help="scale of the network's correction (default: the checkpoint's)",
+    )
     p.add_argument("--no-diffusion", action="store_true", help="skip the diffusion stage (GDP alone)")
     p.add_argument("--refine", type=int, default=d.refine, help="J2GS decode refinements")
     p.add_argument(
@@ -53,6 +59,7 @@ def make_denoiser(args: argparse.Namespace):
         seeds=args.seeds,
         gdp=args.gdp,
         close=args.close,
+        gain=args.gain,
         seed=args.seed,
         diffusion=not args.no_diffusion,
         refine=args.refine,

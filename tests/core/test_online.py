@@ -148,3 +148,22 @@ def test_the_gain_scales_the_correction(tmp_path, ball):
     assert OnlineDenoiser(ball, ck).gain == 1.0  # no online_gain in this checkpoint's config
     with pytest.raises(GshoiError, match="gain"):
         OnlineDenoiser(ball, ck, gain=-0.1)
+
+
+def test_the_window_denoisers_gain_scales_its_correction(ball):
+    from gshoi.data.track import PoseTrack
+    from gshoi.denoiser import Denoiser
+    from gshoi.denoiser_config import DenoiseConfig
+
+    den = Denoiser("shipped:anchor", config=DenoiseConfig(gdp="off", fit_iterations=2))
+    assert den.gain == 0.7  # the checkpoint's inference.gain (bench/online_gain.py --window)
+    kp = _track(10, seed=5)
+    z = np.zeros((10, 3))
+    track = PoseTrack(z, np.zeros((10, 15, 3)), z, np.zeros(21), kp)
+    full = den.with_config(gain=1.0)(track, ball).joints
+    np.testing.assert_allclose(den(track, ball).joints, kp + 0.7 * (full - kp), atol=1e-5)
+    half = den.with_config(gain=0.5)(track, ball).joints
+    np.testing.assert_allclose(half, kp + 0.5 * (full - kp), atol=1e-5)
+    np.testing.assert_allclose(den.with_config(gain=0.0)(track, ball).joints, kp, atol=1e-6)
+    with pytest.raises(GshoiError, match="gain"):
+        DenoiseConfig(gain=3.0)
