@@ -210,6 +210,11 @@ def _check_sections(cfg: dict, path: Path) -> None:
         if isinstance(v, bool) or not isinstance(v, int) or not (0 if key == "t0" else 1) <= v <= hi:
             raise FileFormatError(f"{path}: inference.{key} = {short_repr(v)} must be an integer in range")
     _check_weights(inf.get("fit"), f"{path}: inference.fit", optional=True)
+    for key in ("gain", "online_gain"):  # the correction's scale (gshoi.denoiser, gshoi.online)
+        if key in inf and not (number(inf[key]) and 0 <= inf[key] <= 2):
+            raise FileFormatError(
+                f"{path}: inference.{key} = {short_repr(inf[key])} must be a number in [0, 2]"
+            )
 
 
 def _check_weights(v: Any, where: str, *, optional: bool) -> None:

@@ -84,6 +84,8 @@ def test_a_valid_tiny_checkpoint_loads(tmp_path, tiny):
         (lambda c: c.update(inference=[1]), r"'inference' must be an object"),
         (lambda c: c["inference"].update(t0=5000), r"inference\.t0 = 5000 must be an integer"),
         (lambda c: c["inference"].update(fit={"trans": -1}), r"inference\.fit\.trans = -1"),
+        (lambda c: c["inference"].update(gain="0.7"), r"inference\.gain = '0\.7' must be a number"),
+        (lambda c: c["inference"].update(online_gain=9.0), r"inference\.online_gain = 9\.0 must be"),
         (lambda c: c["representation"].update(pairs=[]), r"representation\.pairs must be an object"),
     ],
 )
