@@ -46,7 +46,6 @@ def main() -> None:
     from gshoi.errors import GshoiError
     from gshoi.eval.metrics import jitter, mpjpe
     from gshoi.online import OnlineDenoiser
-    from gshoi.versions import with_versions
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
@@ -87,17 +86,9 @@ def main() -> None:
         "gains": table, "best_gain": best, "written": bool(a.write),
         "seconds": round(time.perf_counter() - t_all, 1),
     }  # fmt: skip
-    if a.write:
-        cfg.setdefault("inference", {})["online_gain"] = best
-        cfg["inference"]["online_gain_chosen_on"] = (
-            f"the checkpoint's {len(sids)} validation sequences ({a.source} noise), gains 0-1 by 0.1, "
-            "online denoiser then streaming IK (bench/online_gain.py)"
-        )
-        cfg_path.write_text(json.dumps(cfg, indent=1) + "\n")
-    text = json.dumps(with_versions(result), indent=1)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    how = (f"the checkpoint's {len(sids)} validation sequences ({a.source} noise), gains 0-1 by 0.1, "
+           "online denoiser then streaming IK (bench/online_gain.py)")  # fmt: skip
+    _finish(a, cfg, cfg_path, result, "online_gain", how)
 
 
 def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
@@ -105,7 +96,6 @@ def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
 
     from gshoi.denoiser import DenoiseConfig, Denoiser
     from gshoi.eval.metrics import mpjpe
-    from gshoi.versions import with_versions
 
     sources = (a.source or "noisy,tracker").split(",")
     gains = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
@@ -132,12 +122,19 @@ def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
         "gains": table, "best_gain": best, "written": bool(a.write),
         "seconds": round(time.perf_counter() - t_all, 1),
     }  # fmt: skip
+    how = (f"the checkpoint's {len(sids)} validation sequences ({', '.join(sources)} noise), gains 0.5-1 "
+           "by 0.1, mean MPJPE after the pose fit (bench/online_gain.py --window)")  # fmt: skip
+    _finish(a, cfg, cfg_path, result, "gain", how)
+
+
+def _finish(a, cfg: dict, cfg_path: Path, result: dict, key: str, how: str) -> None:
+    """With ``--write``, store the best gain as ``inference.KEY`` (and how it was chosen); print
+    (and with ``--out`` save) the JSON."""
+    from gshoi.versions import with_versions
+
     if a.write:
-        cfg.setdefault("inference", {})["gain"] = best
-        cfg["inference"]["gain_chosen_on"] = (
-            f"the checkpoint's {len(sids)} validation sequences ({', '.join(sources)} noise), gains 0.5-1 "
-            "by 0.1, mean MPJPE after the pose fit (bench/online_gain.py --window)"
-        )
+        cfg.setdefault("inference", {})[key] = result["best_gain"]
+        cfg["inference"][f"{key}_chosen_on"] = how
         cfg_path.write_text(json.dumps(cfg, indent=1) + "\n")
     text = json.dumps(with_versions(result), indent=1)
     if a.out:

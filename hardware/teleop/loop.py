@@ -582,20 +582,15 @@ class TeleopLoop:
 
     # -- reporting -----------------------------------------------------------------------------------
     def clear_measures(self) -> None:
-        """Forget the timing samples so far (stages, latencies; counts stay): a benchmark calls it
-        after its warm-up to measure the steady state only."""
-        for ring in (self.times, self.latency, self.frame_age, self.wake_late):
-            ring.clear()
-        if self.online is not None:
-            self.online.clear_measures()
+        """Forget the timing samples so far, not the counts (a benchmark, after its warm-up)."""
+        report.clear_measures(self)
 
     def status_text(self) -> str:
         """The one-line status: rate, latency, state, drops and holds."""
         return report.status_text(self)
 
     def _end_summary(self) -> dict[str, Any]:
-        s = self.stats(brief=True)
-        return {k: v for k, v in s.items() if k not in ("tracker", "servo")}
+        return {k: v for k, v in self.stats(brief=True).items() if k not in ("tracker", "servo")}
 
     def stats(self, brief: bool = False) -> dict[str, Any]:
         """The run's statistics (the ``--stats`` JSON; :func:`hardware.teleop.report.loop_stats`)."""

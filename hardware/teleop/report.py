@@ -1,7 +1,8 @@
 """What a teleop run reports: the one-line live status and the stats JSON of a :class:`TeleopLoop`.
 
 Kept apart from :mod:`hardware.teleop.loop` so that the loop module holds the control flow only;
-both functions read the loop's counters and never change them.
+they read the loop's counters and never change them (:func:`clear_measures` clears its timing
+samples for benchmarks).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["loop_stats", "status_text"]
+__all__ = ["clear_measures", "loop_stats", "status_text"]
 
 
 def status_text(loop) -> str:
@@ -90,3 +91,11 @@ def loop_stats(loop, brief: bool = False) -> dict[str, Any]:
         out["servo"] = loop.servo.stats()
         out["torque_enabled_at_end"] = bool(loop.servo.torque_enabled)
     return out
+
+
+def clear_measures(loop) -> None:
+    """Forget a loop's timing samples (stages, latencies, the online worker's); counts stay."""
+    for ring in (loop.times, loop.latency, loop.frame_age, loop.wake_late):
+        ring.clear()
+    if loop.online is not None:
+        loop.online.clear_measures()
