@@ -14,8 +14,9 @@ each. ``--write`` stores the best gain in the checkpoint's ``config.json``
 (``inference.online_gain``, with ``online_gain_chosen_on`` saying how), where the online
 denoiser reads its default.
 
-``--window``: the same for the window denoiser (:class:`gshoi.denoiser.Denoiser`, GDP off): for
-gains 0.5, 0.6, …, 1 the mean MPJPE after the pose fit over the validation tracks of every
+``--window``: the same for the window denoiser (:class:`gshoi.denoiser.Denoiser`, GDP off; one
+network pass per track, the decode being linear in the gain): for gains 0.5, 0.6, …, 1 the
+mean MPJPE after the pose fit over the validation tracks of every
 ``--source`` (default both noise kinds, one gain for both), and ``--write`` stores the best as
 ``inference.gain``, the Denoiser's default.
 """
@@ -108,10 +109,14 @@ def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
         for s in sources:
             track = ds.load_track(sid, s)
             inputs[s].append(mpjpe(track.keypoints, gt))
+            # The decode is linear in the gain (each window: noisy + gain · Δ, then the window
+            # mean), so one network pass serves every gain; only the pose fit is rerun.
+            noisy = torch.as_tensor(track.keypoints).float()
+            full = base.with_config(gain=1.0).denoise_joints(noisy, g_obj)[0]
             for g in gains:
-                res = base.with_config(gain=g)(track, g_obj)
-                rows[s][g]["network_mm"].append(mpjpe(res.joints, gt))
-                rows[s][g]["fit_mm"].append(mpjpe(res.diffused.keypoints, gt))
+                joints = noisy + g * (full - noisy)
+                rows[s][g]["network_mm"].append(mpjpe(joints.numpy(), gt))
+                rows[s][g]["fit_mm"].append(mpjpe(base.fit(joints, track).keypoints, gt))
     table = {s: {str(g): {k: round(float(np.mean(v)), 3) for k, v in r.items()} for g, r in rs.items()}
              for s, rs in rows.items()}  # fmt: skip
     best = min(gains, key=lambda g: np.mean([table[s][str(g)]["fit_mm"] for s in sources]))
