@@ -27,6 +27,7 @@ denoised one).
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import json
 import logging
@@ -99,6 +100,17 @@ def tune(ds, split: str, source: str) -> dict:
     }
 
 
+@functools.cache
+def _scene(mesh_path: str):
+    """The compiled LEAP-hand scene with the object (one per object; each servo gets its own
+    MjData from it)."""
+    from hardware.robots.chain import load_robot_spec
+    from hardware.robots.leap_hand import LEAP_YAML
+    from sim.leap_hand import build_leap_model
+
+    return build_leap_model(load_robot_spec(LEAP_YAML), mesh_path, OBJECT_POSE)
+
+
 def make_servo(kind: str, mesh_path: str | None):
     from hardware.servo.config import load_servo_config
     from hardware.servo.null import NullServoHand
@@ -106,13 +118,10 @@ def make_servo(kind: str, mesh_path: str | None):
     hand = load_servo_config(str(ROOT / "configs" / "leap_hand.yaml"))
     if kind == "none":
         return NullServoHand(hand)
-    from hardware.robots.chain import load_robot_spec
-    from hardware.robots.leap_hand import LEAP_YAML
     from hardware.servo.plant import PlantServoHand
-    from sim.leap_hand import LeapHandSim, build_leap_model
+    from sim.leap_hand import LeapHandSim
 
-    model = build_leap_model(load_robot_spec(LEAP_YAML), mesh_path, OBJECT_POSE)
-    return PlantServoHand(hand, LeapHandSim(model, hand.joint_names))
+    return PlantServoHand(hand, LeapHandSim(_scene(mesh_path), hand.joint_names))
 
 
 def replay_live(track, gt, cfg, servo, online_fn=None) -> tuple[np.ndarray, float, dict]:

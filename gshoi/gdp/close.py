@@ -77,13 +77,17 @@ class CloseConfig:
             raise GshoiError(f"CloseConfig.max_steps must be a positive integer, got {self.max_steps!r}")
 
 
-def _skin(hand, canon: Tensor, weights: Tensor, pose: Tensor, trans: Tensor, shape: Tensor) -> Tensor:
-    """Posed centres [B, n, 3] of hand Gaussians with canonical centres [n, 3] and skinning weights
-    [n, 16], for poses [B, 16, 3] (float64; linear blend skinning, as the evaluation poses them)."""
+def _transforms(hand, pose: Tensor, trans: Tensor, shape: Tensor) -> Tensor:
+    """The hand's joint transforms [B, 16, 4, 4] (float64) for poses [B, 16, 3]."""
     with torch.no_grad():
-        T = hand.forward(pose, trans, shape.expand(pose.shape[0], -1)).transforms.double()
-        A = torch.einsum("nj,bjmk->bnmk", weights, T)  # [B, n, 4, 4]
-        return torch.einsum("bnij,nj->bni", A[..., :3, :3], canon) + A[..., :3, 3]
+        return hand.forward(pose, trans, shape.expand(pose.shape[0], -1)).transforms.double()
+
+
+def _skin(T: Tensor, canon: Tensor, weights: Tensor) -> Tensor:
+    """Posed centres [B, n, 3] of hand Gaussians with canonical centres [n, 3] and skinning weights
+    [n, 16] under joint transforms T [B, 16, 4, 4] (linear blend skinning, as the evaluation)."""
+    A = torch.einsum("nj,bjmk->bnmk", weights, T)  # [B, n, 4, 4]
+    return torch.einsum("bnij,nj->bni", A[..., :3, :3], canon) + A[..., :3, 3]
 
 
 def close_contacts(
@@ -119,15 +123,17 @@ def close_contacts(
     canon = [canon_all[m] for m in members]
     weights = [hand_gaussians.weights.double()[m] for m in members]
 
-    def gaps(P: Tensor, t: Tensor) -> np.ndarray:  # [F, 5] skin-to-object gap (m) of each finger
+    def gaps(T: Tensor) -> np.ndarray:  # [F, 5] skin-to-object gap (m) of each finger
         out = np.empty((F, 5))
         for l in range(5):
-            pts = _skin(hand, canon[l], weights[l], P, t, s64).numpy()
+            pts = _skin(T, canon[l], weights[l]).numpy()
             out[:, l] = tree.query(pts.reshape(-1, 3))[0].reshape(F, -1).min(1)
         return out
 
-    want = gaps(estimate_pose.detach().double(), estimate_trans.detach().double()) <= 1e-3 * cfg.want_mm
-    now = gaps(p64, t64)
+    T_est = _transforms(hand, estimate_pose.detach().double(), estimate_trans.detach().double(), s64)
+    want = gaps(T_est) <= 1e-3 * cfg.want_mm
+    T_now = _transforms(hand, p64, t64, s64)
+    now = gaps(T_now)
     cand = want & (now <= 1e-3 * cfg.reach_mm) & (now > 1e-3 * cfg.contact_mm)
     euler = hand.pose_to_euler(p64)  # [F, 15, 3]
     hi = hand.limits[:, 2, 1].detach().double()
@@ -139,7 +145,7 @@ def close_contacts(
         j = torch.as_tensor(FINGER_JOINT_IDS[l])
         z0 = euler[f, j - 1, 2].clone()
         top = torch.maximum(hi[j - 1], z0)
-        start = _skin(hand, canon[l], weights[l], p64[f][None], t64[f][None], s64)[0]
+        start = _skin(T_now[f][None], canon[l], weights[l])[0]
         best, g_prev, why, chosen = 0, now[f, l], "steps", None
         for k0 in range(0, cfg.max_steps, _CHUNK):  # a few steps per batch; most fingers stop early
             ks = torch.arange(k0 + 1, min(k0 + _CHUNK, cfg.max_steps) + 1, dtype=torch.float64)
@@ -148,7 +154,8 @@ def close_contacts(
             eul[:, j - 1, 2] = z
             cands = p64[f].expand(len(ks), -1, -1).clone()
             cands[:, j] = hand.euler_to_pose(eul, p64[f, :1].expand(len(ks), -1))[:, j]
-            pts = _skin(hand, canon[l], weights[l], cands, t64[f].expand(len(ks), -1), s64)  # [K, n, 3]
+            T = _transforms(hand, cands, t64[f].expand(len(ks), -1), s64)
+            pts = _skin(T, canon[l], weights[l])  # [K, n, 3]
             gap = tree.query(pts.numpy().reshape(-1, 3))[0].reshape(len(ks), -1).min(1)
             travel = (pts - start[None]).norm(dim=-1).amax(-1).numpy()
             at_top = (z >= top[None] - 1e-12).all(-1).numpy()
@@ -176,9 +183,5 @@ def close_contacts(
     stats["gap_mm_after"] = round(1e3 * float(np.mean(after)), 3) if after else None
     stats["time_s"] = time.perf_counter() - t0
     stats["config"] = asdict(cfg)
-    result = out.to(pose.dtype)
-    untouched = torch.ones(F, 16, dtype=torch.bool)
-    for f, l in zip(*np.nonzero(cand), strict=True):
-        untouched[f, FINGER_JOINT_IDS[l]] = False
-    result[untouched] = pose[untouched]  # every joint not re-posed: bit for bit
-    return result, stats
+    # float → float64 → float is exact, so every joint not re-posed comes back bit for bit
+    return out.to(pose.dtype), stats

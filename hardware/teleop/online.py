@@ -31,6 +31,7 @@ import copy
 import logging
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -74,7 +75,7 @@ class OnlineStage:
         self.counts = {"submitted": 0, "results": 0, "applied": 0, "superseded": 0, "carried": 0, "late": 0,
                        "failures": 0}  # fmt: skip
         self.last_error: str | None = None
-        self._t_results: list[float] = []
+        self._t_results: deque[float] = deque(maxlen=1000)  # when the last results came (rate)
         self._thread: threading.Thread | None = None
         if not synchronous:
             self._thread = threading.Thread(target=self._worker, name="teleop-online", daemon=True)
@@ -161,7 +162,6 @@ class OnlineStage:
         self.compute.add(done - a)
         self.latency.add(done - submitted)
         self._t_results.append(done)
-        del self._t_results[:-1000]
 
     def _worker(self) -> None:
         while not self._stop.is_set():
