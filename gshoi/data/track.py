@@ -3,7 +3,11 @@
 Keys (docs/formats.md): ``global_orient [F,3]``, ``finger_pose [F,15,3]``, ``trans [F,3]``,
 ``shape [S]``, ``keypoints [F,21,3]`` (derived, for convenience), ``hand_model`` (str),
 ``object_id`` (str), ``fps`` (float); gshoi also writes ``side`` (str) and
-``format_version`` (int). Everything is in the object's canonical frame, metres, radians.
+``format_version`` (int). The hand is in the object's canonical frame, metres, radians.
+Format version 2 adds the object's own motion, per frame: ``object_rot [F,3]`` (axis-angle)
+and ``object_trans [F,3]`` (metres), object frame -> world frame
+(``x_world = R(object_rot) @ x_obj + object_trans``), and the interaction ``phase [F]``
+(int8 index into :data:`PHASES`, -1 unknown). A version-1 file loads as a static object.
 Files are written and read without pickle.
 """
 
@@ -15,10 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gshoi.errors import FileFormatError
+from gshoi.errors import FileFormatError, GshoiError
 from gshoi.io import atomic_path, load_npz
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Interaction phases; ``PoseTrack.phase`` holds an index into this tuple, -1 = unknown.
+PHASES = ("approach", "close", "hold", "move", "release")
 #: Largest magnitude of a stored value (metres, radians): anything beyond is a broken file.
 MAX_ABS = 1e6
 #: Highest frame rate a track may declare (Hz).
@@ -29,6 +35,8 @@ _ARRAYS = {
     "trans": (3,),
     "keypoints": (21, 3),
 }
+#: Version-2 per-frame object pose (object frame -> world frame), [F, 3] each.
+_OBJECT_POSE = ("object_rot", "object_trans")
 
 
 @dataclass
@@ -45,6 +53,9 @@ class PoseTrack:
     fps: float = 30.0
     side: str = "right"
     extras: dict[str, np.ndarray] = field(default_factory=dict)  # e.g. tracker keypoints
+    object_rot: np.ndarray | None = None  # [F, 3] axis-angle, object -> world; None: zeros
+    object_trans: np.ndarray | None = None  # [F, 3] metres, object -> world; None: zeros
+    phase: np.ndarray | None = None  # [F] int8 index into PHASES, -1 unknown; None: not labelled
 
     def __post_init__(self) -> None:
         F = len(self.global_orient)
@@ -56,6 +67,11 @@ class PoseTrack:
                     f"'global_orient'), got {arr.shape}"
                 )
             setattr(self, key, arr)
+        for key in _OBJECT_POSE:
+            value = getattr(self, key)
+            setattr(self, key, np.zeros((F, 3), np.float32) if value is None else _object_pose(value, key, F))
+        if self.phase is not None:
+            self.phase = _phase_codes(self.phase, F)
         self.shape = np.asarray(self.shape, dtype=np.float32).reshape(-1)
         if self.side not in ("right", "left"):
             raise FileFormatError(f"pose track side must be 'right' or 'left', got {self.side!r}")
@@ -70,8 +86,36 @@ class PoseTrack:
         """[F, 16, 3] axis-angle (global orientation first) as a float32 tensor."""
         return torch.from_numpy(np.concatenate([self.global_orient[:, None], self.finger_pose], 1))
 
+    @property
+    def static(self) -> bool:
+        """True when the object never moves: its pose (:attr:`object_rot`, :attr:`object_trans`) is
+        the same on every frame (version-1 tracks: zeros, the world frame is the object frame)."""
+        return bool(
+            (self.object_rot == self.object_rot[:1]).all()
+            and (self.object_trans == self.object_trans[:1]).all()
+        )
+
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        """Object-frame points ``[F, N, 3]`` (one set per frame) in the world frame, ``[F, N, 3]``
+        float32: ``R(object_rot[f]) @ p + object_trans[f]``."""
+        from gshoi.geometry import axis_angle_to_matrix
+
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.ndim != 3 or pts.shape[0] != len(self) or pts.shape[2] != 3:
+            raise GshoiError(
+                f"to_world needs points [{len(self)}, N, 3] (one set per frame), got {pts.shape}"
+            )
+        R = axis_angle_to_matrix(torch.from_numpy(self.object_rot.astype(np.float64))).numpy()  # [F, 3, 3]
+        world = np.einsum("fij,fnj->fni", R, pts) + self.object_trans.astype(np.float64)[:, None]
+        return world.astype(np.float32)
+
+    def world_keypoints(self) -> np.ndarray:
+        """[F, 21, 3] keypoints in the world frame (the object-frame :attr:`keypoints` moved by the
+        object's pose); equal to :attr:`keypoints` for a track whose object pose is zero."""
+        return self.to_world(self.keypoints)
+
     def frames(self, which: str | int | slice) -> PoseTrack:
-        """A sub-track: ``"all"``, ``"last"``, an index or a slice."""
+        """A sub-track: ``"all"``, ``"last"``, an index or a slice (object pose and phase follow)."""
         if which == "all":
             return self
         sel = slice(len(self) - 1, None) if which == "last" else which
@@ -86,6 +130,9 @@ class PoseTrack:
             trans=self.trans[sel],
             keypoints=self.keypoints[sel],
             extras=extras,
+            object_rot=self.object_rot[sel],
+            object_trans=self.object_trans[sel],
+            phase=None if self.phase is None else self.phase[sel],
         )
 
     @classmethod
@@ -95,9 +142,20 @@ class PoseTrack:
         pose: torch.Tensor,
         trans: torch.Tensor,
         shape: torch.Tensor | None = None,
+        *,
+        object_rot: torch.Tensor | np.ndarray | None = None,
+        object_trans: torch.Tensor | np.ndarray | None = None,
+        phase: torch.Tensor | np.ndarray | None = None,
         **meta,
     ) -> PoseTrack:
-        """Build a track from a hand model and pose [F, 16, 3], trans [F, 3], shape [S]."""
+        """Build a track from a hand model and pose [F, 16, 3], trans [F, 3], shape [S] (object
+        frame); ``object_rot`` / ``object_trans`` [F, 3]: the object's pose (default: at rest at
+        the origin), ``phase`` [F]: indices into :data:`PHASES` (-1 unknown)."""
+
+        def np_(x):
+            return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x
+
+        meta.update(object_rot=np_(object_rot), object_trans=np_(object_trans), phase=np_(phase))
         shape = torch.zeros(hand.shape_dim) if shape is None else shape
         with torch.no_grad():
             kp = hand.forward(pose, trans, shape).keypoints
@@ -119,7 +177,9 @@ class PoseTrack:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        arrays = {k: getattr(self, k) for k in (*_ARRAYS, "shape")}
+        arrays = {k: getattr(self, k) for k in (*_ARRAYS, "shape", *_OBJECT_POSE)}
+        if self.phase is not None:
+            arrays["phase"] = self.phase
         arrays.update({f"extra_{k}": np.asarray(v) for k, v in self.extras.items()})
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(
@@ -135,10 +195,14 @@ class PoseTrack:
 
     @classmethod
     def load(cls, path: str | Path, *, max_frames: int | None = None) -> PoseTrack:
-        """Read a track written by :meth:`save` (format version 1).
+        """Read a track written by :meth:`save` (format version 1 or 2; a version-1 track, or a
+        version-2 one without ``object_rot`` / ``object_trans``, has its object at rest at the
+        origin, and ``phase`` None when absent).
 
         Every field is checked before use: numeric arrays of the documented shapes, finite and
-        within ±:data:`MAX_ABS`; text fields are 0-d strings, ``fps`` a number in (0,
+        within ±:data:`MAX_ABS`; ``phase`` integer codes in -1..len(:data:`PHASES`)-1 (a
+        version-1 file holding a version-2 field is refused); text fields are 0-d strings,
+        ``fps`` a number in (0,
         :data:`MAX_FPS`]; a track longer than ``max_frames`` (default: the ``max_track_frames``
         cap of :mod:`gshoi.limits`) is refused. Known ``extra_*`` arrays (tracker recordings) are
         checked too (:data:`EXTRAS`). Errors are :class:`FileFormatError` naming the file and field.
@@ -176,9 +240,24 @@ class PoseTrack:
             raise FileFormatError(
                 f"{path}: pose track field 'shape' must be 1-D [S], got {data['shape'].shape}"
             )
+        v2 = [k for k in (*_OBJECT_POSE, "phase") if k in data]
+        if version < 2 and v2:
+            raise FileFormatError(
+                f"{path}: pose track declares format_version {version} but holds the version-2 field(s) "
+                f"{v2}; set format_version to 2 (or drop them)"
+            )
+        for k in _OBJECT_POSE:
+            if k in data:
+                _check_numbers(data[k], k, path)
+        if "phase" in data and data["phase"].dtype.kind not in "iu":
+            raise FileFormatError(
+                f"{path}: pose track field 'phase' must hold integer phase codes, "
+                f"got dtype {data['phase'].dtype}"
+            )
         try:
             track = cls(
                 **{k: data[k] for k in (*_ARRAYS, "shape")},
+                **{k: data[k] for k in v2},
                 hand_model=_scalar(data, "hand_model", path, "text", "openhand"),
                 object_id=_scalar(data, "object_id", path, "text", ""),
                 fps=_scalar(data, "fps", path, "number", 30.0),
@@ -205,6 +284,52 @@ EXTRAS: dict[str, tuple[tuple[int, ...], str]] = {
     "dropped": ((), "bool"),
 }
 _TEXT_EXTRAS = ("pose_source",)
+
+
+def _object_pose(value, key: str, frames: int) -> np.ndarray:
+    """``object_rot`` / ``object_trans``: [F, 3] finite float32 within ±MAX_ABS."""
+    a = np.asarray(value)
+    if a.dtype.kind not in "iuf":
+        raise FileFormatError(f"pose track field {key!r} must hold numbers, got dtype {a.dtype}")
+    if a.shape != (frames, 3):
+        raise FileFormatError(
+            f"pose track field {key!r} must be [{frames}, 3] ({frames} frames, as 'global_orient'), "
+            f"got {a.shape}"
+        )
+    a = a.astype(np.float64)
+    if not np.isfinite(a).all():
+        f = int(np.flatnonzero(~np.isfinite(a).all(1))[0])
+        raise FileFormatError(f"pose track field {key!r} contains NaN or Inf (frame {f})")
+    if (np.abs(a) > MAX_ABS).any():
+        raise FileFormatError(
+            f"pose track field {key!r} holds values beyond ±{MAX_ABS:g} (metres/radians), "
+            f"e.g. {np.abs(a).max():g}"
+        )
+    return a.astype(np.float32)
+
+
+def _phase_codes(value, frames: int) -> np.ndarray:
+    """``phase``: [F] integer codes in -1..len(PHASES)-1, returned as int8."""
+    a = np.asarray(value)
+    codes = f"-1 (unknown) or 0..{len(PHASES) - 1} ({', '.join(PHASES)})"
+    if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
+        a = a.astype(np.int64)  # whole numbers given as floats are fine in memory
+    if a.dtype.kind not in "iu":
+        raise FileFormatError(
+            f"pose track field 'phase' must hold integer phase codes {codes}, got dtype {a.dtype}"
+        )
+    if a.shape != (frames,):
+        raise FileFormatError(
+            f"pose track field 'phase' must be [{frames}] ({frames} frames, as 'global_orient'), "
+            f"got {a.shape}"
+        )
+    bad = (a < -1) | (a >= len(PHASES))
+    if bad.any():
+        f = int(np.flatnonzero(bad)[0])
+        raise FileFormatError(
+            f"pose track field 'phase' holds code {int(a[f])} at frame {f}; codes are {codes}"
+        )
+    return a.astype(np.int8)
 
 
 def _check_numbers(a: np.ndarray, key: str, path: Path, *, nonfinite_ok: bool = False) -> None:

@@ -41,7 +41,7 @@ SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "denoiser"
 # ============================================================================ validators
 def check_track(t: Any) -> None:
     """A loaded PoseTrack is consistent, float32, finite and within the documented bounds."""
-    from gshoi.data.track import MAX_ABS, MAX_FPS, PoseTrack
+    from gshoi.data.track import MAX_ABS, MAX_FPS, PHASES, PoseTrack
 
     assert isinstance(t, PoseTrack), type(t)
     F = len(t)
@@ -60,6 +60,21 @@ def check_track(t: Any) -> None:
     assert isinstance(t.hand_model, str) and isinstance(t.object_id, str) and t.side in ("right", "left")
     for k, v in t.extras.items():
         assert isinstance(v, np.ndarray) and v.dtype.kind in "biufUS", (k, v.dtype)
+    for k in ("object_rot", "object_trans"):  # format version 2: zeros when the file has none
+        a = getattr(t, k)
+        assert (
+            a.dtype == np.float32
+            and a.shape == (F, 3)
+            and np.isfinite(a).all()
+            and np.abs(a).max() <= MAX_ABS
+        )
+    if t.phase is not None:
+        assert (
+            t.phase.dtype == np.int8
+            and t.phase.shape == (F,)
+            and ((t.phase >= -1) & (t.phase < len(PHASES))).all()
+        )
+    assert np.isfinite(t.world_keypoints()).all()
     t.frames("last")  # sub-tracks work on every loaded track (extras included)
 
 
@@ -152,11 +167,21 @@ def pose_track_samples() -> list[Sample]:
         Sample({"gt.npz": (DEMO / "gt.npz").read_bytes()}, "gt.npz", "seed demo gt"),
         Sample({"z.npz": npz_bytes(gt, compress=True)}, "z.npz", "seed compressed"),
         Sample({"one.npz": npz_bytes(one)}, "one.npz", "seed one frame"),
+        Sample({"v2.npz": npz_bytes(_moving(gt))}, "v2.npz", "seed format 2, moving object"),
     ]
 
 
+def _moving(gt: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The demo's GT track as format version 2: the object turns and slides, all five phases."""
+    F = len(gt["trans"])
+    t = np.linspace(0.0, 1.0, F, dtype=np.float32)[:, None]
+    rot, shift = t * np.array([0.0, 0.0, 1.5], np.float32), t * np.array([0.2, 0.0, 0.1], np.float32)
+    phase = np.minimum(np.arange(F) * 5 // F, 4).astype(np.int8)
+    return {**gt, "format_version": np.array(2), "object_rot": rot, "object_trans": shift, "phase": phase}
+
+
 def pose_track_target() -> Target:
-    """``gshoi.data.track.PoseTrack.load`` (format version 1)."""
+    """``gshoi.data.track.PoseTrack.load`` (format versions 1 and 2)."""
     from gshoi.data.track import PoseTrack
 
     return Target("pose_track", PoseTrack.load, pose_track_samples, check_track)
