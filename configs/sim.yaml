@@ -98,10 +98,28 @@ hand:
     thumb_ip: [0.1, 0.1, 0.5]
 
 stability:
+  # settle: the grip first settles with gravity off (settle_s), then each gravity direction
+  # starts from the settled state and is measured from the settled pose (the squeeze alone
+  # moves a grasped object by millimetres to centimetres; that is not a failure to hold it).
+  # release: each direction from the release pose, displacement measured from there (the
+  # criterion before benchmark v2). docs/sim.md compares both with DexGraspNet's.
+  criterion: settle
+  # Seconds of the gravity-free settle. 0.5 s is several time constants of the finger
+  # actuators and the contacts: the object has come to rest by then in measurements here.
+  settle_s: 0.5
+  # The settle fails every direction when it moves the object more than this (the grasp
+  # under test would no longer be the recorded one: the same tolerance as success_disp_mm)
+  # or leaves the hand not touching it.
+  max_settle_disp_mm: 20.0
+  # settle criterion: a direction fails once hand-object contact has been absent this long.
+  # A free object falls 12 mm in 50 ms, under success_disp_mm, so this only ends runs whose
+  # object is already falling away.
+  contact_grace_s: 0.05
   # Seconds simulated per gravity direction (ObMan and DexGraspNet use about 1 s).
   duration_s: 1.0
   gravity: 9.81
-  # Six-direction test: a direction succeeds when the object moved less than this and the
+  # Six-direction test: a direction succeeds when the object moved less than this (settle:
+  # at every step, from the settled pose; release: at the end, from the release pose) and the
   # hand still touches it (closer than contact_dist_mm) at the end.
   success_disp_mm: 20.0
   contact_dist_mm: 2.0

@@ -93,6 +93,10 @@ class HandConfig:
 
 @dataclass
 class StabilityConfig:
+    criterion: str = "settle"
+    settle_s: float = 0.5
+    max_settle_disp_mm: float = 20.0
+    contact_grace_s: float = 0.05
     duration_s: float = 1.0
     gravity: float = 9.81
     success_disp_mm: float = 20.0

@@ -87,6 +87,10 @@ def evaluate_track(
         "frames": per_frame,
         **summary,
         "settings": {
+            "criterion": cfg.stability.criterion,
+            "settle_s": cfg.stability.settle_s,
+            "max_settle_disp_mm": cfg.stability.max_settle_disp_mm,
+            "contact_grace_s": cfg.stability.contact_grace_s,
             "duration_s": cfg.stability.duration_s,
             "gravity": cfg.stability.gravity,
             "success_disp_mm": cfg.stability.success_disp_mm,
@@ -96,7 +100,8 @@ def evaluate_track(
             "friction": list(cfg.physics.friction),
             "squeeze_rad": cfg.hand.squeeze_rad,
             "timestep": cfg.physics.timestep,
-            "sim_disp": "object centre-of-mass displacement after duration_s under gravity -z (mm)",
+            "sim_disp": "object centre-of-mass displacement after duration_s under gravity -z (mm), "
+            "from the settled pose (criterion settle) or the release pose (criterion release)",
             "pen_mean": "mean over penetrating hand-object contacts at the initial pose (mm)",
         },
     }

@@ -32,11 +32,17 @@ def six_direction_filter(
         hand: the hand model the tracks are made with.
         config: simulation settings (default :func:`sim.config.load_config`).
         frames: ``"last"``, ``"all"`` or a frame index (see :func:`sim.evaluate.select_frames`).
-        min_rate: a frame passes when at least this fraction of the six directions succeeds.
+        min_rate: a frame passes when at least this fraction of the six directions succeeds;
+            passed to :func:`sim.stability.six_direction_test`, which stops a frame's test once
+            the directions left cannot reach it (and failing directions stop early under the
+            settle criterion); the track's remaining frames are not tested once one fails.
     Returns:
         ``accept``; its result holds ``success`` (every tested frame passes), ``directions``
-        (successful directions of the worst frame, k/6 as a fraction), ``disp_mm`` (worst
-        displacement over directions and frames) and ``per_frame`` rates.
+        (successful directions of the worst frame, k/6 as a fraction; a lower bound when its
+        test stopped early), ``disp_mm`` (worst peak displacement over the directions run and
+        the frames: from the settled pose under the settle criterion; inf when a run
+        diverged), ``settle_disp_mm`` (worst settle displacement, None under ``"release"``),
+        ``per_frame`` rates (of the frames tested) and ``steps`` (simulated steps in all).
     """
     cfg = load_config() if config is None else config
     asset = load_object(mesh, cfg.object)
@@ -52,18 +58,27 @@ def six_direction_filter(
         scene = scene_for(track.shape)
         idx = select_frames(len(track), frames)
         states = frame_states(hand, track.pose.numpy()[idx], track.trans[idx], track.shape)
-        rates, disp = [], 0.0
+        rates, disp, settle_disp, steps = [], 0.0, None, 0
         for state in states:
-            res = six_direction_test(scene, state)
+            res = six_direction_test(scene, state, min_rate=min_rate)
             rates.append(float(res["success_6dir"]))
-            d = max(r["disp_mm"] for r in res["directions"].values())
-            disp = max(disp, d if math.isfinite(d) else math.inf)
+            steps += res["steps"]
+            for r in res["directions"].values():
+                d = r["peak_disp_mm"]
+                if not math.isnan(d):
+                    disp = max(disp, d if math.isfinite(d) else math.inf)
+            if res["settle"] is not None:
+                settle_disp = max(settle_disp or 0.0, res["settle"]["settle_disp_mm"])
+            if rates[-1] < min_rate - 1e-9:
+                break  # the track already fails
         worst = min(rates)
         return {
             "success": bool(worst >= min_rate - 1e-9),
             "directions": worst,
             "disp_mm": disp,
+            "settle_disp_mm": settle_disp,
             "per_frame": rates,
+            "steps": steps,
         }
 
     return accept
