@@ -6,10 +6,11 @@
 For every sequence of the split and the chosen noisy track (``noisy``: the paper's noise,
 ``tracker``: the tracker-like noise), it writes into the dataset (use a copy you may write to):
 
-* ``lowpass_<NAME>_<source>``: a Gaussian low-pass (σ = 3 frames) of the input keypoints, then
-  the pose fit of the first checkpoint NAME, then GDP fast (the simplest baseline that does the
-  same job);
-* ``fitonly_<NAME>_<source>``: that pose fit of the input keypoints themselves, then GDP (no network);
+* ``lowpass_<NAME>_<source>``: a Gaussian low-pass (σ = 3 frames, end frames held) of the input
+  keypoints, then the pose fit of the first checkpoint NAME (``gshoi.baselines.lowpass_baseline``),
+  then GDP fast (the simplest baseline that does the same job);
+* ``fitonly_<NAME>_<source>``: that pose fit of the input keypoints themselves
+  (``gshoi.baselines.fit_baseline``), then GDP (no network);
 * ``<NAME>_<source>`` and ``<NAME>_<source>_gdp``: each checkpoint's denoiser before / after GDP;
 
 and reports the mean MPJPE (mm) over the split of the input, of each baseline and, per
@@ -39,9 +40,9 @@ log = logging.getLogger("bench.denoise_table")
 
 
 def main() -> None:
-    from fit_smoothness import lowpass
     from tqdm import tqdm
 
+    from gshoi.baselines import fit_baseline, lowpass_baseline
     from gshoi.data.dataset import Dataset, check_name
     from gshoi.denoiser import DenoiseConfig, Denoiser
     from gshoi.eval.metrics import mpjpe as _mpjpe
@@ -71,9 +72,9 @@ def main() -> None:
         gt = np.asarray(ds.load_track(sid, "gt").keypoints, dtype=np.float64)
         g = ds.object_gaussians(ds.object_of(sid))
         rows.setdefault("input", []).append(_mpjpe(track.keypoints, gt))
-        lp = lowpass(track.keypoints)
-        for name, joints in (("lowpass", lp), ("fitonly", np.asarray(track.keypoints))):
-            fitted = base.fit(torch.as_tensor(joints).float(), track)
+        # edges held ("nearest"), as this table has always been run
+        lp = lowpass_baseline(track, base.fit, 3.0, edges="nearest")
+        for name, fitted in (("lowpass", lp), ("fitonly", fit_baseline(track, base.fit))):
             out = base.depenetrate(fitted, g)[0]
             ds.save_track(sid, f"{name}_{fit_tag}_{a.source}", out)
             rows.setdefault(f"{name} + fit", []).append(_mpjpe(fitted.keypoints, gt))

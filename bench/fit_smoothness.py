@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.ndimage import gaussian_filter1d
 
 log = logging.getLogger("bench.fit_smoothness")
 
@@ -42,7 +41,9 @@ GRID = [
 
 def lowpass(keypoints: np.ndarray, sigma: float = 3.0) -> np.ndarray:
     """keypoints: [F, 21, 3] → Gaussian low-pass over frames (σ in frames, edges held)."""
-    return gaussian_filter1d(np.asarray(keypoints, dtype=np.float64), sigma, axis=0, mode="nearest")
+    from gshoi.baselines import lowpass_keypoints
+
+    return lowpass_keypoints(keypoints, sigma, edges="nearest")
 
 
 def _metrics(kp: np.ndarray, gt: np.ndarray, fps: float) -> tuple[float, float]:

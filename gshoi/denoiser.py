@@ -314,6 +314,7 @@ class Denoiser:
     def _run(self, track: PoseTrack, gaussians, seed: int | None) -> DenoiseResult:
         gen = torch.Generator().manual_seed(self.config.seed if seed is None else seed)
         t_all = time.perf_counter()
+        source = track
         if self.config.diffusion:
             times: dict[str, float] = {}
             if self.prefit is not None:  # the network was trained on pose-fitted inputs: fit first
@@ -337,6 +338,8 @@ class Denoiser:
             out, gstats["close"] = self.close_contacts(out, fitted, gaussians)
             times["close_s"] = time.perf_counter() - t
         times["total_s"] = time.perf_counter() - t_all
+        # The hand was rebuilt in the object frame; the object's motion and phases (format 2) stay.
+        out, fitted = out.with_object_motion(source), fitted.with_object_motion(source)
         return DenoiseResult(out, fitted, joints.numpy(), times, gstats)
 
     def with_config(self, **changes: Any) -> Denoiser:
@@ -368,6 +371,9 @@ def denoise_split(
 ) -> dict:
     """Denoise every sequence of a split, writing ``sequences/<sid>/<name>.npz``; failures are counted.
 
+    ``den``: a :class:`Denoiser` or anything with its call shape (``den(track, gaussians)`` ->
+    :class:`DenoiseResult`, ``den.describe()``), e.g. a :class:`gshoi.baselines.Baseline`; one
+    whose ``uses_object`` is False is given ``None`` instead of the object's Gaussians.
     ``diffused_name`` also writes the pose before GDP (one run gives both ablation rows).
     Returns a summary (counts, failures by sequence, mean time, denoiser settings, versions).
     """
@@ -385,12 +391,13 @@ def denoise_split(
     cache: dict[str, object] = {}
     failed: dict[str, str] = {}
     times = []
+    uses_object = getattr(den, "uses_object", True)
     for sid in tqdm(sids, desc=f"denoise {split} → {name}", unit="seq"):
         try:
             oid = ds.object_of(sid)
             if oid not in cache:
                 cache.clear()
-                cache[oid] = ds.object_gaussians(oid)
+                cache[oid] = ds.object_gaussians(oid) if uses_object else None
             t = time.perf_counter()
             res = den(ds.load_track(sid, source), cache[oid])
             times.append(time.perf_counter() - t)

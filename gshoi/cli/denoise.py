@@ -7,6 +7,7 @@ import json
 import logging
 from pathlib import Path
 
+from gshoi.baselines import DEFAULT_SIGMA, METHODS
 from gshoi.errors import GshoiError, MissingFileError
 
 log = logging.getLogger(__name__)
@@ -71,6 +72,16 @@ def make_denoiser(args: argparse.Namespace):
     return Denoiser(args.checkpoint, repr_name=args.repr, config=cfg, device=args.device)
 
 
+def make_method(args: argparse.Namespace):
+    """The ``--method``: the denoiser, or a baseline (:mod:`gshoi.baselines`) using its pose fit."""
+    from gshoi.baselines import Baseline
+
+    den = make_denoiser(args)
+    if args.method == "denoiser":
+        return den
+    return Baseline(args.method, den.fit, sigma=args.sigma, settings=den.describe())
+
+
 def _cmd_denoise(args: argparse.Namespace) -> int:
     from gshoi.data.track import PoseTrack
     from gshoi.gaussians.ply import read_ply
@@ -78,16 +89,21 @@ def _cmd_denoise(args: argparse.Namespace) -> int:
     single = args.input is not None or args.object is not None or args.output is not None
     if single == (args.data is not None):
         raise GshoiError("give either --object/--input/--output (one track) or --data DIR (a dataset split)")
-    den = make_denoiser(args)
+    if args.sigma is not None and args.method != "lowpass":
+        raise GshoiError(f"--sigma is the low-pass's width: it needs --method lowpass (got {args.method})")
+    args.sigma = DEFAULT_SIGMA if args.sigma is None else args.sigma
+    den = make_method(args)
     if single:
-        if not (args.input and args.object and args.output):
-            raise GshoiError("one-track mode needs --object OBJ.ply, --input TRACK.npz and --output OUT.npz")
+        baseline = args.method != "denoiser"  # the baselines do not use the object
+        if not (args.input and (args.object or baseline) and args.output):
+            need = "--input TRACK.npz and --output OUT.npz" + ("" if baseline else " and --object OBJ.ply")
+            raise GshoiError(f"one-track mode needs {need}")
         track = PoseTrack.load(args.input)
-        gaussians = read_ply(args.object)
+        gaussians = read_ply(args.object) if args.object else None
         res = den(track, gaussians)
-        res.track.save(args.output)
-        print(json.dumps({"output": str(args.output), "frames": len(track), "timings_s": res.timings,
-                          "gdp": res.gdp}, indent=1, default=str))  # fmt: skip
+        out = res.track.save(args.output)
+        print(json.dumps({"output": str(out), "method": args.method, "frames": len(track),
+                          "timings_s": res.timings, "gdp": res.gdp}, indent=1, default=str))  # fmt: skip
         return 0
     from gshoi.denoiser import denoise_split
 
@@ -101,6 +117,17 @@ def _cmd_denoise(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("denoise", help="denoise a hand pose track near an object (J2GS + diffusion + GDP)")
+    p.add_argument(
+        "--method", default="denoiser", choices=METHODS,
+        help="denoiser (default), or a baseline: lowpass (Gaussian low-pass of the keypoints over time, "
+        "then the denoiser's pose fit) or fit (the pose fit alone); baselines need no --object",
+    )  # fmt: skip
+    p.add_argument(
+        "--sigma",
+        type=float,
+        default=None,
+        help=f"low-pass width in frames (--method lowpass; default {DEFAULT_SIGMA:g})",
+    )
     p.add_argument("--object", help="object Gaussians (.ply, 2DGS/3DGS/gsplat)")
     p.add_argument("--input", help="noisy pose track (.npz), in the object's frame")
     p.add_argument("--output", help="where to write the denoised track (.npz)")

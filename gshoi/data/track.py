@@ -114,6 +114,15 @@ class PoseTrack:
         object's pose); equal to :attr:`keypoints` for a track whose object pose is zero."""
         return self.to_world(self.keypoints)
 
+    def with_object_motion(self, source: PoseTrack) -> PoseTrack:
+        """This hand with ``source``'s object pose and phases (same frame count): for the steps that
+        rebuild a track from a new hand pose (the pose fit, GDP), which must keep them."""
+        if len(source) != len(self):
+            raise GshoiError(f"object motion of a {len(source)}-frame track given to a {len(self)}-frame one")
+        return replace(
+            self, object_rot=source.object_rot, object_trans=source.object_trans, phase=source.phase
+        )
+
     def frames(self, which: str | int | slice) -> PoseTrack:
         """A sub-track: ``"all"``, ``"last"``, an index or a slice (object pose and phase follow)."""
         if which == "all":
