@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 from dataclasses import dataclass
@@ -17,11 +18,11 @@ from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError
 from gshoi.hand import OpenHand, named_pose
 from sim.config import load_config
-from sim.constants import METRIC_KEYS
+from sim.constants import METRIC_KEYS, SIX_DIRECTIONS
 from sim.constructed_grasp import side_grasp
 from sim.render import render_scene
 from sim.scene import apply_frame, build_scene, frame_states
-from sim.stability import drop_test, evaluate_frame, initial_penetration
+from sim.stability import drop_test, evaluate_frame, initial_penetration, settle, six_direction_test
 
 # MuJoCo comes as the ``mujoco`` fixture (tests/sim/conftest.py): every test on the constructed grasp
 # needs it (through ``setup``); the CLI's argument checks run without it.
@@ -125,6 +126,198 @@ def test_gravity_direction_is_the_object_frames(setup, mujoco):
     expected = _fall(cfg, 0.2)
     np.testing.assert_allclose(com - [0.0, 0.0, HEIGHT / 2], [0.0, expected, 0.0], atol=1e-9)
     assert r["disp_mm"] == pytest.approx(expected * 1e3, rel=1e-6)
+
+
+# -- the settle-then-test criterion ------------------------------------------------------
+
+
+def _with_stability(scene, **changes):
+    """The same compiled scene with other stability settings (they are read at run time only)."""
+    out = copy.copy(scene)
+    out.config = copy.deepcopy(scene.config)
+    for k, v in changes.items():
+        setattr(out.config.stability, k, v)
+    return out
+
+
+def _steps(scene, seconds: float) -> int:
+    return round(seconds / scene.model.opt.timestep)
+
+
+@dataclass
+class Box:
+    """A 5 × 4 × 8 cm box (base at z = 0) held by a constructed side grasp, in a light (500 kg/m³,
+    80 g) and a heavy (10 000 kg/m³, 1.6 kg) version: same geometry, same grasp."""
+
+    light: object
+    heavy: object
+    state: object
+
+
+@pytest.fixture(scope="module")
+def box(setup, tmp_path_factory) -> Box:
+    import trimesh
+
+    hand = setup.hand
+    mesh = trimesh.creation.box(extents=(0.05, 0.04, 0.08))
+    mesh.apply_translation([0.0, 0.0, 0.04])
+    pose, trans = side_grasp(hand, mesh, approach="+x")
+    track = PoseTrack.from_pose(hand, pose[None], trans[None], object_id="box")
+    cache = str(tmp_path_factory.mktemp("box_hulls"))
+    scenes = [
+        build_scene(
+            hand, mesh, track.shape, load_config(overrides={"object": {"cache_dir": cache, "density": rho}})
+        )
+        for rho in (500.0, 10000.0)
+    ]
+    state = frame_states(hand, track.pose.numpy(), track.trans, track.shape)[0]
+    return Box(scenes[0], scenes[1], state)
+
+
+def test_settle_criterion_is_the_default_and_checked(setup):
+    assert load_config().stability.criterion == "settle"
+    bad = _with_stability(setup.scene, criterion="relax")
+    with pytest.raises(GshoiError, match="relax"):
+        six_direction_test(bad, setup.state(*_open_beside(setup.hand, gap=0.3)))
+
+
+def test_settle_falling_case_fails_everything_and_stops_early(setup):
+    """The hand far from the can: the gravity-free settle leaves it exactly where it was (no force
+    acts on it) and untouched, so every direction fails without being simulated; the full-length
+    runs (no early abort) fall freely from the settled pose and give the same verdicts."""
+    scene, cfg = setup.scene, setup.cfg
+    state = setup.state(*_open_beside(setup.hand, gap=0.3))
+    fast = six_direction_test(scene, state)
+    assert fast["criterion"] == "settle"
+    s = fast["settle"]
+    assert not s["ok"] and not s["contact"] and s["settle_disp_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert s["steps"] == _steps(scene, cfg.stability.settle_s)
+    assert fast["success_6dir"] == 0.0
+    assert all(r["steps"] == 0 and not r["success"] for r in fast["directions"].values())
+    assert fast["steps"] == s["steps"]
+    full = six_direction_test(scene, state, early_abort=False)
+    T = cfg.stability.duration_s
+    for name, r in full["directions"].items():
+        assert r["steps"] == _steps(scene, T) and not r["success"], name
+        if name != "+x":  # +x falls onto the hand, 0.3 m away on that side
+            assert r["disp_mm"] == pytest.approx(1e3 * _fall(cfg, T), rel=1e-6), name
+    assert full["steps"] == s["steps"] + 6 * _steps(scene, T)
+
+
+def test_settle_held_box_passes_six_of_six(box):
+    """Two opposed sides of a light box clamped by palm and fingers: it holds in every direction,
+    each measured from the settled pose, and early abort never cuts a holding run short."""
+    st = box.light.config.stability
+    r = six_direction_test(box.light, box.state)
+    assert r["success_6dir"] == 1.0 and r["settle"]["ok"]
+    assert 0.0 < r["settle"]["settle_disp_mm"] < st.max_settle_disp_mm
+    for name, d in r["directions"].items():
+        assert d["steps"] == _steps(box.light, st.duration_s) and d["aborted"] is None, name
+        assert d["contact"] and d["contact_held"] and d["peak_disp_mm"] < st.success_disp_mm, name
+    full = six_direction_test(box.light, box.state, early_abort=False)
+    assert full["directions"] == r["directions"]
+
+
+def test_heavy_box_slips_and_early_abort_stops_at_the_limit(box):
+    """The same grip on a box 20 times heavier: the settle (no gravity) still holds it, but it slips
+    out in some directions. Early abort ends those runs at the first step past the displacement
+    limit, long before the full duration, and gives
+    the verdicts of the full-length runs."""
+    scene = box.heavy
+    st = scene.config.stability
+    full_steps = _steps(scene, st.duration_s)
+    fast = six_direction_test(scene, box.state)
+    full = six_direction_test(scene, box.state, early_abort=False)
+    assert fast["settle"]["ok"]
+    assert 0.0 < fast["success_6dir"] < 1.0
+    assert fast["success_6dir"] == full["success_6dir"]
+    failed = [n for n, r in fast["directions"].items() if not r["success"]]
+    assert failed
+    for name in failed:
+        r, f = fast["directions"][name], full["directions"][name]
+        assert not f["success"]
+        assert r["aborted"] == "displacement" and r["peak_disp_mm"] > st.success_disp_mm
+        assert r["steps"] < full_steps // 4, name
+        assert f["steps"] == full_steps and f["disp_mm"] > 100.0  # it really falls out
+    assert fast["steps"] < 0.7 * full["steps"]
+    # The run stops at the step that sees the first state past the limit (each step checks the
+    # state it started from): the state after n - 1 steps is past it, the one after n - 2 is not.
+    name = failed[0]
+    direction = dict(SIX_DIRECTIONS)[name]
+    n = fast["directions"][name]["steps"]
+    for k, within in ((n - 2, True), (n - 1, False)):
+        one = _one_direction(scene, box.state, direction, k)
+        assert (one["peak_disp_mm"] <= st.success_disp_mm) == within, k
+
+
+def _one_direction(scene, state, direction, steps: int) -> dict:
+    """A full-length (no abort) settle-criterion run of ``steps`` steps in one direction."""
+    import mujoco
+
+    from sim.stability import _set_gravity, _simulate
+
+    d = mujoco.MjData(scene.model)
+    settle(scene, state, d)
+    _set_gravity(scene, direction)
+    mujoco.mj_forward(scene.model, d)
+    return _simulate(scene, d, steps, d.xipos[scene.object_body].copy(), abort=False)
+
+
+def test_min_rate_stops_the_test_once_out_of_reach(box):
+    scene = box.heavy
+    every = six_direction_test(scene, box.state)
+    names = [n for n, _ in SIX_DIRECTIONS]
+    first_fail = next(i for i, n in enumerate(names) if not every["directions"][n]["success"])
+    strict = six_direction_test(scene, box.state, min_rate=1.0)
+    assert strict["stopped_early"] == (first_fail < 5)
+    for i, n in enumerate(names):
+        r = strict["directions"][n]
+        if i <= first_fail:
+            assert r == every["directions"][n], n
+        else:
+            assert r["steps"] == 0 and r["skipped"] and not r["success"], n
+    assert strict["success_6dir"] < 1.0 and strict["steps"] < every["steps"]
+    # A rate the grasp reaches never stops it.
+    reach = six_direction_test(scene, box.state, min_rate=every["success_6dir"])
+    assert not reach["stopped_early"] and reach["directions"] == every["directions"]
+
+
+def test_release_fails_what_only_the_settling_moved(setup, firm):
+    """With a 2 mm tolerance, the squeeze alone (gravity off) moves the can further than that, so the
+    release criterion fails every direction; measured from the settled pose the can holds in all."""
+    scene = _with_stability(setup.scene, success_disp_mm=2.0)
+    state = firm[0]
+    release = six_direction_test(scene, state, criterion="release")
+    settled = six_direction_test(scene, state, criterion="settle")
+    assert settled["settle"]["settle_disp_mm"] > 2.0
+    assert release["success_6dir"] == 0.0
+    assert all(r["disp_mm"] > 2.0 and r["contact"] for r in release["directions"].values())
+    assert settled["success_6dir"] == 1.0
+
+
+def test_release_criterion_is_the_old_test(setup, firm):
+    """criterion release (argument or config) runs each direction from the release pose: exactly
+    :func:`drop_test` per direction, success = displacement below the limit and still touching."""
+    scene, state = setup.scene, firm[0]
+    by_arg = six_direction_test(scene, state, criterion="release")
+    by_cfg = six_direction_test(_with_stability(scene, criterion="release"), state)
+    assert by_arg["settle"] is None and by_arg["directions"] == by_cfg["directions"]
+    limit = scene.config.stability.success_disp_mm
+    for name, direction in SIX_DIRECTIONS:
+        ref = drop_test(scene, state, direction)
+        got = by_arg["directions"][name]
+        assert {k: got[k] for k in ref} == ref
+        assert got["success"] == (ref["finite"] and ref["disp_mm"] < limit and ref["contact"])
+
+
+def test_settle_disp_in_the_frame_report(setup, firm):
+    _state, r = firm
+    assert r["criterion"] == "settle" and r["settle_ok"]
+    assert 0.0 < r["settle_disp_mm"] < setup.cfg.stability.max_settle_disp_mm
+    # A settle that moves the object more than allowed fails every direction.
+    tight = _with_stability(setup.scene, max_settle_disp_mm=0.5 * r["settle_disp_mm"])
+    t = six_direction_test(tight, firm[0])
+    assert not t["settle"]["ok"] and t["success_6dir"] == 0.0
 
 
 def _parser():
