@@ -22,7 +22,7 @@ log = logging.getLogger(__name__)
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of ``gshoi evaluate``."""
-    from gshoi.eval.dataset import evaluate_dataset, markdown_table
+    from gshoi.eval.dataset import evaluate_dataset, markdown_table, phase_table
     from gshoi.eval.metrics import MetricConfig
     from gshoi.versions import installed_versions
 
@@ -85,6 +85,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     out = atomic_write(args.out, json.dumps(report, indent=2))
     table = markdown_table(report)
+    phases = phase_table(report)  # only when the GT tracks label phases (format version 2)
+    table += f"\n{phases}" if phases else ""
     md = out.with_name(out.stem + ".md")
     atomic_write(md, f"# gshoi evaluate: {args.data} ({args.split})\n\n`{report['command']}`\n\n{table}")
     sys.stdout.write(table)

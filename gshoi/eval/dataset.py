@@ -25,7 +25,7 @@ from gshoi.errors import GshoiError
 from gshoi.eval.metrics import MetricConfig, prepare_reference, sequence_metrics
 from gshoi.io import json_safe
 
-__all__ = ["TABLE_COLUMNS", "evaluate_dataset", "markdown_table"]
+__all__ = ["TABLE_COLUMNS", "evaluate_dataset", "markdown_table", "phase_table"]
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +188,7 @@ def _summarise(ds, split, tracks, sids, results, cfg, num, sim_fn, sim_frames, t
             mean[k] = float(vals.mean()) if len(vals) else math.nan
         methods[name] = {
             "mean": mean,
+            **_phase_block(rows),
             "evaluated": len(rows),
             "missing": len(missing),
             "failed": len(errors),
@@ -222,6 +223,41 @@ def _summarise(ds, split, tracks, sids, results, cfg, num, sim_fn, sim_frames, t
         "methods": methods,
         "sequences": {sid: results[sid] for sid in sids},
     }
+
+
+def _phase_block(rows: list[dict]) -> dict:
+    """``{"phases": {phase: {"mpjpe_mm": mean over the sequences that have it, "sequences": n}}}``
+    for the phases the GT tracks label (in PHASES order); nothing when none does."""
+    from gshoi.data.track import PHASES
+
+    block = {}
+    for ph in PHASES:
+        vals = [r[f"mpjpe_mm_{ph}"] for r in rows if math.isfinite(r.get(f"mpjpe_mm_{ph}", math.nan))]
+        if vals:
+            block[ph] = {"mpjpe_mm": float(np.mean(vals)), "sequences": len(vals)}
+    return {"phases": block} if block else {}
+
+
+def phase_table(report: dict) -> str:
+    """Rows = methods, columns = the phases present: mean MPJPE (mm) over the frames of each phase
+    (see :func:`gshoi.eval.metrics.mpjpe_per_phase`), with the whole sequence's; "" when no GT
+    track labels phases."""
+    from gshoi.data.track import PHASES
+
+    methods = report["methods"]
+    present = [ph for ph in PHASES if any(ph in m.get("phases", {}) for m in methods.values())]
+    if not present:
+        return ""
+    head = ["track", "mpjpe_mm (all)", *(f"{ph} mm" for ph in present), "n (all)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, m in methods.items():
+        whole = m["mean"].get("mpjpe_mm")
+        cells = [name, "–" if whole is None or not math.isfinite(whole) else f"{whole:.2f}"]
+        for ph in present:
+            e = m.get("phases", {}).get(ph)
+            cells.append("–" if e is None else f"{e['mpjpe_mm']:.2f}")
+        lines.append("| " + " | ".join([*cells, str(m["evaluated"])]) + " |")
+    return "MPJPE per phase (mm; the GT track's labels):\n\n" + "\n".join(lines) + "\n"
 
 
 def markdown_table(report: dict, columns: Sequence[str] | None = None) -> str:

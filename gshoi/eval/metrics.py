@@ -11,7 +11,9 @@ composition over a sequence is :func:`sequence_metrics`. Conventions (see docs/e
   ``pd_max_mm`` = the deepest pair.
 * Contact map: Gaussian i is in contact if ``sdf < tau`` (4 mm) at any frame; the scores
   are on the positive (contact) class, and 1 when both maps are empty.
-* ``mpjpe_mm``: mean over frames and the 21 keypoints of the Euclidean error.
+* ``mpjpe_mm``: mean over frames and the 21 keypoints of the Euclidean error;
+  ``mpjpe_mm_<phase>`` (when the GT track labels its frames, format version 2): the same over
+  the frames of one phase (approach, close, hold, move, release; unknown frames, -1, in none).
 * ``jitter_mps2``: mean over frames 1…F-2 and keypoints of ``|k[t+1] - 2k[t] + k[t-1]|·fps²``.
 * ``iv_cm3``: voxel centres (pitch stated) inside both the posed hand skin and the object
   mesh (winding number > 0.5), averaged over evenly spaced frames.
@@ -39,6 +41,7 @@ __all__ = [
     "intersection_volume",
     "jitter",
     "mpjpe",
+    "mpjpe_per_phase",
     "penetration_depth",
     "prepare_reference",
     "sequence_metrics",
@@ -93,6 +96,21 @@ def mpjpe(pred: np.ndarray, gt: np.ndarray) -> float:
     if p.shape != g.shape or p.ndim != 3 or p.shape[-1] != 3:
         raise ShapeError(f"mpjpe needs two [F, J, 3] arrays of one shape, got {p.shape} and {g.shape}")
     return 1e3 * float(np.linalg.norm(p - g, axis=-1).mean())
+
+
+def mpjpe_per_phase(pred: np.ndarray, gt: np.ndarray, phase: np.ndarray | None) -> dict[str, float]:
+    """MPJPE (mm) over the frames of each phase present: ``{"hold": 10.0, ...}`` in
+    :data:`gshoi.data.track.PHASES` order. pred, gt [F, 21, 3] (metres); phase [F] codes (-1:
+    unknown, left out) or None (no labels: an empty dict)."""
+    from gshoi.data.track import PHASES
+
+    if phase is None:
+        return {}
+    code = np.asarray(phase)
+    if code.shape != (len(pred),):
+        raise ShapeError(f"phase labels must be [F] = [{len(pred)}], got {code.shape}")
+    p, g = np.asarray(pred), np.asarray(gt)
+    return {name: mpjpe(p[code == i], g[code == i]) for i, name in enumerate(PHASES) if (code == i).any()}
 
 
 def contact_map(sdf: np.ndarray, tau: float = 4e-3) -> np.ndarray:
@@ -282,6 +300,8 @@ def sequence_metrics(
     out: dict[str, float] = {}
     out.update(penetration_depth(sdf))
     out["mpjpe_mm"] = mpjpe(track.keypoints, gt.keypoints)
+    for name, v in mpjpe_per_phase(track.keypoints, gt.keypoints, getattr(gt, "phase", None)).items():
+        out[f"mpjpe_mm_{name}"] = v
     out.update(contact_scores(contact_map(sdf, 1e-3 * cfg.contact_mm), ref.contact))
     iv_frames = evenly_spaced(len(track), cfg.iv_frames)
     out["iv_cm3"] = _iv_cm3(track, hand_gaussians.hand, V, F, iv_frames, 1e-3 * cfg.iv_pitch_mm)
