@@ -1,13 +1,19 @@
 """Simulation benchmark: prints one JSON object.
 
     python bench/sim.py [--workers W] [--grasps N] [--duration S] [--coacd default|quick] [--seed K]
+                        [--abort-candidates M] [--only-abort]
 
 * six-direction test throughput (grasps/s) on N grasps (a constructed power grasp of the
   built-in can, perturbed with seeded noise), with 1 and with W worker processes (pool start-up
   included);
 * CoACD time per built-in object (no cache; convex objects use their hull and skip CoACD);
 * simulated steps/s of a held grasp of the can and of the mug (CoACD pieces);
-* the held fraction of the perturbed grasps, so speed is never bought with wrong physics.
+* the held fraction of the perturbed grasps, so speed is never bought with wrong physics;
+* early abort (``early_abort``): M strongly perturbed can grasps, each tested with the release
+  criterion, the settle criterion with full-length runs, with early abort, and with early abort
+  plus ``min_rate=1`` (the grasp filter's default); seconds and simulated steps per candidate,
+  split into candidates that fail and that pass, and whether the verdicts agree.
+  ``--only-abort`` runs this part alone.
 """
 
 from __future__ import annotations
@@ -41,6 +47,64 @@ def _steps_per_s(scene, state, steps: int) -> float:
     return steps / (time.perf_counter() - t)
 
 
+def _early_abort(hand, mesh, cfg, pose, trans, n: int, seed: int) -> dict:
+    """Seconds and steps per candidate of the four ways of running the six-direction test."""
+    import torch
+
+    from sim.scene import build_scene, frame_states
+    from sim.stability import six_direction_test
+
+    g = torch.Generator().manual_seed(seed + 1)
+    euler = hand.pose_to_euler(pose[None]).repeat(n, 1, 1)
+    euler[:, :, 2] += 0.15 * torch.randn(n, 15, generator=g)  # ±9° of flexion
+    poses = hand.euler_to_pose(euler, pose[0].expand(n, 3))
+    transes = trans.expand(n, 3).clone() + 0.006 * torch.randn(n, 3, generator=g)  # ±6 mm of wrist
+    scene = build_scene(hand, mesh, config=cfg)
+    states = frame_states(hand, poses, transes)
+    modes = {
+        "release": {"criterion": "release"},
+        "settle_full": {"criterion": "settle", "early_abort": False},
+        "settle_abort": {"criterion": "settle"},
+        "settle_abort_min_rate_1": {"criterion": "settle", "min_rate": 1.0},
+    }
+    runs: dict[str, list] = {m: [] for m in modes}
+    for st in states:
+        for m, kw in modes.items():
+            t = time.perf_counter()
+            r = six_direction_test(scene, st, **kw)
+            dt = time.perf_counter() - t
+            ok = r["settle"] is None or r["settle"]["ok"]
+            runs[m].append((dt, r["steps"], r["success_6dir"] == 1.0, r["success_6dir"], ok))
+    passed = [r[2] for r in runs["settle_full"]]
+    settled = [r[4] for r in runs["settle_full"]]
+    out: dict = {"candidates": n}
+    groups = {
+        "failing_at_settle": [i for i in range(n) if not settled[i]],
+        "failing_in_directions": [i for i in range(n) if settled[i] and not passed[i]],
+        "passing": [i for i in range(n) if passed[i]],
+    }
+    for group, idx in groups.items():
+        row: dict = {"count": len(idx)}
+        if idx:
+            for m in modes:
+                row[m] = {
+                    "s_per_candidate": round(float(np.mean([runs[m][i][0] for i in idx])), 4),
+                    "steps_per_candidate": round(float(np.mean([runs[m][i][1] for i in idx])), 1),
+                }
+            full = row["settle_full"]["s_per_candidate"]
+            for m in ("settle_abort", "settle_abort_min_rate_1"):
+                row[f"speedup_{m}"] = round(full / row[m]["s_per_candidate"], 2)
+        out[group] = row
+    pairs = zip(runs["settle_abort"], runs["settle_full"], strict=True)
+    pairs_min = zip(runs["settle_abort_min_rate_1"], runs["settle_full"], strict=True)
+    out["verdicts_agree"] = {
+        "abort_vs_full_rate": all(a[3] == b[3] for a, b in pairs),
+        "min_rate_vs_full_6_of_6": all(a[2] == b[2] for a, b in pairs_min),
+    }
+    out["release_6_of_6"] = int(sum(r[2] for r in runs["release"]))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workers", type=int, default=2)
@@ -48,6 +112,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=1.0, help="seconds per gravity direction")
     ap.add_argument("--coacd", choices=("default", "quick"), default="default")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--abort-candidates", type=int, default=12, help="perturbed grasps for early abort")
+    ap.add_argument("--only-abort", action="store_true", help="run only the early-abort comparison")
     args = ap.parse_args()
 
     import torch  # not at module level: spawned workers re-import this file
@@ -75,6 +141,13 @@ def main() -> None:
         if args.coacd == "quick":
             over["object"]["coacd"] = quick
         cfg = load_config(overrides=over)
+
+        if args.only_abort:
+            hand, mesh = OpenHand(), make_shape("cylinder")
+            pose, trans = side_grasp(hand, mesh)
+            out["early_abort"] = _early_abort(hand, mesh, cfg, pose, trans, args.abort_candidates, args.seed)
+            print(json.dumps(with_versions(out), indent=1))
+            return
 
         coacd = {}
         for name in BASIC_SHAPES:
@@ -131,6 +204,7 @@ def main() -> None:
             "dofs": int(scene.model.nv),
             "hand_geoms": len(scene.hand_geoms),
         }
+        out["early_abort"] = _early_abort(hand, mesh, cfg, pose, trans, args.abort_candidates, args.seed)
     print(json.dumps(with_versions(out), indent=1))
 
 
