@@ -132,8 +132,9 @@ def voxel_remesh(mesh: trimesh.Trimesh, resolution: int = 64) -> trimesh.Trimesh
 
     The generalised winding number (:func:`gshoi.mesh.winding_number`, ≈ 1 inside, ≈ 0
     outside, robust to holes and flipped faces) is sampled on a grid with ``resolution``
-    cells along the longest side (plus 2 cells of padding) and contoured at 0.5 with
-    scikit-image. Detail below one cell is lost; colours transfer from the nearest input vertex.
+    cells along the longest side (plus 1.5 cells of padding, so that flat faces on the bounding
+    box fall between samples) and contoured at 0.5 with scikit-image. Detail below
+    one cell is lost; colours transfer from the nearest input vertex.
     """
     from scipy.spatial import cKDTree
     from skimage.measure import marching_cubes
@@ -143,7 +144,7 @@ def voxel_remesh(mesh: trimesh.Trimesh, resolution: int = 64) -> trimesh.Trimesh
     lo, hi = mesh.bounds
     pitch = float((hi - lo).max()) / resolution
     n = np.ceil((hi - lo) / pitch).astype(int) + 5
-    origin = lo - 2 * pitch
+    origin = lo - 1.5 * pitch  # half a cell off: faces on the bounding box fall between samples
     axes = [origin[k] + pitch * np.arange(n[k]) for k in range(3)]
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     w = winding_number(mesh.vertices, mesh.faces, pts).reshape(*n)
@@ -151,6 +152,8 @@ def voxel_remesh(mesh: trimesh.Trimesh, resolution: int = 64) -> trimesh.Trimesh
         raise GshoiError("voxel remesh found no inside: the mesh encloses no volume (a flat or open sheet?)")
     verts, faces, _, _ = marching_cubes(w, level=0.5, spacing=(pitch, pitch, pitch))
     out = trimesh.Trimesh(verts + origin, faces, process=True)
+    out.update_faces(out.nondegenerate_faces())  # samples exactly at the level give needle faces
+    out.remove_unreferenced_vertices()
     if out.volume < 0:
         out.invert()
     C = _vertex_colours(mesh)
@@ -160,20 +163,67 @@ def voxel_remesh(mesh: trimesh.Trimesh, resolution: int = 64) -> trimesh.Trimesh
     return out
 
 
-def _overlapping(m: trimesh.Trimesh, max_checked: int = 5000, tolerance: float = 2e-3) -> bool:
-    """True if surface lies inside the mesh's own volume: overlapping parts or self-intersection.
+def self_intersections(vertices: np.ndarray, faces: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """[K, 2] pairs of faces that pass through each other (not merely touch).
 
-    Closed parts that pass through each other (a handle modelled as a separate body) count
-    volume twice and give wrong signed distances. Up to ``max_checked`` vertices are pushed
-    0.1 % of the object size outwards; more than ``tolerance`` of them landing inside is an overlap.
+    vertices: [V, 3], faces: [F, 3] with shared vertices merged. Faces sharing an edge are
+    neighbours and never count; faces sharing one vertex count when the edge of one opposite
+    that vertex crosses the other; other pairs count when any edge of one crosses the other
+    (which, for triangles that are not coplanar, is exactly when they intersect). Ends within
+    ``tol`` × the mesh size of the other face's plane are touches (float noise, STL's
+    float32). Coplanar overlaps are not found here. Candidates: the face pairs whose boxes
+    overlap (a compiled sweep and prune, :mod:`gshoi.data._sweep_numba`).
     """
-    from gshoi.mesh import buried_fraction
+    from gshoi.data import _sweep_numba as kern
 
-    offset = 1e-3 * float(m.extents.max())
-    frac, _ = buried_fraction(
-        m.vertices, m.faces, offset=offset, stride=max(1, len(m.vertices) // max_checked)
-    )
-    return frac > tolerance
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    if len(F) < 2:
+        return np.zeros((0, 2), np.int64)
+    size = float((V.max(0) - V.min(0)).max())
+    eps = tol * size
+    T = V[F]  # [F, 3, 3]
+    pairs = kern.box_pairs(T.min(1) - eps, T.max(1) + eps)
+    hit = np.zeros(len(pairs), bool)
+    kern.crossing(V, F, pairs, eps, 1e-10 * size, hit)
+    return pairs[hit]
+
+
+def _nested_parts(m: trimesh.Trimesh, samples: int = 32) -> bool:
+    """True if a closed part lies inside another (counting volume twice) or a cavity lies outside.
+
+    Each part's solid is +1 inside if wound outwards, −1 if inwards (a cavity). The mesh is a
+    clean solid when the total winding number is 0 or 1 everywhere, so on an outward part the
+    other parts must wind 0, on an inward one 1. Measured at up to ``samples`` face centroids
+    per part, where the part itself contributes exactly ½ of its sign.
+    """
+    from gshoi.mesh import winding_number
+
+    labels = trimesh.graph.connected_component_labels(m.face_adjacency, node_count=len(m.faces))
+    if labels.max(initial=0) == 0:
+        return False
+    T = np.asarray(m.triangles)
+    signed = np.einsum("ij,ij->i", T[:, 0], np.cross(T[:, 1], T[:, 2]))  # 6 × signed volume
+    sign = np.sign(np.bincount(labels, weights=signed))
+    picks = np.concatenate([
+        idx[np.linspace(0, len(idx) - 1, min(samples, len(idx))).round().astype(int)]
+        for idx in (np.flatnonzero(labels == c) for c in range(labels.max() + 1))
+    ])  # fmt: skip
+    others = winding_number(m.vertices, m.faces, T[picks].mean(1)) - 0.5 * sign[labels[picks]]
+    expect = (sign[labels[picks]] < 0).astype(float)
+    return bool((np.abs(others - expect) > 0.25).any())
+
+
+def _overlapping(m: trimesh.Trimesh) -> bool:
+    """True if the closed mesh ``m`` passes through itself or holds closed parts inside each other.
+
+    Either breaks signed distances (volume counted twice, a sign flipping inside the solid):
+    a handle modelled as a separate body sunk into a cup, a surface folded through itself.
+    Two tests, both exact up to float noise: faces that cross (:func:`self_intersections`)
+    and parts nested in each other (:func:`_nested_parts`). Thin gaps and sharp creases,
+    e.g. where a fused handle meets a cup at a shallow angle, are not overlaps.
+    """
+    return bool(len(self_intersections(m.vertices, m.faces)) or _nested_parts(m))
 
 
 def _auto_scale(longest: float) -> tuple[float, str]:
@@ -203,9 +253,10 @@ def load_user_mesh(
     3. **repair** if the result is not a closed, consistently wound solid:
        ``"none"`` raises :class:`GshoiError`; ``"fix"`` (default) caps each boundary loop with
        a fan and fixes winding and outward normals, and raises if it is still not a clean
-       solid (non-manifold edges, or several closed parts overlapping each other, which
-       breaks signed distances); ``"remesh"`` does the same but then falls back to
-       :func:`voxel_remesh` (``resolution`` cells on the longest side) instead of raising.
+       solid (non-manifold edges, faces passing through each other, or closed parts nested
+       in each other, which break signed distances; :func:`self_intersections`);
+       ``"remesh"`` does the same but then falls back to :func:`voxel_remesh`
+       (``resolution`` cells on the longest side) instead of raising.
     4. **degenerate** check: fewer than 4 faces, a flat box or (near) zero volume raises.
     5. **rescale**: ``None`` keeps the file's units (metres expected; a warning if the
        longest side is outside 2 cm–40 cm); a float multiplies; ``"auto"`` takes the first of
@@ -239,7 +290,7 @@ def load_user_mesh(
             if not mesh.is_watertight
             else "inconsistently wound or inside-out"
             if not (mesh.is_winding_consistent and mesh.volume > 0)
-            else "made of overlapping closed parts"
+            else "self-intersecting or made of overlapping closed parts"
         )
         if repair == "none":
             raise GshoiError(f"{path}: mesh is {why}; load it with repair='fix' or 'remesh' (--repair)")
@@ -252,7 +303,8 @@ def load_user_mesh(
             if repair == "fix":
                 raise GshoiError(
                     f"{path}: mesh is still not a closed solid after capping holes and fixing normals "
-                    "(non-manifold edges or overlapping parts); load it with repair='remesh' to voxel-remesh"
+                    "(non-manifold edges, self-intersection or overlapping parts); load it with "
+                    "repair='remesh' to voxel-remesh"
                 )
             mesh = voxel_remesh(mesh, resolution)
             notes.append(f"voxel-remeshed (winding number, {resolution} cells on the longest side)")
@@ -348,5 +400,6 @@ __all__ = [
     "REPAIR_MODES",
     "iter_user_meshes",
     "load_user_mesh",
+    "self_intersections",
     "voxel_remesh",
 ]
