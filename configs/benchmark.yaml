@@ -32,7 +32,10 @@ presets:
       tolerance_mm: 2.0
       pca_components: 24
       calibration_frames: 1000
-      tracker: true               # also write tracker.npz (TrackerNoise defaults)
+      tracker: true               # also write tracker.npz (TrackerNoise, scaled to the target below)
+      tracker_target_mpjpe_mm: 17.5
+      tracker_tolerance_mm: 2.5
+      tracker_occlusion: true     # larger errors on fingers the object hides from TrackerNoise.camera
   full:
     description: 16 families x 3 instances x 3 grasps, fuller fits
     families: all
@@ -61,3 +64,6 @@ presets:
       pca_components: 24
       calibration_frames: 1000
       tracker: true
+      tracker_target_mpjpe_mm: 17.5
+      tracker_tolerance_mm: 2.5
+      tracker_occlusion: true

@@ -61,7 +61,9 @@ _NOISE = {
     "pose_unit": "raw",  # what the pose std multiplies (see PaperNoise)
     "pose_std": None,  # None: calibrate to target_mpjpe_mm; a number: use it as is
     "target_mpjpe_mm": 23.0, "tolerance_mm": 2.0, "pca_components": 24, "calibration_frames": 1000,
-    "tracker": True,  # also write tracker.npz (TrackerNoise defaults)
+    "tracker": True,  # also write tracker.npz (TrackerNoise, its magnitudes scaled to the target below)
+    "tracker_target_mpjpe_mm": 17.5, "tracker_tolerance_mm": 2.5,
+    "tracker_occlusion": True,  # larger errors on fingers the object hides (TrackerNoise.camera)
 }
 _COMMON = {"families": "all", "frames": 40, "fps": 30.0, "grasp_kinds": ["power"],
            "splits": _SPLITS, "noise": _NOISE}
@@ -587,11 +589,21 @@ def mpjpe_mm(a, b) -> float:
 
 
 def _add_noise(writer: DatasetWriter, ncfg: dict, seed: int, *, progress: bool) -> dict[str, Any]:
-    """PCA of the train GT poses, calibrated paper noise, noisy.npz (+ tracker.npz) per sequence."""
+    """PCA of the train GT poses, calibrated paper noise, noisy.npz (+ calibrated tracker.npz) per
+    sequence."""
     import torch
     from tqdm import tqdm
 
-    from gshoi.data.noise import PaperNoise, PosePCA, TrackerNoise, apply_noise, calibrate_pose_std
+    from gshoi.data.dataset import Dataset
+    from gshoi.data.noise import (
+        Occluder,
+        PaperNoise,
+        PosePCA,
+        TrackerNoise,
+        apply_noise,
+        calibrate_pose_std,
+        calibrate_tracker_scale,
+    )
     from gshoi.data.track import PoseTrack
 
     root = writer.root
@@ -632,8 +644,24 @@ def _add_noise(writer: DatasetWriter, ncfg: dict, seed: int, *, progress: bool) 
     else:
         noise = PaperNoise(common["trans_std"], common["rot_std"], float(ncfg["pose_std"]), unit, pca)
         std_source = "preset"
-    tracker = TrackerNoise() if ncfg.get("tracker") else None
-    errs: dict[str, list[tuple[float, int]]] = {}
+    # Tracker noise: the object meshes (occlusion from TrackerNoise.camera) and one scale on its
+    # error magnitudes, calibrated on the same GT tracks as the pose PCA to the stated MPJPE.
+    tracker, t_cal, occluders = None, None, {}
+    t_target, t_tol = float(ncfg["tracker_target_mpjpe_mm"]), float(ncfg["tracker_tolerance_mm"])
+    if ncfg.get("tracker"):
+        if ncfg.get("tracker_occlusion"):
+            objects = Dataset(root, manifest={})  # only its mesh reader (objects/<oid>/mesh.obj)
+            oids = sorted({writer.sequences[s]["object"] for s in sids})
+            occluders = {oid: Occluder.of(objects.object_mesh(oid)) for oid in oids}
+        t_seed = derive_seed(seed, "tracker-calibration") % 2**31
+        meshes = [occluders.get(writer.sequences[s]["object"]) for s in fit_ids]
+        try:
+            tc = calibrate_tracker_scale(fit_tracks, meshes=meshes, target_mm=t_target, seed=t_seed)
+            tracker, t_cal = tc.noise(), tc.to_dict()
+        except GshoiError as exc:
+            log.warning("tracker noise could not be calibrated (its defaults are used): %s", exc)
+            t_cal, tracker = {"error": str(exc), "scale": 1.0}, TrackerNoise()
+    errs: dict[str, dict[str, list[tuple[float, int]]]] = {"paper": {}, "tracker": {}}
     for sid in tqdm(sids, desc="noise", unit="seq", disable=not progress):
         gt, entry = gts[sid], writer.sequences[sid]
         d = root / "sequences" / sid
@@ -642,33 +670,52 @@ def _add_noise(writer: DatasetWriter, ncfg: dict, seed: int, *, progress: bool) 
         noisy.save(d / "noisy.npz")
         e = mpjpe_mm(noisy.keypoints, gt.keypoints)
         entry.update(noise_seed=ns, noisy_mpjpe_mm=e, tracks=["gt", "noisy"])
-        errs.setdefault(entry["split"], []).append((e, len(gt)))
+        errs["paper"].setdefault(entry["split"], []).append((e, len(gt)))
         if tracker is not None:
             ts = derive_seed(seed, sid, "tracker")
-            tr = apply_noise(gt, tracker, ts)
+            tr = apply_noise(gt, tracker, ts, mesh=occluders.get(entry["object"]))
             tr.save(d / "tracker.npz")
-            entry.update(tracker_seed=ts, tracker_mpjpe_mm=mpjpe_mm(tr.keypoints, gt.keypoints))
+            e = mpjpe_mm(tr.keypoints, gt.keypoints)
+            entry.update(tracker_seed=ts, tracker_mpjpe_mm=e)
+            if "occluded" in tr.extras:
+                entry["tracker_occluded_fraction"] = float(tr.extras["occluded"].mean())
             entry["tracks"].append("tracker")
+            errs["tracker"].setdefault(entry["split"], []).append((e, len(gt)))
         else:
             (d / "tracker.npz").unlink(missing_ok=True)
 
-    def mean(pairs: list[tuple[float, int]]) -> float:
-        return float(sum(e * n for e, n in pairs) / sum(n for _, n in pairs))
+    def achieved(per_split: dict[str, list[tuple[float, int]]]) -> dict[str, float]:
+        def mean(pairs: list[tuple[float, int]]) -> float:
+            return float(sum(e * n for e, n in pairs) / sum(n for _, n in pairs))
 
-    achieved = {s: mean(v) for s, v in sorted(errs.items())}
-    achieved["all"] = mean([p for v in errs.values() for p in v])
+        out = {s: mean(v) for s, v in sorted(per_split.items())}
+        return {**out, "all": mean([p for v in per_split.values() for p in v])} if out else {}
+
+    def condition(target: float, tol: float, mm: dict[str, float], within: bool) -> dict[str, Any]:
+        return dict(target_mpjpe_mm=target, tolerance_mm=tol, achieved_mpjpe_mm=mm, within_tolerance=within)
+
+    paper_mm, tracker_mm = achieved(errs["paper"]), achieved(errs["tracker"])
     target, tol = float(ncfg["target_mpjpe_mm"]), float(ncfg["tolerance_mm"])
-    ok = abs(achieved["all"] - target) <= tol
+    ok = abs(paper_mm["all"] - target) <= tol
+    t_ok = bool(tracker_mm) and abs(tracker_mm["all"] - t_target) <= t_tol
     (log.info if ok else log.warning)(
         "noisy input MPJPE %.2f mm (target %.1f ± %.1f); pose std %.4f (%s, %s)",
-        achieved["all"], target, tol, noise.pose_std, unit, std_source,
+        paper_mm["all"], target, tol, noise.pose_std, unit, std_source,
     )  # fmt: skip
+    if tracker is not None:
+        (log.info if t_ok else log.warning)(
+            "tracker input MPJPE %.2f mm (target %.1f ± %.1f); scale %.4f",
+            tracker_mm["all"], t_target, t_tol, t_cal["scale"],
+        )  # fmt: skip
+        t_cal.update(**condition(t_target, t_tol, tracker_mm, t_ok), occlusion=bool(occluders))
     return {
         "paper": noise.to_dict(),
         "pose_std_source": std_source,
         "tracker": tracker.to_dict() if tracker is not None else None,
+        "tracker_calibration": t_cal,
         "seed_rule": "noisy: apply_noise(gt, paper, derive_seed(seed, sid, 'paper')); "
-        "tracker: derive_seed(seed, sid, 'tracker')",
+        "tracker: apply_noise(gt, tracker, derive_seed(seed, sid, 'tracker'), mesh=objects/<oid>/mesh.obj)",
+        "frame": "rigid noise drawn in the world frame, mapped to the object frame by the object's pose",
         "pca": {
             "file": "pca.npz",
             "digest": pca.digest(),
@@ -683,6 +730,10 @@ def _add_noise(writer: DatasetWriter, ncfg: dict, seed: int, *, progress: bool) 
         "nominal_pose_std_0.4_mpjpe_mm": {unit: cal.nominal_mpjpe_mm, other: cal_other["nominal_mpjpe_mm"]},
         "target_mpjpe_mm": target,
         "tolerance_mm": tol,
-        "achieved_mpjpe_mm": achieved,
+        "achieved_mpjpe_mm": paper_mm,
         "within_tolerance": bool(ok),
+        "conditions": {
+            "paper": condition(target, tol, paper_mm, bool(ok)),
+            "tracker": None if tracker is None else condition(t_target, t_tol, tracker_mm, t_ok),
+        },
     }
