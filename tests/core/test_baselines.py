@@ -101,13 +101,10 @@ def test_nan_keypoints_give_a_finite_fit(noisy):
 
 
 def test_cli_round_trip(noisy, tmp_path):
-    """``gshoi denoise --method lowpass|fit`` writes loadable tracks: the baseline with the shipped
-    denoiser's pose fit, for one file and for a dataset split."""
+    """``gshoi denoise --method lowpass`` writes a loadable track: the baseline with the shipped
+    denoiser's pose fit (no --object needed)."""
     from gshoi.cli import main
-    from gshoi.data.dataset import Dataset, DatasetWriter
-    from gshoi.data.shapes import make_shape
     from gshoi.denoiser import Denoiser
-    from gshoi.gaussians.synthetic import synthetic_object_gaussians
 
     inp = noisy.save(tmp_path / "in.npz")
     assert (
@@ -132,6 +129,15 @@ def test_cli_round_trip(noisy, tmp_path):
     np.testing.assert_array_equal(out.object_trans, noisy.object_trans)
     assert main(["denoise", "--method", "fit", "--sigma", "2", "--input", str(inp), "--output", "x.npz"]) == 2
 
+
+def test_cli_dataset_split(noisy, tmp_path):
+    """``gshoi denoise --method fit --data DIR`` writes ``sequences/<id>/<name>.npz``: the fit baseline."""
+    from gshoi.cli import main
+    from gshoi.data.dataset import Dataset, DatasetWriter
+    from gshoi.data.shapes import make_shape
+    from gshoi.denoiser import Denoiser
+    from gshoi.gaussians.synthetic import synthetic_object_gaussians
+
     mesh = make_shape("box")
     w = DatasetWriter(tmp_path / "d")
     w.add_object(
@@ -142,3 +148,20 @@ def test_cli_round_trip(noisy, tmp_path):
     assert main(["denoise", "--method", "fit", "--data", str(tmp_path / "d"), "--name", "fitonly"]) == 0
     got = Dataset.open(tmp_path / "d").load_track("box-0000_g00", "fitonly")
     np.testing.assert_allclose(got.keypoints, fit_baseline(noisy, Denoiser().fit).keypoints, atol=1e-6)
+
+
+def test_the_denoiser_keeps_the_object_motion_too(noisy):
+    """The denoiser rebuilds the hand (fit, GDP) in the object frame; the input's object pose and
+    phases (format 2) stay on its outputs, as on the baselines'."""
+    from gshoi.data.shapes import make_shape
+    from gshoi.denoiser import DenoiseConfig, Denoiser
+    from gshoi.gaussians.synthetic import synthetic_object_gaussians
+
+    g = synthetic_object_gaussians(make_shape("box"), n_surface=300, n_interior=10, seed=0)
+    res = Denoiser(config=DenoiseConfig(gdp="fast", fit_iterations=3))(noisy, g)
+    for out in (res.track, res.diffused):
+        np.testing.assert_array_equal(out.object_trans, noisy.object_trans)
+        np.testing.assert_array_equal(out.object_rot, noisy.object_rot)
+        np.testing.assert_array_equal(out.phase, noisy.phase)
+    with pytest.raises(GshoiError, match="object motion of a 12-frame track"):
+        noisy.frames(slice(0, 3)).with_object_motion(noisy)
