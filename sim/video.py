@@ -16,8 +16,9 @@ thread); the worker also lowers its own priority (``nice``). If the renderer can
 created the video is given up with a logged error and the run goes on (``error`` in
 :meth:`stats`). Formats: ``.gif`` (Pillow, palette per frame, one frame per 1/fps) and ``.mp4``
 (H.264, yuv420p, through PyAV, the ``video`` extra: :func:`check_video_path` says up front if it
-is missing; each frame is stamped at its run time on the 1/fps grid, so dropped snapshots
-leave the video in real time instead of speeding it up).
+is missing; both written by :func:`gshoi.video.write_video`; each frame is stamped at its run
+time on the 1/fps grid, so dropped snapshots leave the video in real time instead of speeding
+it up).
 """
 
 from __future__ import annotations
@@ -32,35 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from gshoi.errors import GshoiError, require
+from gshoi.video import check_video_path, gif_frame, write_video
 
 log = logging.getLogger(__name__)
-
-VIDEO_SUFFIXES = (".gif", ".mp4")
-
-
-def _mp4_writer_available() -> bool:
-    try:
-        import av  # noqa: F401
-
-        return True
-    except ImportError:
-        return False
-
-
-def check_video_path(path: str | Path) -> Path:
-    """The video path, or a :class:`GshoiError` before the run if it cannot be written."""
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix not in VIDEO_SUFFIXES:
-        raise GshoiError(f"--video {p}: use a .gif or .mp4 file name")
-    if suffix == ".mp4" and not _mp4_writer_available():
-        raise GshoiError(
-            f"--video {p}: writing MP4 needs PyAV, which is not installed: pip install 'gshoi[video]' "
-            "(or write a .gif, with Pillow)"
-        )
-    if not p.parent.exists():
-        raise GshoiError(f"--video {p}: folder {p.parent} does not exist")
-    return p
 
 
 class SimVideo:
@@ -216,9 +191,7 @@ class SimVideo:
                         break
                     first = False
                     img = Image.frombytes("RGB", (w, h), raw)
-                    self._frames.append(
-                        img if self.path.suffix.lower() == ".mp4" else img.quantize(colors=128)
-                    )
+                    self._frames.append(img if self.path.suffix.lower() == ".mp4" else gif_frame(img))
                     self._times.append(t)
                     self.counts["rendered"] += 1
                     self.render_s += time.perf_counter() - a
@@ -242,21 +215,7 @@ class SimVideo:
         self._thread.join(10.0)
         frames = [f for f in self._frames if f is not None]
         if frames:
-            from gshoi.io import atomic_path
-
-            duration_ms = round(1000.0 / self.fps)
-            with atomic_path(self.path) as tmp:
-                if self.path.suffix.lower() == ".gif":
-                    frames[0].save(
-                        tmp,
-                        format="GIF",
-                        save_all=True,
-                        append_images=frames[1:],
-                        duration=duration_ms,
-                        loop=0,
-                    )
-                else:
-                    write_mp4(tmp, [np.asarray(f) for f in frames], self._times[: len(frames)], self.fps)
+            write_video(self.path, frames, self.fps, times=self._times[: len(frames)])
             log.info("--video: wrote %d frames to %s", len(frames), self.path)
         elif self.error is None:
             self.error = "no frames were rendered"
@@ -273,28 +232,6 @@ class SimVideo:
             "written": bool(n) and self.path.exists(),
             "error": self.error,
         }
-
-
-def write_mp4(path: str | Path, frames: list[np.ndarray], times: list[float], fps: float) -> None:
-    """Write RGB ``frames`` [H, W, 3] uint8 as an H.264 MP4 (PyAV); frame ``k`` is shown from
-    ``times[k]`` (seconds, rounded to the 1/fps grid; a dropped snapshot is a longer frame)."""
-    from fractions import Fraction
-
-    av = require("av", "video")
-    rate = Fraction(fps).limit_denominator(1001)
-    h, w = frames[0].shape[:2]
-    with av.open(str(path), mode="w", format="mp4") as out:
-        stream = out.add_stream("libx264", rate=rate)
-        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
-        stream.codec_context.time_base = 1 / rate
-        stream.options = {"crf": "23", "preset": "veryfast"}
-        last = -1
-        for img, t in zip(frames, times, strict=True):
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img, dtype=np.uint8), format="rgb24")
-            last = frame.pts = max(last + 1, round((t - times[0]) * rate))
-            frame.time_base = 1 / rate
-            out.mux(stream.encode(frame))
-        out.mux(stream.encode(None))
 
 
 #: Seconds the renderer process may take for its first frame (GL start-up) and for each later one.
