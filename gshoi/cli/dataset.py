@@ -1,4 +1,4 @@
-"""``gshoi dataset make`` (build the benchmark) and ``gshoi dataset show`` (its contact sheet)."""
+"""``gshoi dataset make`` (build the benchmark), ``gshoi dataset show`` (contact sheets, a video)."""
 
 from __future__ import annotations
 
@@ -80,9 +80,22 @@ def _cmd_make(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from gshoi.data.contact_sheet import render_contact_sheet
+    from gshoi.data import contact_sheet as cs
 
-    res = render_contact_sheet(
+    if args.video is not None and args.by_kind:
+        raise GshoiError("gshoi dataset show: use --by-kind (contact sheets) or --video SEQ_ID, not both")
+    if args.video is not None:
+        res = cs.render_sequence_video(args.dir, args.video, args.out, track=args.track, size=args.size,
+                                       fps=args.fps, progress=not args.quiet)  # fmt: skip
+        print(res["path"])
+        return 0
+    if args.by_kind:
+        sheets = cs.render_kind_sheets(args.dir, args.out, objects=args.objects, per_object=args.per_object,
+                                       size=args.size, split=args.split)  # fmt: skip
+        for res in sheets.values():
+            print(res["path"])
+        return 0
+    res = cs.render_contact_sheet(
         args.dir, args.out, objects=args.objects, per_object=args.per_object, size=args.size, split=args.split
     )
     print(res["path"])
@@ -111,11 +124,20 @@ def register(subparsers) -> None:
                    help="stop cleanly at the first object boundary after this many seconds (also on "
                         "SIGTERM): exit 3, resumable by rerunning the same command")  # fmt: skip
     p.set_defaults(func=_cmd_make)
-    s = sub.add_parser("show", help="contact sheet PNG: objects × sample grasps, GT and noisy")
+    s = sub.add_parser(
+        "show", help="contact sheet PNG (objects × sample grasps, GT and noisy) or a sequence's video"
+    )
     s.add_argument("dir", help="dataset directory")
-    s.add_argument("--out", required=True, help="output PNG")
+    s.add_argument("--out", required=True, help="output PNG (--by-kind: <stem>_<kind>.png each), "
+                   "or .gif/.mp4 with --video")  # fmt: skip
     s.add_argument("--objects", type=int, default=8, help="objects (rows), spread over the families")
     s.add_argument("--per-object", type=int, default=2, help="grasps per object")
-    s.add_argument("--size", type=int, default=224, help="cell size in pixels")
+    s.add_argument("--size", type=int, default=224, help="cell (or video frame) size in pixels")
     s.add_argument("--split", default=None, choices=("train", "val", "test"), help="only this split")
+    s.add_argument("--by-kind", action="store_true", help="one contact sheet per grasp kind")
+    s.add_argument("--video", metavar="SEQ_ID", default=None, help="animate this sequence (the object "
+                   "moved by its track's pose) to --out .gif/.mp4")  # fmt: skip
+    s.add_argument("--track", default="gt", help="--video: which track (gt, noisy, a method's output)")
+    s.add_argument("--fps", type=float, default=None, help="--video: frame rate (default: the track's)")
+    s.add_argument("--quiet", action="store_true", help="--video: no progress bar")
     s.set_defaults(func=_cmd_show)
