@@ -144,10 +144,33 @@ _FINGER_LIMITS = {
     "pip": JointLimit(twist=_deg(-4, 4), abduction=_deg(-4, 4), flexion=_deg(0, 100)),
     "dip": JointLimit(twist=_deg(-4, 4), abduction=_deg(-4, 4), flexion=_deg(-5, 80)),
 }
+# Thumb. Published ranges (active, degrees):
+# * TMC (CMC), bone kinematics, total arcs: flexion-extension 53, abduction-adduction 42, axial
+#   rotation 17 (Cooney et al. 1981, J Bone Joint Surg Am 63(9):1371, 19 subjects, biplane
+#   radiographs); 41 / 51 / 21 (Goubier et al. 2009, Chir Main 28:297, 200 hands, optoelectronic).
+# * Clinical goniometry from the thumb alongside the index: palmar abduction 0-70 (AAOS), 0-45
+#   (e-hand.com reference values), anteposition 61 (50-71); radial abduction 0-60 (e-hand.com),
+#   63 (53-71); CMC flexion 15 past the index (AAOS). Barakat et al. 2013 (Hand 8(2):179,
+#   100 subjects) give the 61 / 63 and MCP flexion 60 (43-70), extension 8; IP 88 / 12.
+# * MCP flexion 0-50 (AAOS), 0-55 with 10 hyperextension (e-hand.com); IP 0-80, 15-20 hyper.
+# OpenHand's CMC frame (anatomy.rest_skeleton) is the metacarpal axis x with the pad direction
+# y rolled THUMB_PAD_ROLL_DEG = 50 from the palm normal towards the fingers, and the rest thumb
+# already sits at 23 deg radial and 9 deg palmar abduction from the index metacarpal. Hence
+# twist = axial rotation (negative = pronation, the pad turns towards the fingers); for small
+# angles, flexion z = 0.77 F + 0.64 A and abduction y = 0.64 F - 0.77 A, where F is anatomical
+# flexion (across the palm, towards the index) and A palmar abduction, both from the rest.
+# Mapped from the clinical ranges (F from -37: radial abduction to 60; to +38: 15 past the index;
+# A from -9 to +55): pure palmar abduction 55 is (flex 35, abd -42), radial abduction to 60 is
+# (flex -28, abd -24), full opposition (A 55, F 20) is (flex 50, abd -29). The box below covers
+# these; as an axis-aligned box in axes 50 deg off the anatomical ones its corners reach
+# combinations no thumb makes (e.g. abd 35 with flex -30: 30 deg behind the palm plane, as the
+# old box's corners did). Twist stays +-20 (a 40 deg arc, above the 17-21 measured at the TMC
+# alone, since the model lumps the thumb's conjunct pronation at the CMC). MCP abduction and twist
+# keep their earlier conservative values (no source found); see docs/hand.md.
 _THUMB_LIMITS = {
-    "cmc": JointLimit(twist=_deg(-20, 20), abduction=_deg(-25, 35), flexion=_deg(-25, 50)),
+    "cmc": JointLimit(twist=_deg(-20, 20), abduction=_deg(-45, 35), flexion=_deg(-30, 60)),
     "mcp": JointLimit(twist=_deg(-8, 8), abduction=_deg(-10, 10), flexion=_deg(-10, 60)),
-    "ip": JointLimit(twist=_deg(-4, 4), abduction=_deg(-4, 4), flexion=_deg(-15, 80)),
+    "ip": JointLimit(twist=_deg(-4, 4), abduction=_deg(-4, 4), flexion=_deg(-15, 85)),
 }
 
 

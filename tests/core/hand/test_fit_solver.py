@@ -179,9 +179,12 @@ def test_finger_jitter_is_smoothed_by_the_finger_weight_only(hand):
     free = fit_pose(hand, kp)
     by_fingers = fit_pose(hand, kp, smooth=Smoothness(fingers=3.0))
     by_trans = fit_pose(hand, kp, smooth=Smoothness(trans=3.0, rot=3.0))
-    j0 = _jitter(free.euler)
-    assert _jitter(by_fingers.euler) < 0.2 * j0
-    assert _jitter(by_trans.euler) > 0.9 * j0
+    # The jitter is in the flexion angles; the unsmoothed fit also spreads some of it into the
+    # thumb CMC's barely observable twist and abduction, which any smoothing damps, so compare the
+    # flexion angles that carry it.
+    j0 = _jitter(free.euler[..., 2])
+    assert _jitter(by_fingers.euler[..., 2]) < 0.2 * j0
+    assert _jitter(by_trans.euler[..., 2]) > 0.9 * j0
 
 
 def test_second_order_smoothness_keeps_constant_velocity_motion(hand):
