@@ -58,15 +58,18 @@ def _set_gravity(scene: Scene, gravity_dir) -> None:
     scene.model.opt.gravity[:] = 0.0 if norm == 0 else scene.config.stability.gravity * g / norm
 
 
-def _touching(scene: Scene, d) -> bool:
+def _geom_roles(scene: Scene) -> np.ndarray:
+    """[ngeom] 1 for object geoms, 2 for hand geoms, 0 otherwise: a contact's two roles sum to 3
+    exactly when it is a hand–object contact."""
+    role = np.zeros(scene.model.ngeom, np.int8)
+    role[scene.object_geoms] = 1
+    role[scene.hand_geoms] = 2
+    return role
+
+
+def _touching(role: np.ndarray, d) -> bool:
     """Whether MuJoCo has at least one hand–object contact in ``d`` (from its last collision pass)."""
-    n = d.ncon
-    if n == 0:
-        return False
-    g = d.contact.geom[:n]
-    obj = np.isin(g, scene.object_geoms)
-    hand = np.isin(g, scene.hand_geoms)
-    return bool(((obj[:, 0] & hand[:, 1]) | (hand[:, 0] & obj[:, 1])).any())
+    return d.ncon > 0 and bool((role[d.contact.geom].sum(1) == 3).any())
 
 
 def _finite(d) -> bool:
@@ -87,6 +90,7 @@ def _simulate(scene: Scene, d, steps: int, start: np.ndarray, *, abort: bool) ->
     limit = 1e-3 * st.success_disp_mm
     grace = _steps(scene, st.contact_grace_s)
     body = scene.object_body
+    role = _geom_roles(scene)
     peak, gap, max_gap, reason, done = 0.0, 0, 0, None, 0
     for _ in range(steps):
         mujoco.mj_step(m, d)
@@ -95,8 +99,9 @@ def _simulate(scene: Scene, d, steps: int, start: np.ndarray, *, abort: bool) ->
             reason = "diverged"
             break
         # xipos and the contacts are those of the state this step started from (one step behind).
-        peak = max(peak, float(np.linalg.norm(d.xipos[body] - start)))
-        gap = 0 if _touching(scene, d) else gap + 1
+        dx = d.xipos[body] - start
+        peak = max(peak, math.sqrt(float(dx @ dx)))
+        gap = 0 if _touching(role, d) else gap + 1
         max_gap = max(max_gap, gap)
         if abort and peak > limit:
             reason = "displacement"
