@@ -51,13 +51,13 @@ def box_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     spread = np.maximum(hi.max(0) - lo.min(0), 1e-300)
     axis = int(np.argmin((hi - lo).mean(0) / spread))
     order = np.argsort(lo[:, axis], kind="stable").astype(np.int64)
-    cap = 16 * len(lo) + 1024
+    cap = 12 * len(lo) + 1024  # a closed mesh: about 7 to 10 pairs a face (its one-ring)
     while True:
         out = np.empty((cap, 2), np.int64)
         c = _sweep(lo, hi, order, axis, out)
         if c >= 0:
             return out[:c]
-        cap *= 4
+        cap *= 2
 
 
 @_jit
