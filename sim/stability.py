@@ -58,18 +58,28 @@ def _set_gravity(scene: Scene, gravity_dir) -> None:
     scene.model.opt.gravity[:] = 0.0 if norm == 0 else scene.config.stability.gravity * g / norm
 
 
-def _geom_roles(scene: Scene) -> np.ndarray:
-    """[ngeom] 1 for object geoms, 2 for hand geoms, 0 otherwise: a contact's two roles sum to 3
-    exactly when it is a hand–object contact."""
-    role = np.zeros(scene.model.ngeom, np.int8)
+def _contact_pairs(scene: Scene) -> np.ndarray | None:
+    """[ngeom, ngeom] True where a contact between the two geoms is a hand–object one; None when
+    every contact the model can make is (gshoi's scenes: hand and object geoms only, neither
+    colliding with its own kind), so that any contact at all means the hand touches the object."""
+    m = scene.model
+    role = np.zeros(m.ngeom, np.int8)
     role[scene.object_geoms] = 1
     role[scene.hand_geoms] = 2
-    return role
+    pairs = (role[:, None] + role[None, :]) == 3
+    ct, ca = m.geom_contype.astype(np.int64), m.geom_conaffinity.astype(np.int64)
+    can_touch = ((ct[:, None] & ca[None, :]) | (ct[None, :] & ca[:, None])) != 0
+    return None if not (can_touch & ~pairs).any() else pairs
 
 
-def _touching(role: np.ndarray, d) -> bool:
+def _touching(pairs: np.ndarray | None, d) -> bool:
     """Whether MuJoCo has at least one hand–object contact in ``d`` (from its last collision pass)."""
-    return d.ncon > 0 and bool((role[d.contact.geom].sum(1) == 3).any())
+    if d.ncon == 0:
+        return False
+    if pairs is None:
+        return True
+    g = d.contact.geom
+    return bool(pairs[g[:, 0], g[:, 1]].any())
 
 
 def _finite(d) -> bool:
@@ -89,19 +99,19 @@ def _simulate(scene: Scene, d, steps: int, start: np.ndarray, *, abort: bool) ->
     m, st = scene.model, scene.config.stability
     limit = 1e-3 * st.success_disp_mm
     grace = _steps(scene, st.contact_grace_s)
-    body = scene.object_body
-    role = _geom_roles(scene)
+    body, xipos = scene.object_body, d.xipos
+    pairs = _contact_pairs(scene)
     peak, gap, max_gap, reason, done = 0.0, 0, 0, None, 0
     for _ in range(steps):
         mujoco.mj_step(m, d)
         done += 1
-        if not _finite(d):
+        # xipos and the contacts are those of the state this step started from (one step behind).
+        disp = math.dist(xipos[body], start)
+        if not math.isfinite(disp) or (done % 10 == 0 and not _finite(d)):
             reason = "diverged"
             break
-        # xipos and the contacts are those of the state this step started from (one step behind).
-        dx = d.xipos[body] - start
-        peak = max(peak, math.sqrt(float(dx @ dx)))
-        gap = 0 if _touching(role, d) else gap + 1
+        peak = max(peak, disp)
+        gap = 0 if _touching(pairs, d) else gap + 1
         max_gap = max(max_gap, gap)
         if abort and peak > limit:
             reason = "displacement"
