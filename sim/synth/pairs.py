@@ -1,0 +1,71 @@
+"""Antipodal pairs: the primitive every grasp template is placed on.
+
+A pair is two surface points ``p1``, ``p2`` with outward normals ``n1``, ``n2`` such that the
+segment p1→p2 runs through the object's material along −n1 and leaves it at p2 within the
+friction cone of n2. Its length is the local width of the part across that axis: the
+section of a can, the wall of a cup or a bowl, a mug's handle bar, a book's edge. Two pads
+pressing at p1 and p2 hold the part against any force along the axis and, by friction,
+across it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import igl
+import numpy as np
+import trimesh
+
+
+@dataclass
+class Pairs:
+    """N antipodal pairs (object frame, metres)."""
+
+    p1: np.ndarray  # [N, 3]
+    n1: np.ndarray  # [N, 3] outward normal at p1
+    p2: np.ndarray  # [N, 3]
+    n2: np.ndarray  # [N, 3]
+
+    @property
+    def width(self) -> np.ndarray:  # [N]
+        return np.linalg.norm(self.p2 - self.p1, axis=1)
+
+    def __len__(self) -> int:
+        return len(self.p1)
+
+    def take(self, idx) -> Pairs:
+        return Pairs(self.p1[idx], self.n1[idx], self.p2[idx], self.n2[idx])
+
+
+def antipodal_pairs(
+    mesh: trimesh.Trimesh, n: int = 3000, *, seed: int = 0, cone_deg: float = 25.0, min_z: float = 0.004
+) -> Pairs:
+    """Up to ``n`` rays from area-weighted surface samples; the pairs that are antipodal.
+
+    ``cone_deg``: the largest angle between the axis and either (inverted) normal; ``min_z``:
+    both points at least this far above the table (z = 0), where a pad can reach them.
+    """
+    pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    n1 = mesh.face_normals[fid]
+    origins = pts - 1e-5 * n1
+    V = np.ascontiguousarray(mesh.vertices, np.float64)
+    F = np.ascontiguousarray(mesh.faces, np.int64)
+    ray_idx, tri, locs = [], [], []
+    for i in range(len(pts)):
+        hit = igl.ray_mesh_intersect(origins[i], -n1[i], V, F, first=True)
+        if hit:
+            f, t = int(hit[0][0]), float(hit[0][1])
+            ray_idx.append(i)
+            tri.append(f)
+            locs.append(origins[i] - t * n1[i])
+    ray_idx = np.asarray(ray_idx, np.int64)
+    locs = np.asarray(locs, np.float64).reshape(-1, 3)
+    p1, m1 = pts[ray_idx], n1[ray_idx]
+    n2 = mesh.face_normals[np.asarray(tri, np.int64)]
+    axis = locs - p1
+    w = np.linalg.norm(axis, axis=1)
+    ok = w > 1e-4
+    cos = np.cos(np.radians(cone_deg))
+    ok &= np.einsum("ij,ij->i", axis, n2) >= cos * w
+    ok &= (p1[:, 2] > min_z) & (locs[:, 2] > min_z)
+    return Pairs(p1[ok], m1[ok], locs[ok], n2[ok])

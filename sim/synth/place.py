@@ -1,0 +1,185 @@
+"""Place a template on an antipodal pair: the hand's wrist pose and its pre-shape.
+
+Two modes (:class:`~sim.synth.templates.GraspTemplate.mode`):
+
+* **antipodal** (fingertip kinds): the pre-shape is the closed pose scaled towards open until
+  the thumb-to-opposing-pad aperture clears the pair's width; the wrist maps the pre-shape's
+  thumb→pad axis onto p1→p2 with their midpoints together, and the spin about that axis is
+  sampled;
+* **wrap** (power, hook): the palm faces p1 along −n1, the fingers run across the local part
+  axis (the direction nearby normals vary least along) so they curl round its section; the
+  direction (±) and a tilt are sampled, and each candidate is backed off along n1 until it
+  clears (the palm is not flat).
+
+Every candidate is checked with the collision hull of the hand in MuJoCo (``collide``, one
+``mj_forward`` each, microseconds) before any simulation: no penetration of the object
+beyond ``max_pen``, nothing under the table, the palm not facing up from below.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from gshoi.geometry import axis_angle_to_matrix, matrix_to_axis_angle
+from gshoi.hand.poses import named_euler
+from sim.synth.pairs import Pairs
+from sim.synth.templates import GraspTemplate
+
+#: collide(euler [K,15,3], global_orient [K,3], trans [K,3]) -> (penetration [K] m, lowest z [K] m)
+Collide = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class Placement:
+    """A placed template: the pre-shape at the wrist pose, everything in the object frame."""
+
+    euler_pre: torch.Tensor  # [15, 3] rad
+    euler_closed: torch.Tensor  # [15, 3]
+    global_orient: torch.Tensor  # [3]
+    trans: torch.Tensor  # [3]
+    palm_normal: np.ndarray  # [3] world direction the palm faces
+    stats: dict
+
+
+def _rot_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The smallest rotation [3, 3] taking unit u to unit v."""
+    axis = np.cross(u, v)
+    s, c = float(np.linalg.norm(axis)), float(np.dot(u, v))
+    if s < 1e-9:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(u, [1.0, 0, 0] if abs(u[0]) < 0.9 else [0, 1.0, 0])
+        axis, ang = perp / np.linalg.norm(perp), math.pi
+    else:
+        axis, ang = axis / s, math.atan2(s, c)
+    return axis_angle_to_matrix(torch.as_tensor(axis * ang)[None])[0].numpy()
+
+
+def _rodrigues(axis: np.ndarray, ang: np.ndarray) -> np.ndarray:
+    """[K, 3, 3] rotations by ``ang`` [K] about unit ``axis`` [3]."""
+    return axis_angle_to_matrix(torch.as_tensor(axis[None] * ang[:, None])).numpy()
+
+
+class Placer:
+    """Per (hand, shape, object) state: surface samples for part axes, the hand's forward pass."""
+
+    def __init__(self, hand, mesh, shape: torch.Tensor, collide: Collide) -> None:
+        import trimesh
+
+        self.hand, self.shape, self.collide = hand, shape.double(), collide
+        self.side = getattr(hand, "side", "right")
+        pts, fid = trimesh.sample.sample_surface(mesh, 4000, seed=0)
+        self.samples, self.sample_normals = np.asarray(pts), np.asarray(mesh.face_normals[fid])
+        self.last_reject = ""
+        fist = named_euler("fist", torch.float64)
+        if self.side == "left":
+            fist[:, :2] = -fist[:, :2]
+        self._fist_kp = self.keypoints(fist[None])[0]
+
+    def keypoints(self, euler: torch.Tensor) -> np.ndarray:
+        """[B, 21, 3] wrist-frame keypoints of Euler poses [B, 15, 3] (identity wrist, no translation)."""
+        pose = self.hand.euler_to_pose(euler, torch.zeros(len(euler), 3, dtype=torch.float64))
+        with torch.no_grad():
+            return self.hand.forward(pose, None, self.shape).keypoints.double().numpy()
+
+    def part_axis(self, p: np.ndarray, radius: float = 0.03) -> np.ndarray:
+        """[3] the local part axis at surface point p: the direction nearby normals vary least along."""
+        near = np.linalg.norm(self.samples - p, axis=1) < radius
+        nn = self.sample_normals[near] if near.sum() >= 8 else self.sample_normals
+        return np.linalg.eigh(nn.T @ nn)[1][:, 0]
+
+    def palm_frame(self, kp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(palm point [3], palm normal [3], finger direction [3]) of wrist-frame keypoints [21, 3]."""
+        palm = 0.3 * kp[0] + 0.7 * kp[[5, 9, 13, 17]].mean(0)
+        n = np.cross(kp[5] - kp[0], kp[17] - kp[0])
+        n /= np.linalg.norm(n)
+        if np.dot(self._fist_kp[[10, 14]].mean(0) - palm, n) < 0:  # the side the fingers curl to
+            n = -n
+        f = kp[9] - kp[0]
+        f -= np.dot(f, n) * n
+        return palm, n, f / np.linalg.norm(f)
+
+    def place(
+        self, t: GraspTemplate, pairs: Pairs, i: int, rng: np.random.Generator, **kw
+    ) -> Placement | None:
+        """Place template ``t`` on pair ``i``, or None (``last_reject`` says why)."""
+        return (self._wrap if t.mode == "wrap" else self._antipodal)(t, pairs, i, rng, **kw)
+
+    def _choose(self, pre, R, trans, n_h, max_pen, table_z, rng, stats, backoff_dir=None):
+        K = len(R)
+        go = matrix_to_axis_angle(torch.as_tensor(R)).numpy()
+        E = np.broadcast_to(np.asarray(pre), (K, 15, 3))
+        shift = np.zeros(K)
+        pen, low = self.collide(E, go, trans)
+        if backoff_dir is not None:  # wrap: back off along the normal until the hull clears
+            for delta in np.arange(0.002, 0.0301, 0.002):
+                bad = pen > max_pen
+                if not bad.any():
+                    break
+                p2, l2 = self.collide(E[bad], go[bad], trans[bad] + delta * backoff_dir)
+                pen[bad], low[bad], shift[bad] = p2, l2, delta
+            trans = trans + shift[:, None] * backoff_dir[None]
+        n_w = R @ n_h
+        ok = (pen <= max_pen) & (low >= table_z) & (n_w[:, 2] < 0.7)
+        if not ok.any():
+            self.last_reject = f"{stats['mode']}: pen {1e3 * pen.min():.1f} mm, low {1e3 * low.max():.1f} mm"
+            return None
+        k = int(rng.choice(np.flatnonzero(ok)))
+        stats.update(candidates_ok=int(ok.sum()), backoff_mm=1e3 * shift[k])
+        return Placement(
+            torch.as_tensor(pre),
+            torch.as_tensor(stats.pop("_closed")),
+            torch.as_tensor(go[k]),
+            torch.as_tensor(trans[k]),
+            n_w[k],
+            stats,
+        )
+
+    def _wrap(self, t, pairs, i, rng, *, max_pen=0.5e-3, table_z=-1e-3):
+        p1, n1 = pairs.p1[i], pairs.n1[i]
+        closed = t.closed_euler(self.side)
+        d = np.cross(self.part_axis(p1), n1)
+        if np.linalg.norm(d) < 0.3:
+            self.last_reject = "wrap: part axis along the normal"
+            return None
+        d /= np.linalg.norm(d)
+        pre = t.pre_shape(self.side)
+        palm_h, n_h, f_h = self.palm_frame(self.keypoints(pre[None])[0])
+        H = np.stack([n_h, f_h, np.cross(n_h, f_h)], 1)
+        Rs = []
+        for sign in (1.0, -1.0):
+            for tilt in np.radians([-20.0, -10.0, 0.0, 10.0, 20.0]) + rng.uniform(-0.08, 0.08):
+                dd = np.cos(tilt) * sign * d + np.sin(tilt) * np.cross(n1, sign * d)
+                Rs.append(np.stack([-n1, dd, np.cross(-n1, dd)], 1) @ H.T)
+        R = np.stack(Rs)
+        trans = (p1 + n1 * t.palm_gap)[None] - R @ palm_h
+        stats = {"mode": "wrap", "width_mm": 1e3 * float(pairs.width[i]), "_closed": closed}
+        return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, backoff_dir=n1)
+
+    def _antipodal(self, t, pairs, i, rng, *, spins=12, max_pen=0.5e-3, table_z=-1e-3):
+        p1, p2 = pairs.p1[i], pairs.p2[i]
+        w = float(np.linalg.norm(p2 - p1))
+        closed = t.closed_euler(self.side)
+        scales = torch.linspace(1.0, 0.0, 11, dtype=torch.float64)
+        kps = self.keypoints(closed[None] * scales[:, None, None])
+        a_pts, b_pts = kps[:, list(t.side_a)].mean(1), kps[:, list(t.opposing)].mean(1)
+        ap = np.linalg.norm(a_pts - b_pts, axis=1) - t.pad
+        fits = np.flatnonzero(ap >= w + t.clearance)
+        j = int(fits[0]) if len(fits) else int(np.argmax(ap))
+        if ap[j] < w + 0.3 * t.clearance:
+            self.last_reject = f"aperture {1e3 * ap[j]:.0f} mm < width {1e3 * w:.0f} mm"
+            return None
+        pre = closed * scales[j]
+        u = (b_pts[j] - a_pts[j]) / np.linalg.norm(b_pts[j] - a_pts[j])
+        axis = (p2 - p1) / w
+        ang = rng.uniform(0, 2 * math.pi) + np.arange(spins) * (2 * math.pi / spins)
+        R = _rodrigues(axis, ang) @ _rot_between(u, axis)
+        trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_pts[j] + b_pts[j]))
+        _, n_h, _ = self.palm_frame(kps[j])
+        stats = {"mode": "antipodal", "width_mm": 1e3 * w, "aperture_mm": 1e3 * ap[j], "_closed": closed}
+        return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats)

@@ -1,0 +1,249 @@
+"""Grasp sequences closed in MuJoCo: the benchmark's ground truth (docs/grasps.md).
+
+Per attempt: a kind from the schedule, an antipodal pair of a width the kind takes
+(:mod:`sim.synth.pairs`), a placed template (:mod:`sim.synth.place`, rejected early on the
+hand hull), closing in MuJoCo with the object pinned (:mod:`sim.synth.close`), the
+kind's contacts, the skin's penetration, the settle-then-test six-direction criterion
+(:func:`sim.stability.six_direction_test`), then the sequence: approach with the pre-shape,
+closing, a short hold, and a lift-and-move with the object free (:mod:`sim.synth.motion`),
+kept when the object drifts less than ``max_drift_mm`` in the hand.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+
+import numpy as np
+import torch
+
+from gshoi.data.grasps import GraspSequence
+from gshoi.data.track import PHASES, PoseTrack
+from gshoi.errors import GshoiError
+from gshoi.geometry import axis_angle_to_matrix, matrix_to_axis_angle
+from gshoi.mesh import MeshSDF
+from sim.config import SimConfig, load_config
+from sim.scene import FrameState, _quat, build_scene
+from sim.stability import six_direction_test
+from sim.synth.close import close_hand, geom_parts
+from sim.synth.collide import HullCollider
+from sim.synth.motion import lift_and_move, min_jerk
+from sim.synth.pairs import antipodal_pairs
+from sim.synth.place import Placer
+from sim.synth.templates import GRASP_KINDS, template
+
+log = logging.getLogger(__name__)
+
+#: Frames per phase at 30 fps: approach, close, hold, move (about 3 s).
+PHASE_FRAMES = {"approach": 30, "close": 15, "hold": 10, "move": 35}
+MAX_PEN_MM = 1.0
+MAX_DRIFT_MM = 10.0
+
+
+def check_hand(hand, shape: torch.Tensor) -> None:
+    """The placement assumes ``forward(pose, trans)`` puts the wrist at ``trans``: check it."""
+    with torch.no_grad():
+        j0 = hand.forward(torch.zeros(1, 16, 3), None, shape[None].float()).keypoints[0, 0]
+    if float(j0.abs().max()) > 1e-5:
+        raise GshoiError(
+            f"grasp synthesis needs a hand whose rest wrist is at its origin; this one is at {j0.tolist()}"
+        )
+
+
+def _state(hand, euler, go, trans, shape) -> FrameState:
+    R = axis_angle_to_matrix(torch.as_tensor(go, dtype=torch.float64)[None])[0].numpy()
+    return FrameState(np.asarray(trans, np.float64), _quat(R), np.asarray(euler, np.float64), None)
+
+
+class SimGrasper:
+    """Per (hand, object) state: the scene, pairs, placer and collider, shared by all attempts."""
+
+    def __init__(self, hand, mesh, *, shape=None, config: SimConfig | None = None, asset=None, seed: int = 0):
+        from sim.objects import load_object
+
+        self.hand = hand
+        self.cfg = load_config() if config is None else config
+        self.shape = (
+            torch.zeros(hand.shape_dim, dtype=torch.float64)
+            if shape is None
+            else torch.as_tensor(shape).double()
+        )
+        check_hand(hand, self.shape)
+        self.mesh = mesh
+        asset = load_object(mesh, self.cfg.object) if asset is None else asset
+        self.scene = build_scene(hand, asset, self.shape.numpy(), self.cfg)
+        self.parts = geom_parts(self.scene)
+        self.collide = HullCollider(self.scene)
+        self.placer = Placer(hand, mesh, self.shape, self.collide)
+        self.pairs = antipodal_pairs(mesh, 1500, seed=seed, min_z=0.012)
+        self.sdf = MeshSDF.of(mesh)
+
+    def pose(self, euler, go) -> torch.Tensor:
+        return self.hand.euler_to_pose(
+            torch.as_tensor(euler, dtype=torch.float64), torch.as_tensor(go).double()
+        )
+
+    def skin_penetration_mm(self, euler, go, trans) -> float:
+        with torch.no_grad():
+            out = self.hand.forward(
+                self.pose(euler, go)[None],
+                torch.as_tensor(trans).double()[None],
+                self.shape,
+                with_vertices=True,
+            )
+        return float(max(0.0, -self.sdf.distance(out.vertices[0].numpy()).min()) * 1e3)
+
+    def attempt(
+        self, kind: str, rng: np.random.Generator, *, fps: float = 30.0
+    ) -> tuple[GraspSequence | None, str, dict]:
+        """One candidate: (sequence or None, outcome, stats)."""
+        t = template(kind)
+        w = self.pairs.width
+        sel = np.flatnonzero((w >= t.width[0]) & (w <= t.width[1]))
+        if not len(sel):
+            return None, "no_pair", {}
+        i = int(rng.choice(sel))
+        pl = self.placer.place(t, self.pairs, i, rng)
+        if pl is None:
+            return None, "place", {"reason": self.placer.last_reject}
+        st = _state(self.hand, pl.euler_pre, pl.global_orient, pl.trans, self.shape)
+        cl = close_hand(self.scene, st, t, pl, self.parts)
+        need = {"thumb"} | ({"index"} if kind in ("pinch", "lateral") else set())
+        if kind == "precision":
+            need |= {"index", "middle"}
+        fingers = cl.parts - {"palm", "thumb"}
+        if not need <= cl.parts or len(cl.parts) < t.min_contacts or (t.mode == "wrap" and len(fingers) < 2):
+            return None, "contacts", {**pl.stats, "parts": sorted(cl.parts)}
+        go, trans = pl.global_orient.numpy(), pl.trans.numpy()
+        pen = self.skin_penetration_mm(cl.q, go, trans)
+        if pen > MAX_PEN_MM:
+            return None, "penetration", {**pl.stats, "pen_mm": pen}
+        gs = _state(self.hand, cl.q, go, trans, self.shape)
+        six = six_direction_test(self.scene, gs, min_rate=1.0)
+        if six["success_6dir"] < 1.0:
+            return (
+                None,
+                "stability",
+                {**pl.stats, "parts": sorted(cl.parts), "success_6dir": six["success_6dir"]},
+            )
+        F = PHASE_FRAMES
+        mv = lift_and_move(self.scene, gs, rng, frames=F["move"], fps=fps)
+        if not mv["finite"] or mv["drift_mm"] > MAX_DRIFT_MM:
+            return None, "drift", {**pl.stats, "drift_mm": mv["drift_mm"]}
+        seq = self._sequence(pl, cl.q, go, trans, mv, rng, fps)
+        if seq is None:
+            return None, "approach", {}
+        stats = {
+            **pl.stats,
+            "parts": sorted(cl.parts),
+            "max_penetration_mm": pen,
+            "settle_disp_mm": six.get("settle", {}) and six["settle"]["settle_disp_mm"],
+            "drift_mm": mv["drift_mm"],
+            "lift_mm": mv["lift_mm"],
+            "rot_deg": mv["rot_deg"],
+        }
+        return GraspSequence(seq, kind, stats), "accepted", stats
+
+    def _sequence(self, pl, q, go, trans, mv, rng, fps) -> PoseTrack | None:
+        F = PHASE_FRAMES
+        pre = pl.euler_pre.numpy()
+        A, C, H = F["approach"], F["close"], F["hold"]
+        back = rng.uniform(0.06, 0.10)
+        u = min_jerk(np.arange(A) / (A - 1))
+        appr_t = trans[None] - (1 - u)[:, None] * back * pl.palm_normal[None]
+        appr_e = (0.5 + 0.5 * u)[:, None, None] * pre[None]
+        uc = min_jerk(np.arange(1, C + 1) / C)
+        close_e = pre[None] + uc[:, None, None] * (q - pre)[None]
+        E = np.concatenate([appr_e, close_e, np.repeat(q[None], H, 0)])
+        n_static = A + C + H
+        Tr = np.concatenate([appr_t, np.repeat(trans[None], C + H, 0)])
+        Go = np.repeat(go[None], n_static, 0)
+        pen, low = self.collide(E[: A + C - 1], Go[: A + C - 1], Tr[: A + C - 1])
+        if pen.max() > 2e-3 or low.min() < -2e-3:  # the hull is fatter than the skin at contact
+            return None
+        # Move: object O_f = M_f S_0^-1 S_f (world), hand H_f = S_f^-1 S_0 G (object frame).
+        S_R, S_t, M_R, M_t = mv["sim_R"], mv["sim_t"], mv["move_R"], mv["move_t"]
+        rel_R = np.einsum("ji,fjk->fik", S_R[0], S_R)  # S_0^-1 S_f
+        rel_t = np.einsum("ji,fj->fi", S_R[0], S_t - S_t[0])
+        O_R = M_R @ rel_R
+        O_t = np.einsum("fij,fj->fi", M_R, rel_t) + M_t
+        G_R = axis_angle_to_matrix(torch.as_tensor(go)[None])[0].numpy()
+        inv_R = np.transpose(rel_R, (0, 2, 1))  # (S_0^-1 S_f)^-1 = S_f^-1 S_0
+        H_R = inv_R @ G_R
+        H_t = np.einsum("fij,fj->fi", inv_R, trans[None] - rel_t)
+        go_all = np.concatenate([Go, matrix_to_axis_angle(torch.as_tensor(H_R)).numpy()])
+        tr_all = np.concatenate([Tr, H_t])
+        e_all = np.concatenate([E, np.repeat(q[None], F["move"], 0)])
+        obj_rot = np.concatenate(
+            [np.zeros((n_static, 3)), matrix_to_axis_angle(torch.as_tensor(O_R)).numpy()]
+        )
+        obj_t = np.concatenate([np.zeros((n_static, 3)), O_t])
+        phase = np.concatenate([np.full(n, PHASES.index(p), np.int8) for p, n in F.items()])
+        pose = self.hand.euler_to_pose(torch.as_tensor(e_all), torch.as_tensor(go_all))
+        return PoseTrack.from_pose(
+            self.hand,
+            pose.float(),
+            torch.as_tensor(tr_all, dtype=torch.float32),
+            self.shape.float(),
+            fps=fps,
+            object_rot=obj_rot.astype(np.float32),
+            object_trans=obj_t.astype(np.float32),
+            phase=phase,
+        )
+
+
+def synthesize_sim_grasps(
+    hand,
+    mesh,
+    n: int,
+    *,
+    seed: int,
+    kinds=None,
+    fps: float = 30.0,
+    object_id: str = "",
+    max_attempts: int | None = None,
+    config: SimConfig | None = None,
+    asset=None,
+    shape=None,
+    progress: bool = False,
+    **_ignored,
+) -> list[GraspSequence]:
+    """Up to ``n`` accepted sequences of ``mesh``; attempt ``a`` uses kind ``kinds[a % len(kinds)]``."""
+    from tqdm import tqdm
+
+    kinds = tuple(kinds or GRASP_KINDS)
+    for k in kinds:
+        template(k)
+    g = SimGrasper(hand, mesh, shape=shape, config=config, asset=asset, seed=seed)
+    max_attempts = 6 * n if max_attempts is None else max_attempts
+    out: list[GraspSequence] = []
+    outcomes: Counter = Counter()
+    t0 = time.perf_counter()
+    bar = tqdm(total=n, desc=f"grasps {object_id}", disable=not progress)
+    for a in range(max_attempts):
+        if len(out) >= n:
+            break
+        kind = kinds[a % len(kinds)]
+        ta = time.perf_counter()
+        seq, outcome, stats = g.attempt(kind, np.random.default_rng([seed, a]), fps=fps)
+        outcomes[f"{kind}:{outcome}"] += 1
+        if seq is not None:
+            seq.track.object_id = object_id
+            seq.stats.update(attempt=a, attempts=a + 1, time_s=time.perf_counter() - ta)
+            out.append(seq)
+            bar.update()
+    bar.close()
+    if len(out) < n:
+        log.warning(
+            "%s: %d of %d grasps after %d attempts (%s)",
+            object_id or "object",
+            len(out),
+            n,
+            max_attempts,
+            dict(outcomes),
+        )
+    for s in out:
+        s.stats["outcomes"] = dict(outcomes)
+        s.stats["total_time_s"] = time.perf_counter() - t0
+    return out

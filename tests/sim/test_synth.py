@@ -1,0 +1,101 @@
+"""The MuJoCo grasp synthesizer's parts: antipodal pairs, hull checks, closing without tunnelling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+pytest.importorskip("mujoco")
+
+from sim.config import load_config
+from sim.objects import load_object
+from sim.scene import build_scene
+from sim.synth.close import close_hand, geom_parts
+from sim.synth.pairs import antipodal_pairs
+from sim.synth.place import Placement
+from sim.synth.synthesize import _state
+from sim.synth.templates import GraspTemplate
+
+
+def test_pairs_of_a_sphere_are_diameters():
+    r = 0.03
+    m = trimesh.creation.icosphere(subdivisions=4, radius=r)
+    m.apply_translation([0, 0, r])
+    p = antipodal_pairs(m, 400, seed=1, min_z=0.005)
+    assert len(p) > 100
+    np.testing.assert_allclose(p.width, 2 * r, atol=1e-3)
+    np.testing.assert_allclose(0.5 * (p.p1 + p.p2), np.tile([0, 0, r], (len(p), 1)), atol=1.5e-3)
+    assert (np.einsum("ij,ij->i", p.n1, p.n2) < -0.9).all()
+
+
+def test_pairs_of_a_box_are_its_extents():
+    ext = np.array([0.02, 0.05, 0.08])
+    m = trimesh.creation.box(extents=ext)
+    m.apply_translation([0, 0, ext[2] / 2])
+    p = antipodal_pairs(m, 600, seed=0, min_z=0.005)
+    # Every pair crosses the box along one axis: its width is that extent.
+    d = np.abs(p.width[:, None] - ext[None])
+    assert d.min(1).max() < 1e-6
+    # Across x and y; never through the bottom face, which rests on the table (z = 0).
+    assert set(np.argmin(d, 1)) == {0, 1}
+    assert min(p.p1[:, 2].min(), p.p2[:, 2].min()) > 0.005
+
+
+@pytest.fixture(scope="module")
+def hand():
+    from gshoi.hand import OpenHand
+
+    return OpenHand()
+
+
+def _plate_scene(hand, plate: trimesh.Trimesh):
+    cfg = load_config()
+    return build_scene(hand, load_object(plate, cfg.object), None, cfg)
+
+
+def _fk(hand, euler: torch.Tensor):
+    pose = hand.euler_to_pose(euler[None].float(), torch.zeros(1, 3))
+    with torch.no_grad():
+        return hand.forward(pose, None, None, with_vertices=True)
+
+
+def test_closing_finger_stops_at_a_thin_wall(hand):
+    """A 3 mm wall across the index's closing sweep. With the wall in place no index skin vertex
+    ends beyond its far face inside its footprint (the finger did not pass through); with the
+    wall a metre away the same closing carries the fingertip well past that face."""
+    from gshoi.hand.poses import named_euler
+    from gshoi.hand.topology import FINGER_JOINTS
+
+    fist = named_euler("fist", torch.float64)
+    # The wall: on the index tip's closing arc, halfway, across the tip's motion there.
+    tip0, tip1 = (_fk(hand, s * fist).keypoints[0, 8].numpy() for s in (0.45, 0.55))
+    normal = (tip1 - tip0) / np.linalg.norm(tip1 - tip0)
+    centre = _fk(hand, 0.5 * fist).keypoints[0, 8].numpy() + 0.004 * normal
+    wall = trimesh.creation.box(extents=[0.003, 0.03, 0.03])  # thin along its x, turned onto the normal
+    wall.apply_transform(trimesh.geometry.align_vectors([1.0, 0, 0], normal))
+    owner = np.asarray(hand.skin_weights).argmax(1)
+    index_skin = np.isin(owner, FINGER_JOINTS["index"])
+
+    def close_with_wall_at(at: np.ndarray):
+        mesh = wall.copy()
+        mesh.apply_translation(at)
+        scene = _plate_scene(hand, mesh)
+        t = GraspTemplate("t", "fist", (8,), ("index",), (0.0, 1.0), over_close=0.3)
+        zero = torch.zeros(3, dtype=torch.float64)
+        pl = Placement(torch.zeros(15, 3, dtype=torch.float64), fist, zero, zero, np.zeros(3), {})
+        state = _state(hand, pl.euler_pre, pl.global_orient, pl.trans, None)
+        cl = close_hand(scene, state, t, pl, geom_parts(scene))
+        out = _fk(hand, torch.as_tensor(cl.q))
+        skin = out.vertices[0].numpy()[index_skin] - centre
+        beyond = skin @ normal  # past the wall's centre plane
+        lateral = np.linalg.norm(skin - np.outer(beyond, normal), axis=1)
+        through = (beyond > 0.0015) & (lateral < 0.012)  # past the far face, within the footprint
+        return cl, int(through.sum()), float(np.dot(out.keypoints[0, 8].numpy() - centre, normal))
+
+    cl, through, _ = close_with_wall_at(centre)
+    _, _, tip_free = close_with_wall_at(centre + np.array([0.0, 0.0, 1.0]))
+    assert tip_free > 0.01  # unobstructed, the tip sweeps past the wall's place
+    assert through == 0
+    assert "index" in cl.parts
