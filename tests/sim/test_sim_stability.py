@@ -414,3 +414,27 @@ def test_picture_without_gl_uses_the_numpy_renderer(setup, firm, tmp_path, mujoc
     skin = ((img[..., 0] > img[..., 2] + 30) & (img[..., 0] > 100)).sum()  # the hand
     assert blue > 200 and skin > 200
     assert math.isfinite(float(img.mean()))
+
+
+def test_contact_check_tells_hand_object_contacts_from_others(mujoco):
+    """A scene with a floor: the object resting on it is in contact, but not with the hand, until
+    the hand's sphere is moved onto it. (gshoi's own scenes can only make hand-object contacts.)"""
+    from types import SimpleNamespace
+
+    from sim.stability import _contact_pairs, _touching
+
+    xml = """<mujoco><worldbody><geom name="floor" type="plane" size="1 1 0.1"/>
+      <body name="object" pos="0 0 0.05"><freejoint/>
+        <geom name="box" type="box" size="0.05 0.05 0.05"/></body>
+      <body name="hand" mocap="true" pos="0 0 0.3"><geom name="ball" type="sphere" size="0.02"/></body>
+      </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    scene = SimpleNamespace(model=m, object_geoms=np.array([1]), hand_geoms=np.array([2]))
+    pairs = _contact_pairs(scene)
+    assert pairs is not None  # the floor touches the object
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    assert d.ncon > 0 and not _touching(pairs, d)
+    d.mocap_pos[0] = [0.0, 0.0, 0.115]  # the ball 5 mm into the box's top
+    mujoco.mj_forward(m, d)
+    assert _touching(pairs, d)
