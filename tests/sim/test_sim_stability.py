@@ -438,3 +438,21 @@ def test_contact_check_tells_hand_object_contacts_from_others(mujoco):
     d.mocap_pos[0] = [0.0, 0.0, 0.115]  # the ball 5 mm into the box's top
     mujoco.mj_forward(m, d)
     assert _touching(pairs, d)
+
+
+def test_grasp_filter_stops_early_on_a_failing_track(setup, firm):
+    """six_direction_filter passes min_rate through: a track whose hand misses the can costs only the
+    settle; the constructed grasp runs the settle and all six directions in full, and passes."""
+    from sim.grasp_filter import six_direction_filter
+
+    hand, cfg = setup.hand, setup.cfg
+    accept = six_direction_filter(make_shape("cylinder"), hand, config=cfg)
+    pose, trans = _open_beside(hand, gap=0.3)
+    miss = accept(PoseTrack.from_pose(hand, pose[None], trans[None], object_id="cylinder"))
+    settle_steps = round(cfg.stability.settle_s / cfg.physics.timestep)
+    assert not miss["success"] and miss["directions"] == 0.0 and miss["steps"] == settle_steps
+    held = accept(setup.track)
+    full = settle_steps + 6 * round(cfg.stability.duration_s / cfg.physics.timestep)
+    assert held["success"] and held["directions"] == 1.0 and held["steps"] == full
+    assert held["settle_disp_mm"] == pytest.approx(firm[1]["settle_disp_mm"])
+    assert held["disp_mm"] < cfg.stability.success_disp_mm
