@@ -6,8 +6,8 @@ closed) and tests. Finger angles are typical grasp angles set by hand; the thumb
 in-limit search (thumb tip over the middle phalanges in "fist"/"point", opposed to the index in
 "grasp"; the skin contacts of :data:`POSE_CONTACTS` for "pinch", "tripod" and "lateral": pad
 points driven together with opposed pad normals, then closed until the measured skin gap is
-about 0.3 mm) that also keeps the skin free of self-intersection. ``bench/hand_poses.py``
-measures every pose (docs/hand.md).
+about 0.3 mm; ``bench/hand_pose_search.py``) that also keeps the skin free of self-intersection.
+``bench/hand_poses.py`` measures every pose (docs/hand.md).
 """
 
 from __future__ import annotations

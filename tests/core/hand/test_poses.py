@@ -75,6 +75,17 @@ def test_contact_poses_touch_skin_to_skin_without_other_overlap(hand):
         assert depth <= MAX_INTERFINGER, (name, pair, depth)
 
 
+def test_left_hand_pinch_touches_like_the_right():
+    # The left hand is the mirror image and named_pose mirrors the angles: same skin gap.
+    right, left = OpenHand(), OpenHand(side="left")
+    gaps = []
+    for h in (right, left):
+        v = h(named_pose(h, "pinch").unsqueeze(0), with_vertices=True).vertices[0].numpy()
+        gaps.append(part_gap(h, v, "thumb_distal", "index_distal"))
+    assert -MAX_DEPTH <= gaps[0] <= MAX_GAP
+    assert abs(gaps[0] - gaps[1]) < 1e-5
+
+
 @pytest.mark.slow
 def test_other_named_poses_have_no_interfinger_overlap(hand):
     for name in NAMED_POSES:
