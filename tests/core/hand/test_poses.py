@@ -132,15 +132,15 @@ def _metacarpal_angles(hand, cmc: torch.Tensor) -> tuple[np.ndarray, np.ndarray]
 
 def test_thumb_cmc_limits_reach_the_published_ranges(hand):
     # Clinical goniometry from the thumb alongside the index: radial abduction to 60 deg
-    # (e-hand.com reference values; 63 (53-71) Barakat et al. 2013) and palmar abduction to 45
-    # (e-hand.com; 70 AAOS, 61 Barakat): the in-limit CMC angles reach both; the old box
-    # (abduction -25..35, flexion -25..50) reached neither.
+    # (e-hand.com reference values; 63 (53-71) Barakat et al. 2013) and palmar abduction
+    # (anteposition) to 61 (Barakat; 70 AAOS, 45 e-hand.com): the in-limit CMC angles reach both;
+    # the old box (abduction -25..35, flexion -25..50) reached 58 and 59 deg.
     lo, hi = hand.limits[12, :, 0], hand.limits[12, :, 1]
     g = torch.Generator().manual_seed(0)
     cmc = lo + (hi - lo) * torch.rand(4000, 3, generator=g)
     radial, palmar = _metacarpal_angles(hand, cmc)
     assert radial.max() >= 60.0
-    assert palmar.max() >= 45.0
+    assert palmar.max() >= 61.0
     # ...and not far past the largest published values (palmar 70, radial 71 at most).
     assert palmar.max() <= 75.0 and radial.max() <= 80.0
     # The thumb rests at 23 deg radial, 9 deg palmar abduction (the mapping's origin).
