@@ -12,8 +12,10 @@
 * early abort (``early_abort``): M strongly perturbed can grasps, each tested with the release
   criterion, the settle criterion with full-length runs, with early abort, and with early abort
   plus ``min_rate=1`` (the grasp filter's default); seconds and simulated steps per candidate,
-  split into candidates that fail and that pass, and whether the verdicts agree.
-  ``--only-abort`` runs this part alone.
+  split into candidates that fail and that pass, and whether the verdicts agree;
+* the settle (``settle``): constructed grasps of the can, a 5 x 4 x 8 cm box and the mug (three
+  sides): settle displacement after 0.5 and 1 s, both criteria's rates and displacements.
+  ``--only-abort`` runs these two parts alone.
 """
 
 from __future__ import annotations
@@ -105,6 +107,44 @@ def _early_abort(hand, mesh, cfg, pose, trans, n: int, seed: int) -> dict:
     return out
 
 
+def _settle_table(hand, cfg) -> dict:
+    """Constructed grasps (can, a 5 x 4 x 8 cm box, the mug from three sides): the settle
+    displacement after 0.5 and 1 s, the rates of both criteria, the displacement range over
+    the directions."""
+    import mujoco
+    import trimesh
+
+    from gshoi.data.shapes import make_shape
+    from sim.constructed_grasp import side_grasp
+    from sim.scene import build_scene, frame_states
+    from sim.stability import settle, six_direction_test
+
+    box = trimesh.creation.box(extents=(0.05, 0.04, 0.08))
+    box.apply_translation([0.0, 0.0, 0.04])
+    cases = [("can", make_shape("cylinder"), "+x"), ("box_5x4x8cm", box, "+x")]
+    mug = make_shape("mug")
+    cases += [(f"mug{a}", mug, a) for a in ("-x", "-y", "+y")]
+    out = {}
+    scenes: dict[int, object] = {}
+    for name, mesh, approach in cases:
+        scene = scenes.setdefault(id(mesh), build_scene(hand, mesh, config=cfg))
+        pose, trans = side_grasp(hand, mesh, approach=approach)
+        state = frame_states(hand, pose[None], trans[None])[0]
+        row: dict = {}
+        for T in (0.5, 1.0):
+            r = settle(scene, state, mujoco.MjData(scene.model), seconds=T)
+            row[f"settle_disp_mm_{T:g}s"] = round(r["settle_disp_mm"], 2)
+        for crit in ("release", "settle"):
+            r = six_direction_test(scene, state, criterion=crit, early_abort=False)
+            d = [v["disp_mm"] for v in r["directions"].values()]
+            row[crit] = {
+                "success_6dir": round(r["success_6dir"], 3),
+                "disp_mm": [round(min(d), 2), round(max(d), 2)],
+            }
+        out[name] = row
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workers", type=int, default=2)
@@ -146,6 +186,7 @@ def main() -> None:
             hand, mesh = OpenHand(), make_shape("cylinder")
             pose, trans = side_grasp(hand, mesh)
             out["early_abort"] = _early_abort(hand, mesh, cfg, pose, trans, args.abort_candidates, args.seed)
+            out["settle"] = _settle_table(hand, cfg)
             print(json.dumps(with_versions(out), indent=1))
             return
 
@@ -205,6 +246,7 @@ def main() -> None:
             "hand_geoms": len(scene.hand_geoms),
         }
         out["early_abort"] = _early_abort(hand, mesh, cfg, pose, trans, args.abort_candidates, args.seed)
+        out["settle"] = _settle_table(hand, cfg)
     print(json.dumps(with_versions(out), indent=1))
 
 

@@ -105,7 +105,7 @@ stability:
   # criterion before benchmark v2). docs/sim.md compares both with DexGraspNet's.
   criterion: settle
   # Seconds of the gravity-free settle. Measured on constructed can, box and mug grasps, the
-  # settle displacement at 0.5 s is within 0.7 mm of its value at 1 s (docs/sim.md).
+  # settle displacement at 0.5 s is within 0.8 mm of its value at 1 s (docs/sim.md).
   settle_s: 0.5
   # The settle fails every direction when it moves the object more than this (the grasp
   # under test would no longer be the recorded one: the same tolerance as success_disp_mm)
