@@ -17,8 +17,9 @@ to the limits, with a small pull towards the start pose, minimises:
   PIP/DIP flexion free.
 
 After each solve the skin gap (:func:`gshoi.hand.poses.part_gap`) is measured and the modelled
-radii corrected by the gap's excess over 0.3 mm; three or four rounds. The printed angles were
-rounded to 0.1° for NAMED_POSES.
+radii corrected by the gap's excess over 0.3 mm; three rounds from the start pose (tripod: four,
+each from where the last ended). The printed angles, rounded to 0.1°, are NAMED_POSES' (the
+other fingers as listed above).
 """
 
 from __future__ import annotations
@@ -52,6 +53,10 @@ def _point(out, finger: str, seg: str, frac: float, side: int | None = None, r: 
         return p, out.frames[0, j, :3, 1]
     ax = out.frames[0, j, :3, side]
     return p + r * ax, ax
+
+
+#: The thumb of the earlier (open) pinch pose, where the pinch and tripod searches start.
+_PINCH_START = {13: (11, -5, 19), 14: (2, -5, 20), 15: (0, 0, 32)}
 
 
 def _start(name: str, fixed: dict[int, tuple[float, float, float]]) -> torch.Tensor:
@@ -92,14 +97,14 @@ def search(name: str, steps: int) -> dict:
     mask = torch.zeros(15, 3, dtype=torch.bool)
     mask[12:15] = True  # the thumb
     if name == "pinch":
-        e = _start("pinch", {1: (0, 0, 35), 2: (0, 0, 40), 3: (0, 0, 20)})
+        e = _start("pinch", {1: (0, 0, 35), 2: (0, 0, 40), 3: (0, 0, 20), **_PINCH_START})
         r = [0.86 * 0.0094, 0.86 * 0.0075]  # thumb, index pad half-thicknesses
     elif name == "lateral":
         e = _start("fist", {1: (0, 0, 60), 2: (0, 0, 75), 3: (0, 0, 45)})
         r = [0.86 * 0.0094, 0.0085]
     elif name == "tripod":
         flex = {1: 40, 2: 40, 3: 20, 4: 40, 5: 45, 6: 20, 10: 50, 11: 60, 12: 35, 7: 55, 8: 65, 9: 35}
-        e = _start("pinch", {k: (0, 0, f) for k, f in flex.items()})
+        e = _start("pinch", {**{k: (0, 0, f) for k, f in flex.items()}, **_PINCH_START})
         for j in (0, 3):  # index, middle MCP abduction and flexion
             mask[j, 1:] = True
         for j in (1, 2, 4, 5):  # their PIP, DIP flexion
@@ -110,6 +115,7 @@ def search(name: str, steps: int) -> dict:
     else:
         raise SystemExit(f"unknown pose {name!r}")
     rounds = []
+    start = e.clone()
     for _ in range(4 if name == "tripod" else 3):
         if name == "pinch":
 
@@ -143,14 +149,17 @@ def search(name: str, steps: int) -> dict:
                     c = c + torch.relu(0.019 - (ct - (k[a] + t * ab)).norm()) ** 2 / 1e-6
                 return c
 
-        e = _solve(hand, e, mask, lo, hi, cost, steps)
+        # pinch, lateral: every round from the start pose; tripod: from the last round's end.
+        e = _solve(hand, e if name == "tripod" else start, mask, lo, hi, cost, steps)
         gaps, v = _gaps(hand, e, name)
         rounds.append([round(g * 1e3, 2) for g in gaps])
         if name == "tripod":
             r = [r[0] - (gaps[0] - 3e-4), r[1] - (gaps[1] - 3e-4)]
-        else:  # both pad offsets share the excess
+        elif name == "pinch":  # both pad offsets share the excess
             excess = min(gaps) - 3e-4
             r = [r[0] - excess / 2, r[1] - excess / 2]
+        else:  # lateral: the index side's offset takes it
+            r = [r[0], r[1] - (gaps[0] - 3e-4)]
     depth, pair = interfinger_depth(hand, v, skip=POSE_CONTACTS[name])
     angles = {k + 1: [round(math.degrees(a), 1) for a in e[k].tolist()] for k in range(15) if mask[k].any()}
     return {

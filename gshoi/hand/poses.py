@@ -45,11 +45,11 @@ NAMED_POSES: dict[str, dict[str, tuple[_Deg3, _Deg3, _Deg3]]] = {
         "thumb": _finger((-0.3, -8.3, 25.0), (-8, -4.8, 16.3), (-4, -4, 4.5)),
     },
     "tripod": {  # thumb pad between the index and middle pads, touching both
-        "index": _finger((0, 6, 25.8), (0, 0, 15.6), (0, 0, 49.3)),
-        "middle": _finger((0, -6, 6.7), (0, 0, 78.7), (0, 0, 40.2)),
+        "index": _finger((0, 6, 39.5), (0, 0, 35.6), (0, 0, 10)),
+        "middle": _finger((0, -3.2, 37), (0, 0, 71.3), (0, 0, -5)),
         "ring": _finger((0, 0, 50), (0, 0, 60), (0, 0, 35)),
         "pinky": _finger((0, 0, 55), (0, 0, 65), (0, 0, 35)),
-        "thumb": _finger((-20, -8.5, 37.7), (-8, -6.6, 9.4), (-4, 4, -15)),
+        "thumb": _finger((-9.9, -19.2, 35.3), (-8, -10, 21.2), (-4, 3.4, -15)),
     },
     "lateral": {  # key grip: thumb pad on the radial side of the index middle phalanx
         "index": _finger((0, 0, 60), (0, 0, 75), (0, 0, 45)),
