@@ -173,19 +173,29 @@ def close_contacts(
     """Euler angles [15, 3] of a contact pose closed to skin contact on another hand shape.
 
     The named angles were chosen on the default hand; on a hand of other proportions the pads
-    meet a little early or late. This scales the angles of the fingers in the pose's contacts
-    (:data:`POSE_CONTACTS`; others keep theirs) by one factor in ``scale_range``, bisected until
-    the smallest contact gap (:func:`part_gap`) is ``gap`` (m), and clamps to the limits.
-    shape: [21] (None = the default hand).
+    meet a little early or late. Contact by contact (:data:`POSE_CONTACTS`), this scales one
+    finger's angles by a factor in ``scale_range``, bisected until the contact's skin gap
+    (:func:`part_gap`) is ``gap`` (m), clamped to the limits: the thumb's where the pose has one
+    contact (pinch, lateral); where it has several (tripod), each finger's onto the thumb, which
+    stays as named. shape: [21] (None = the default hand).
     """
     if name not in POSE_CONTACTS:
         raise GshoiError(
             f"pose {name!r} has no skin contacts to close; choose one of {sorted(POSE_CONTACTS)}"
         )
-    base = named_euler(name, hand.limits.dtype)
+    e = named_euler(name, hand.limits.dtype)
     if getattr(hand, "side", "right") == "left":
-        base[:, :2] = -base[:, :2]
-    rows = torch.tensor([k - 1 for k in FINGER_JOINTS["thumb"]])
+        e[:, :2] = -e[:, :2]
+    contacts = POSE_CONTACTS[name]
+    for pair in contacts:
+        finger = "thumb" if len(contacts) == 1 else next(p.split("_")[0] for p in pair if p[:5] != "thumb")
+        rows = torch.tensor([k - 1 for k in FINGER_JOINTS[finger]])
+        e = _close_one(hand, e, rows, pair, shape, gap, scale_range, iterations)
+    return e
+
+
+def _close_one(hand, base, rows, pair, shape, gap, scale_range, iterations) -> Tensor:
+    """base [15, 3] with rows scaled by the factor that brings the pair's skin gap to ``gap``."""
     lim = hand.limits
 
     def at(s: float) -> Tensor:
@@ -196,9 +206,9 @@ def close_contacts(
     def contact_gap(s: float) -> float:
         pose = hand.euler_to_pose(at(s), torch.zeros(3, dtype=base.dtype)).unsqueeze(0)
         v = hand(pose, shape=None if shape is None else shape.reshape(1, -1), with_vertices=True).vertices[0]
-        return min(part_gap(hand, v.detach().numpy(), a, b) for a, b in POSE_CONTACTS[name])
+        return part_gap(hand, v.detach().numpy(), *pair)
 
-    # The gap falls as the thumb closes and may rise again past the contact: take the first
+    # The gap falls as the finger closes and may rise again past the contact: take the first
     # crossing on a grid from the open end, then bisect it.
     grid = np.linspace(scale_range[0], scale_range[1], 11)
     gaps = [contact_gap(float(s)) for s in grid]

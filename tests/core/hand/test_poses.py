@@ -96,18 +96,22 @@ def test_other_named_poses_have_no_interfinger_overlap(hand):
 
 
 @pytest.mark.slow
-def test_pinch_closes_on_other_hand_shapes(hand):
+def test_contact_poses_close_on_other_hand_shapes(hand):
+    # As named, the default-hand angles miss (or overshoot) by up to ~4 mm on these shapes
+    # (bench/hand_poses.py); close_contacts brings every contact back into the tolerance.
     g = torch.Generator().manual_seed(3)
+    lim = hand.limits
     for _ in range(2):
         shape = 0.05 * torch.randn(hand.shape_dim, generator=g)
-        e = close_contacts(hand, "pinch", shape)
-        lim = hand.limits
-        assert (e >= lim[..., 0] - 1e-6).all() and (e <= lim[..., 1] + 1e-6).all()
-        v = _skin(hand, e, shape)
-        gap = part_gap(hand, v, "thumb_distal", "index_distal")
-        assert -MAX_DEPTH <= gap <= MAX_GAP, gap
-        depth, pair = interfinger_depth(hand, v, skip=POSE_CONTACTS["pinch"])
-        assert depth <= MAX_INTERFINGER, (pair, depth)
+        for name, contacts in POSE_CONTACTS.items():
+            e = close_contacts(hand, name, shape)
+            assert (e >= lim[..., 0] - 1e-6).all() and (e <= lim[..., 1] + 1e-6).all(), name
+            v = _skin(hand, e, shape)
+            for a, b in contacts:
+                gap = part_gap(hand, v, a, b)
+                assert -MAX_DEPTH <= gap <= MAX_GAP, (name, a, b, gap)
+            depth, pair = interfinger_depth(hand, v, skip=contacts)
+            assert depth <= MAX_INTERFINGER, (name, pair, depth)
     with pytest.raises(GshoiError, match="no skin contacts"):
         close_contacts(hand, "fist")
 
