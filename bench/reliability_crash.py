@@ -61,6 +61,7 @@ VOLATILE = frozenset(
 )
 TINY_PRESET = {
     "base": "small",
+    "synth": "v1",  # the builder's machinery on the v1 synthesiser (the fake replaces its GRASP_FN)
     "fit": {"num_gaussians": 200, "iters": 5, "image_size": 32, "views": 8},
     "noise": {"calibration_frames": 300},
 }

@@ -6,20 +6,24 @@
 # and pass it with `--preset my.yaml`. Units: metres, radians, millimetres where named *_mm.
 presets:
   small:
-    description: every family once, 2 grasps each, light fits (< 15 min, 2 cores)
+    description: every family once, 3 grasps requested each (kinds rotating), light fits
     families: all                 # or a list of family names (gshoi.data.families.FAMILIES)
+    synth: sim                    # --synth: sim (closed in MuJoCo, the sim extra) or v1 (the old synthesiser)
     instances_per_family: 1       # --objects
-    sequences_per_object: 2       # --sequences-per-object
-    frames: 40                    # per sequence, at fps (the paper keeps the last 40 frames)
-    fps: 30.0
-    grasp_kinds: [power]          # null: the default schedule of power, precision, pinch, lateral
+    sequences_per_object: 3       # --sequences-per-object: a request; an object yields fewer when
+                                  # max_attempts run out
+    frames: 40                    # synth v1 only: per sequence, at fps (sim: its phases, ~90 at 30 fps)
+    fps: 30.0                     # synth v1 only
+    grasp_kinds: null             # null: sim all five (power, precision, pinch, lateral, hook), object k
+                                  # of the plan starting at kind k mod 5; v1 its default schedule
+    max_attempts: null            # candidates per object; null: the synthesiser's default (sim: 6 x requested)
     fit:                          # object Gaussians: fit_object_gaussians(...) settings
       num_gaussians: 1500
       iters: 100
       image_size: 64
       views: 24
     splits:                       # by object; test objects are never seen in training
-      held_out_families: [bottle, torus]   # every instance goes to test
+      held_out_families: [bottle, can]     # every instance goes to test
       test_instances_per_family: 0        # of families with >= 3 instances
       val_instances_per_family: 0
       user_test_fraction: 0.25            # of user meshes (--meshes), at least 1 when >= 2
@@ -37,22 +41,24 @@ presets:
       tracker_tolerance_mm: 2.5
       tracker_occlusion: true     # larger errors on fingers the object hides from TrackerNoise.camera
   full:
-    description: 16 families x 3 instances x 3 grasps, fuller fits
+    description: 16 families x 8 instances x 12 grasps requested, fuller fits, a val split
     families: all
-    instances_per_family: 3
-    sequences_per_object: 3
+    synth: sim
+    instances_per_family: 8
+    sequences_per_object: 12
     frames: 40
     fps: 30.0
-    grasp_kinds: [power]
+    grasp_kinds: null
+    max_attempts: null
     fit:
       num_gaussians: 2000
       iters: 150
       image_size: 64
       views: 32
     splits:
-      held_out_families: [bottle, torus]
+      held_out_families: [bottle, can]
       test_instances_per_family: 1        # one more instance of every other family to test
-      val_instances_per_family: 0
+      val_instances_per_family: 1         # and the one before it to val
       user_test_fraction: 0.25
     noise:
       trans_std: 0.01

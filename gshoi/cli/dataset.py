@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 from gshoi.errors import GshoiError
 
-__all__ = ["register", "sim_accept_factory"]
+__all__ = ["SIM_SYNTHESIZER", "register", "sim_accept_factory", "sim_synthesizer"]
 
 log = logging.getLogger(__name__)
 
@@ -60,18 +60,53 @@ def sim_accept_factory(no_sim_filter: bool = False) -> Callable | None:
     return six_direction_filter
 
 
+#: The ``synth: sim`` grasp synthesiser, imported by name in each builder worker.
+SIM_SYNTHESIZER = "sim.synth.synthesize:synthesize_sim_grasps"
+
+
+def sim_synthesizer() -> str:
+    """The MuJoCo grasp synthesiser's import string, after checking that it can be imported here.
+
+    Raises GshoiError naming the ``sim`` extra when mujoco is missing (``synth: sim`` cannot
+    fall back silently: its grasps are the benchmark's ground truth).
+    """
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise GshoiError(
+            "synth: sim closes the hand in MuJoCo, but mujoco is not installed: pip install 'gshoi[sim]' "
+            "(the sim extra), or build with the old synthesiser: --synth v1"
+        ) from None
+    try:
+        import sim.synth.synthesize  # noqa: F401
+    except ImportError as exc:
+        raise GshoiError(
+            f"the MuJoCo grasp synthesiser (sim.synth.synthesize) could not be imported ({exc}); "
+            "install the sim extra (pip install 'gshoi[sim]') or pass --synth v1"
+        ) from exc
+    return SIM_SYNTHESIZER
+
+
 def _cmd_make(args: argparse.Namespace) -> int:
-    from gshoi.data.build import build_dataset
+    from gshoi.data.build import build_dataset, load_preset
     from gshoi.data.dataset import manifest_summary
     from gshoi.deadline import Deadline, stop_on_signals
 
     mesh_options = {"rescale": _rescale(args.rescale), "repair": args.repair}
+    synth = args.synth or load_preset(args.preset)["synth"]
+    if synth == "sim" and args.no_sim_filter:
+        raise GshoiError(
+            "--no-sim-filter applies to --synth v1 only: synth: sim grasps are closed and tested in "
+            "MuJoCo (pass --synth v1 --no-sim-filter for the old unfiltered grasps)"
+        )
     with stop_on_signals(Deadline(args.max_seconds)) as deadline:
         manifest = build_dataset(
             args.out, args.preset, meshes=args.meshes, families=_families(args.families),
             objects=args.objects, sequences_per_object=args.sequences_per_object, seed=args.seed,
             workers=args.workers, progress=not args.quiet,
-            accept_factory=sim_accept_factory(args.no_sim_filter), resume=not args.no_resume,
+            synth=synth, synthesizer=sim_synthesizer() if synth == "sim" else None,
+            accept_factory=sim_accept_factory(args.no_sim_filter) if synth == "v1" else None,
+            resume=not args.no_resume,
             mesh_options=mesh_options if args.meshes else None,
             command=shlex.join(["gshoi", *sys.argv[1:]]) if sys.argv else None, deadline=deadline,
         )  # fmt: skip
@@ -115,7 +150,15 @@ def register(subparsers) -> None:
     p.add_argument("--sequences-per-object", type=int, default=None, help="grasp sequences per object")
     p.add_argument("--seed", type=int, default=0, help="dataset seed (objects, fits, grasps, noise)")
     p.add_argument("--workers", type=int, default=1, help="parallel object builds (processes)")
-    p.add_argument("--no-sim-filter", action="store_true", help="skip MuJoCo's six-direction grasp test")
+    p.add_argument(
+        "--synth",
+        choices=("sim", "v1"),
+        default=None,
+        help="grasp synthesiser: sim (closed in MuJoCo, needs the sim extra) or v1 (the old one "
+        "with the six-direction filter); default: the preset's (built-in presets: sim)",
+    )
+    p.add_argument("--no-sim-filter", action="store_true",
+                   help="--synth v1: skip MuJoCo's six-direction grasp test")  # fmt: skip
     p.add_argument("--no-resume", action="store_true", help="rebuild objects that are already finished")
     p.add_argument("--rescale", default=None, help="user meshes: 'auto' or a factor (default: metres)")
     p.add_argument("--repair", default="fix", choices=("none", "fix", "remesh"), help="user mesh repair")

@@ -4,8 +4,9 @@ Two phases, so that the noise is drawn only once every ground-truth track exists
 
 1. **objects and GT** (parallel over objects): for each object write ``mesh.obj``, fit its
    Gaussians (:func:`gshoi.gaussians.object_fit.fit_object_gaussians`, settings from the
-   preset), synthesise its grasps (:func:`gshoi.data.grasps.synthesize_grasps`, optionally
-   filtered by an injected ``accept``), write ``gt.npz`` per sequence and last a ``done``
+   preset), synthesise its grasps (preset ``synth``: ``sim``, the injected ``synthesizer``
+   that closes the hand in MuJoCo, or ``v1``, :func:`gshoi.data.grasps.synthesize_grasps`
+   optionally filtered by an injected ``accept``), write ``gt.npz`` per sequence and last a ``done``
    marker holding the object's manifest entries. A rerun skips objects with a ``done``
    marker; the manifest is rewritten after every object, so a killed build loses at most
    the objects in flight. Every file is written atomically (:func:`gshoi.io.atomic_path`),
@@ -50,11 +51,20 @@ from gshoi.io import atomic_write, is_temp, json_default, remove_stale_temps
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PRESETS", "assign_splits", "build_dataset", "derive_seed", "load_preset"]
+__all__ = [
+    "PRESETS",
+    "SIM_GRASP_KINDS",
+    "assign_splits",
+    "build_dataset",
+    "derive_seed",
+    "load_preset",
+    "object_kinds",
+    "object_moved_mm",
+]
 
-BUILDER_VERSION = 1
+BUILDER_VERSION = 2
 # fmt: off
-_SPLITS = {"held_out_families": ["bottle", "torus"], "test_instances_per_family": 0,
+_SPLITS = {"held_out_families": ["bottle", "can"], "test_instances_per_family": 0,
            "val_instances_per_family": 0, "user_test_fraction": 0.25}
 _NOISE = {
     "trans_std": 0.01, "rot_std": 0.05,  # m, rad (fixed, as the paper)
@@ -65,23 +75,34 @@ _NOISE = {
     "tracker_target_mpjpe_mm": 17.5, "tracker_tolerance_mm": 2.5,
     "tracker_occlusion": True,  # larger errors on fingers the object hides (TrackerNoise.camera)
 }
-_COMMON = {"families": "all", "frames": 40, "fps": 30.0, "grasp_kinds": ["power"],
-           "splits": _SPLITS, "noise": _NOISE}
+# frames / fps: synth v1 only (sim sequences are the synthesiser's ~90 frames at 30 fps).
+_COMMON = {"families": "all", "synth": "sim", "frames": 40, "fps": 30.0, "grasp_kinds": None,
+           "max_attempts": None, "splits": _SPLITS, "noise": _NOISE}
 #: Embedded presets (configs/ is not package data); configs/benchmark.yaml mirrors them.
 PRESETS: dict[str, dict[str, Any]] = {
-    "small": {**_COMMON, "description": "every family once, 2 grasps each, light fits (< 15 min, 2 cores)",
-              "instances_per_family": 1, "sequences_per_object": 2,
+    "small": {**_COMMON,
+              "description": "every family once, 3 grasps requested each (kinds rotating), light fits",
+              "instances_per_family": 1, "sequences_per_object": 3,
               "fit": {"num_gaussians": 1500, "iters": 100, "image_size": 64, "views": 24}},
-    "full": {**_COMMON, "description": "16 families x 3 instances x 3 grasps, fuller fits",
-             "instances_per_family": 3, "sequences_per_object": 3,
+    "full": {**_COMMON,
+             "description": "16 families x 8 instances x 12 grasps requested, fuller fits, a val split",
+             "instances_per_family": 8, "sequences_per_object": 12,
              "fit": {"num_gaussians": 2000, "iters": 150, "image_size": 64, "views": 32},
-             "splits": {**_SPLITS, "test_instances_per_family": 1}},
+             "splits": {**_SPLITS, "test_instances_per_family": 1, "val_instances_per_family": 1}},
 }
 # fmt: on
 _DONE = "done"
-#: Phase 1's fitter and grasp synthesiser: "module:function" (imported in each worker) or a callable.
+#: Phase 1's fitter and the ``synth: v1`` grasp synthesiser: "module:function" (imported in each
+#: worker) or a callable. The ``synth: sim`` one is injected (``synthesizer=``): the core never
+#: imports ``sim``.
 FIT_FN = "gshoi.gaussians.object_fit:fit_object_gaussians"
 GRASP_FN = "gshoi.data.grasps:synthesize_grasps"
+#: The preset's ``synth`` values: grasps closed in MuJoCo (injected) or the v1 synthesiser.
+SYNTHS = ("sim", "v1")
+#: ``synth: sim``'s kinds when ``grasp_kinds`` is null (sim.synth.templates.GRASP_KINDS; a test
+#: keeps them equal). Object k of the plan starts its kind schedule at kind k mod 5, so that a
+#: preset with few sequences per object still covers every kind.
+SIM_GRASP_KINDS = ("power", "precision", "pinch", "lateral", "hook")
 SPLIT_RULE = (
     "by object: every object of a held-out family goes to test; a family with at least 3 instances "
     "gives its last test_instances_per_family instances to test and the val_instances_per_family before "
@@ -107,6 +128,8 @@ _PRESET_SPECIAL: dict[str, tuple[Callable[[Any], bool], str]] = {
     "families": (lambda v: v == "all" or _str_list(v), "'all' or a list of family names"),
     "grasp_kinds": (lambda v: v is None or _str_list(v), "null or a list of grasp kinds"),
     "noise.pose_std": (lambda v: v is None or (_number(v) and v >= 0), "null or a number ≥ 0"),
+    "synth": (lambda v: v in SYNTHS, f"one of {', '.join(SYNTHS)}"),
+    "max_attempts": (lambda v: v is None or (_integer(v) and v >= 1), "null or an integer ≥ 1"),
     "fps": (lambda v: _number(v) and v > 0, "a positive number"),
     "frames": (lambda v: _integer(v) and v >= 1, "an integer ≥ 1"),
     "sequences_per_object": (lambda v: _integer(v) and v >= 1, "an integer ≥ 1"),
@@ -259,19 +282,24 @@ def _build_object(job: dict[str, Any]) -> dict[str, Any]:
     fit = _resolve(job["fit_fn"])
     gaussians, fit_stats = fit(mesh, **job["fit"], seed=job["fit_seed"], progress=False, threads=1)
     t_fit = time.perf_counter() - t0
-    accept = job["accept_factory"](mesh, hand) if job.get("accept_factory") is not None else None
     synth = _resolve(job["grasp_fn"])
-    grasps = synth(
-        hand, mesh, job["n_sequences"], seed=job["grasp_seed"], kinds=job["kinds"], frames=job["frames"],
-        fps=job["fps"], object_id=oid, accept=accept,
-    )  # fmt: skip
+    kw: dict[str, Any] = {"seed": job["grasp_seed"], "kinds": job["kinds"], "object_id": oid}
+    if job.get("max_attempts") is not None:
+        kw["max_attempts"] = job["max_attempts"]
+    if job["synth"] == "v1":  # sim takes its frames and fps from its phases
+        accept = job["accept_factory"](mesh, hand) if job.get("accept_factory") is not None else None
+        kw.update(frames=job["frames"], fps=job["fps"], accept=accept)
+    grasps = synth(hand, mesh, job["n_sequences"], **kw)
     t_grasp = time.perf_counter() - t0 - t_fit
     writer = DatasetWriter(root)  # for the file layout only: the parent process owns the manifest
     writer.objects, writer.sequences = {}, {}
     meta = {
-        **object_meta(mesh), "object_seed": job.get("object_seed"), "fit": fit_stats,
-        "grasp_seed": job["grasp_seed"], "grasps_requested": job["n_sequences"], "grasps_made": len(grasps),
+        **object_meta(mesh), "object_seed": job.get("object_seed"), "fit": fit_stats, "synth": job["synth"],
+        "grasp_seed": job["grasp_seed"], "grasp_kinds": job["kinds"], "grasps_requested": job["n_sequences"],
+        "grasps_made": len(grasps),
     }  # fmt: skip
+    if grasps and "outcomes" in grasps[0].stats:  # the synthesiser's count over all the object's attempts
+        meta["grasp_outcomes"] = dict(grasps[0].stats["outcomes"])
     writer.add_object(oid, mesh, gaussians, split=job["split"], meta=meta)
     writer.objects[oid].update(seed=job.get("object_seed"), n_sequences=len(grasps))
     if len(grasps) < job["n_sequences"]:
@@ -279,11 +307,30 @@ def _build_object(job: dict[str, Any]) -> dict[str, Any]:
     for k, g in enumerate(grasps):
         track = g.track if g.track.object_id == oid else replace(g.track, object_id=oid)
         stats = json.loads(json.dumps(g.stats, default=json_default))
-        writer.add_sequence(f"{oid}_g{k:02d}", oid, track, kind=g.kind, stats=stats)
+        writer.add_sequence(
+            f"{oid}_g{k:02d}", oid, track, kind=g.kind, synth=job["synth"], fps=track.fps,
+            phases=_phase_counts(track), object_moved_mm=object_moved_mm(track), stats=stats,
+        )  # fmt: skip
     timing = {"fit_s": t_fit, "grasps_s": t_grasp, "total_s": time.perf_counter() - t0}
     done = {"oid": oid, "object": writer.objects[oid], "sequences": writer.sequences, "timing": timing}
     atomic_write(root / "objects" / oid / _DONE, json.dumps(done, indent=1, default=json_default))
     return done
+
+
+def _phase_counts(track) -> dict[str, int] | None:
+    """Frames per phase of a track (``PHASES`` names, ``unknown`` for -1), None when unlabelled."""
+    from gshoi.data.track import PHASES
+
+    if track.phase is None:
+        return None
+    ids, n = np.unique(np.asarray(track.phase, np.int64), return_counts=True)
+    return {(PHASES[i] if i >= 0 else "unknown"): int(c) for i, c in zip(ids, n, strict=True)}
+
+
+def object_moved_mm(track) -> float:
+    """How far the object travels (mm): the largest distance of ``object_trans`` from frame 0's."""
+    t = np.asarray(track.object_trans, np.float64)
+    return float(np.linalg.norm(t - t[:1], axis=-1).max() * 1e3)
 
 
 def _finished(root: Path, oid: str) -> dict | None:
@@ -364,6 +411,8 @@ def build_dataset(
     workers: int = 1,
     progress: bool = True,
     accept_factory: Callable | None = None,
+    synth: str | None = None,
+    synthesizer: str | Callable | None = None,
     resume: bool = True,
     mesh_options: dict | None = None,
     command: str | None = None,
@@ -374,8 +423,12 @@ def build_dataset(
     ``families`` / ``objects`` (instances per procedural family) / ``sequences_per_object``
     override the preset. With ``meshes`` (a directory of user meshes, loaded with
     ``mesh_options`` for :func:`~gshoi.data.user_mesh.load_user_mesh`) and no ``families``,
-    only the user meshes are built. ``accept_factory(mesh, hand) -> accept`` makes the
-    per-object grasp filter (must be picklable when ``workers > 1``). ``resume=False``
+    only the user meshes are built. ``synth`` (``"sim"`` or ``"v1"``) overrides the preset's
+    grasp synthesiser. ``synth: sim`` needs ``synthesizer``, the function that closes the hand
+    in MuJoCo (``"module:function"``, imported in each worker, or a picklable callable with
+    :func:`sim.synth.synthesize.synthesize_sim_grasps`'s signature; ``gshoi dataset make``
+    passes it). ``synth: v1`` uses :data:`GRASP_FN` with ``accept_factory(mesh, hand) ->
+    accept``, the per-object grasp filter (picklable when ``workers > 1``). ``resume=False``
     rebuilds objects that are already finished. ``deadline`` (a :class:`~gshoi.deadline.Deadline`
     or seconds) stops the build cleanly at the next object boundary: :class:`~gshoi.errors.Stopped`
     is raised (its ``result`` is the manifest so far) and the same call resumes.
@@ -392,6 +445,19 @@ def build_dataset(
         cfg["instances_per_family"] = int(objects)
     if sequences_per_object is not None:
         cfg["sequences_per_object"] = int(sequences_per_object)
+    if synth is not None:
+        if synth not in SYNTHS:
+            raise GshoiError(f"--synth must be one of {', '.join(SYNTHS)}, got {synth!r}")
+        cfg["synth"] = synth
+    grasp_fn: str | Callable = GRASP_FN
+    if cfg["synth"] == "sim":
+        if synthesizer is None:
+            raise GshoiError(
+                "synth: sim needs the MuJoCo grasp synthesiser injected (gshoi dataset make does it; "
+                "from Python pass synthesizer='sim.synth.synthesize:synthesize_sim_grasps'), "
+                "or use synth: v1"
+            )
+        grasp_fn = synthesizer
     if cfg["sequences_per_object"] < 1:
         raise GshoiError(f"sequences per object must be ≥ 1, got {cfg['sequences_per_object']}")
     if workers < 1:
@@ -444,11 +510,13 @@ def build_dataset(
             "noise_seed": "derive_seed(seed, sid, 'paper' | 'tracker')",
         },
         split_rule=SPLIT_RULE,
-        versions=_versions(), sim_filter=_factory_name(accept_factory),
+        versions=_versions(), sim_filter=_factory_name(accept_factory) if cfg["synth"] == "v1" else None,
+        synth={"name": cfg["synth"], "function": _spec_name(grasp_fn),
+               "kinds_rule": _KINDS_RULE[cfg["synth"]]},
     )  # fmt: skip
     timing: dict[str, Any] = {"per_object_s": {}}
     todo = []
-    for j in jobs:
+    for index, j in enumerate(jobs):
         done = _finished(root, j["oid"]) if resume else None
         if done is not None and done["object"].get("split") == splits[j["oid"]]:
             _merge_done(writer, done, timing)
@@ -458,8 +526,10 @@ def build_dataset(
             **j, "root": str(root), "split": splits[j["oid"]], "fit": dict(cfg["fit"]),
             "fit_seed": derive_seed(seed, j["oid"], "fit") % 2**31,
             "grasp_seed": derive_seed(seed, j["oid"], "grasps"), "n_sequences": cfg["sequences_per_object"],
-            "kinds": cfg["grasp_kinds"], "frames": int(cfg["frames"]), "fps": float(cfg["fps"]),
-            "accept_factory": accept_factory, "fit_fn": FIT_FN, "grasp_fn": GRASP_FN,
+            "kinds": object_kinds(cfg, index), "frames": int(cfg["frames"]), "fps": float(cfg["fps"]),
+            "synth": cfg["synth"], "max_attempts": cfg["max_attempts"], "fit_fn": FIT_FN,
+            "grasp_fn": grasp_fn,
+            "accept_factory": accept_factory if cfg["synth"] == "v1" else None,
         })  # fmt: skip
     skipped = len(jobs) - len(todo)
     if skipped:
@@ -503,6 +573,32 @@ def _stop(writer: DatasetWriter, timing: dict, deadline: Deadline, done: str) ->
         f"{writer.root}; rerun the same command to resume",
         result=json.loads((writer.root / "manifest.json").read_text()),
     )
+
+
+_KINDS_RULE = {
+    "sim": "grasp_kinds (null: SIM_GRASP_KINDS) rotated so that object k of the plan starts at kind k mod n; "
+    "attempt a of an object uses its kinds[a mod n]",
+    "v1": "grasp_kinds as given (null: gshoi.data.grasps.DEFAULT_SCHEDULE), attempt a uses kinds[a mod n]",
+}
+
+
+def object_kinds(cfg: dict, index: int) -> list[str] | None:
+    """The kind schedule of the plan's object ``index`` (:data:`_KINDS_RULE`)."""
+    kinds = cfg["grasp_kinds"]
+    if cfg["synth"] == "v1":
+        return None if kinds is None else list(kinds)
+    kinds = list(SIM_GRASP_KINDS if kinds is None else kinds)
+    if not kinds:
+        raise GshoiError("preset grasp_kinds is an empty list: name at least one kind, or null for all")
+    r = index % len(kinds)
+    return kinds[r:] + kinds[:r]
+
+
+def _spec_name(spec: str | Callable) -> str:
+    """``module:function`` of a synthesiser given as a string or a callable (for the manifest)."""
+    if isinstance(spec, str):
+        return spec
+    return f"{getattr(spec, '__module__', '?')}:{getattr(spec, '__qualname__', type(spec).__name__)}"
 
 
 def _factory_name(f: Callable | None) -> str | None:

@@ -20,9 +20,12 @@ from gshoi.data.noise import PosePCA, apply_noise, noise_from_dict
 from gshoi.data.track import PoseTrack
 from gshoi.errors import GshoiError
 
-TINY = {"base": "small", "fit": {"num_gaussians": 200, "iters": 5, "image_size": 32, "views": 8},
+#: The builder's machinery with the fast stand-in grasps: synth v1 (the stand-ins replace GRASP_FN).
+TINY = {"base": "small", "synth": "v1", "frames": 40, "grasp_kinds": ["power"],
+        "fit": {"num_gaussians": 200, "iters": 5, "image_size": 32, "views": 8},
+        "splits": {"held_out_families": ["bottle", "torus"]},
         "noise": {"calibration_frames": 300}}  # fmt: skip
-FAMILIES = ["box", "torus"]  # torus is held out in both presets
+FAMILIES = ["box", "torus"]  # torus is held out in TINY
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
@@ -107,9 +110,26 @@ def test_yaml_presets_match_embedded():
 
 
 def test_presets_hold_out_two_families_and_sizes():
+    from gshoi.data.families import FAMILIES
+
     for name, p in PRESETS.items():
         assert len(p["splits"]["held_out_families"]) >= 2, name
-    assert PRESETS["full"]["instances_per_family"] * PRESETS["full"]["sequences_per_object"] == 9
+        assert p["synth"] == "sim" and p["families"] == "all", name
+    small, full = PRESETS["small"], PRESETS["full"]
+    # small: every family, and enough objects that the kind rotation starts every kind somewhere
+    n_small = len(FAMILIES) * small["instances_per_family"]
+    assert n_small * small["sequences_per_object"] >= 24 and n_small >= len(build.SIM_GRASP_KINDS)
+    # full: the requested sequences per split (assign_splits on the real plan) leave room for the
+    # objects that yield fewer than requested: ≥ 700 / 100 / 150 at 80 % of the request
+    n = full["instances_per_family"]
+    objs = [(f"{f}-{i:04d}", f) for f in FAMILIES for i in range(n)]
+    sp = full["splits"]
+    split = assign_splits(objs, held_out_families=sp["held_out_families"],
+                          test_instances_per_family=sp["test_instances_per_family"],
+                          val_instances_per_family=sp["val_instances_per_family"])  # fmt: skip
+    per = {s: list(split.values()).count(s) * full["sequences_per_object"] for s in ("train", "val", "test")}
+    assert per["train"] * 0.8 >= 700 and per["val"] * 0.8 >= 100 and per["test"] * 0.8 >= 150, per
+    assert sum(s == "test" for o, s in split.items() if o.split("-")[0] not in sp["held_out_families"]) > 0
     custom = load_preset({"base": "full", "fit": {"iters": 7}})
     assert custom["fit"] == {**PRESETS["full"]["fit"], "iters": 7}
     with pytest.raises(GshoiError, match="unknown preset field"):
@@ -284,20 +304,21 @@ def _run(argv):
 
 
 def test_cli_errors(tmp_path):
+    v1 = ["--synth", "v1", "--no-sim-filter"]
     with pytest.raises(GshoiError, match="unknown object families"):
-        _run(["dataset", "make", "--out", str(tmp_path / "a"), "--families", "mug,teapot", "--no-sim-filter"])
+        _run(["dataset", "make", "--out", str(tmp_path / "a"), "--families", "mug,teapot", *v1])
     other = tmp_path / "b"
     other.mkdir()
     (other / "notes.txt").write_text("mine")
     with pytest.raises(GshoiError, match="not a gshoi dataset"):
-        _run(["dataset", "make", "--out", str(other), "--families", "mug", "--no-sim-filter"])
+        _run(["dataset", "make", "--out", str(other), "--families", "mug", *v1])
     meshes = tmp_path / "meshes"
     meshes.mkdir()
     (meshes / "broken.obj").write_text("this is not an obj file\n")
     with pytest.raises(GshoiError):
-        _run(["dataset", "make", "--out", str(tmp_path / "c"), "--meshes", str(meshes), "--no-sim-filter"])
+        _run(["dataset", "make", "--out", str(tmp_path / "c"), "--meshes", str(meshes), *v1])
     with pytest.raises(GshoiError, match="unknown preset"):
-        _run(["dataset", "make", "--out", str(tmp_path / "d"), "--preset", "huge", "--no-sim-filter"])
+        _run(["dataset", "make", "--out", str(tmp_path / "d"), "--preset", "huge", *v1])
     with pytest.raises(GshoiError, match="is missing"):
         _run(["dataset", "show", str(tmp_path / "b"), "--out", str(tmp_path / "x.png")])
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())

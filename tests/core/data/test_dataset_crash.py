@@ -16,7 +16,7 @@ from gshoi.data import build
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
-FAMILIES = ["box", "torus"]  # torus is held out: a train and a test object
+FAMILIES = ["box", "can"]  # can is held out in the built-in presets: a train and a test object
 
 
 @pytest.fixture
