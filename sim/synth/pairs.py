@@ -38,12 +38,21 @@ class Pairs:
 
 
 def antipodal_pairs(
-    mesh: trimesh.Trimesh, n: int = 3000, *, seed: int = 0, cone_deg: float = 25.0, min_z: float = 0.004
+    mesh: trimesh.Trimesh,
+    n: int = 3000,
+    *,
+    seed: int = 0,
+    cone_deg: float = 25.0,
+    min_z: float = 0.006,
+    section: bool = False,
 ) -> Pairs:
-    """Up to ``n`` rays from area-weighted surface samples; the pairs that are antipodal.
+    """Up to ``n`` rays from area-weighted surface samples, inwards along −n1; the antipodal pairs.
 
-    ``cone_deg``: the largest angle between the axis and either (inverted) normal; ``min_z``:
-    both points at least this far above the table (z = 0), where a pad can reach them.
+    ``section=False`` ends each pair where the ray first leaves the material (a wall, a handle
+    bar, a rim: what fingertips pinch); ``section=True`` where it leaves the object for good (the
+    whole cross-section of a cup or a bowl: what a hand wraps). ``cone_deg``: the largest angle
+    between the axis and either (inverted) normal; ``min_z``: both points at least this far above
+    the table (z = 0), where a pad can reach them.
     """
     pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
     n1 = mesh.face_normals[fid]
@@ -52,9 +61,9 @@ def antipodal_pairs(
     F = np.ascontiguousarray(mesh.faces, np.int64)
     ray_idx, tri, locs = [], [], []
     for i in range(len(pts)):
-        hit = igl.ray_mesh_intersect(origins[i], -n1[i], V, F, first=True)
-        if hit:
-            f, t = int(hit[0][0]), float(hit[0][1])
+        hits = igl.ray_mesh_intersect(origins[i], -n1[i], V, F, first=not section)
+        if hits:
+            f, t = int(hits[-1][0]), float(hits[-1][1])  # sorted: [0] first, [-1] last
             ray_idx.append(i)
             tri.append(f)
             locs.append(origins[i] - t * n1[i])

@@ -87,11 +87,16 @@ class Placer:
         with torch.no_grad():
             return self.hand.forward(pose, None, self.shape).keypoints.double().numpy()
 
-    def part_axis(self, p: np.ndarray, radius: float = 0.03) -> np.ndarray:
-        """[3] the local part axis at surface point p: the direction nearby normals vary least along."""
+    def part_axis(self, p: np.ndarray, radius: float = 0.03) -> tuple[np.ndarray, bool]:
+        """The local part axis at surface point p [3] and whether it is defined.
+
+        The axis is the direction nearby normals vary least along (a cylinder's axis); on a flat
+        patch two directions tie and there is no axis (False).
+        """
         near = np.linalg.norm(self.samples - p, axis=1) < radius
         nn = self.sample_normals[near] if near.sum() >= 8 else self.sample_normals
-        return np.linalg.eigh(nn.T @ nn)[1][:, 0]
+        w, v = np.linalg.eigh(nn.T @ nn / len(nn))
+        return v[:, 0], bool(w[1] > 0.02)
 
     def palm_frame(self, kp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(palm point [3], palm normal [3], finger direction [3]) of wrist-frame keypoints [21, 3]."""
@@ -143,19 +148,25 @@ class Placer:
     def _wrap(self, t, pairs, i, rng, *, max_pen=0.5e-3, table_z=-1e-3):
         p1, n1 = pairs.p1[i], pairs.n1[i]
         closed = t.closed_euler(self.side)
-        d = np.cross(self.part_axis(p1), n1)
+        axis, defined = self.part_axis(p1)
+        d = np.cross(axis, n1)
         if np.linalg.norm(d) < 0.3:
-            self.last_reject = "wrap: part axis along the normal"
-            return None
+            defined = False
+            d = np.cross(n1, [1.0, 0.0, 0.0] if abs(n1[0]) < 0.9 else [0.0, 1.0, 0.0])
         d /= np.linalg.norm(d)
         pre = t.pre_shape(self.side)
         palm_h, n_h, f_h = self.palm_frame(self.keypoints(pre[None])[0])
         H = np.stack([n_h, f_h, np.cross(n_h, f_h)], 1)
+        # Fingers across the part axis (both ways, tilted a little); on a flat patch all round.
+        if defined:
+            turns = np.concatenate([np.radians([-20.0, -10.0, 0.0, 10.0, 20.0]) + s for s in (0.0, np.pi)])
+        else:
+            turns = np.arange(12) * (np.pi / 6)
+        turns = turns + rng.uniform(-0.08, 0.08)
         Rs = []
-        for sign in (1.0, -1.0):
-            for tilt in np.radians([-20.0, -10.0, 0.0, 10.0, 20.0]) + rng.uniform(-0.08, 0.08):
-                dd = np.cos(tilt) * sign * d + np.sin(tilt) * np.cross(n1, sign * d)
-                Rs.append(np.stack([-n1, dd, np.cross(-n1, dd)], 1) @ H.T)
+        for ang in turns:
+            dd = np.cos(ang) * d + np.sin(ang) * np.cross(n1, d)
+            Rs.append(np.stack([-n1, dd, np.cross(-n1, dd)], 1) @ H.T)
         R = np.stack(Rs)
         trans = (p1 + n1 * t.palm_gap)[None] - R @ palm_h
         stats = {"mode": "wrap", "width_mm": 1e3 * float(pairs.width[i]), "_closed": closed}
@@ -179,7 +190,8 @@ class Placer:
         axis = (p2 - p1) / w
         ang = rng.uniform(0, 2 * math.pi) + np.arange(spins) * (2 * math.pi / spins)
         R = _rodrigues(axis, ang) @ _rot_between(u, axis)
-        trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_pts[j] + b_pts[j]))
+        # The closed pose's meeting point goes to the pair's midpoint: closing drives the pads there.
+        trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_pts[0] + b_pts[0]))
         _, n_h, _ = self.palm_frame(kps[j])
         stats = {"mode": "antipodal", "width_mm": 1e3 * w, "aperture_mm": 1e3 * ap[j], "_closed": closed}
         return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats)

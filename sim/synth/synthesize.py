@@ -76,7 +76,7 @@ class SimGrasper:
         self.parts = geom_parts(self.scene)
         self.collide = HullCollider(self.scene)
         self.placer = Placer(hand, mesh, self.shape, self.collide)
-        self.pairs = antipodal_pairs(mesh, 1500, seed=seed, min_z=0.012)
+        self.pairs = {sec: antipodal_pairs(mesh, 1500, seed=seed, section=sec) for sec in (False, True)}
         self.sdf = MeshSDF.of(mesh)
 
     def pose(self, euler, go) -> torch.Tensor:
@@ -99,12 +99,13 @@ class SimGrasper:
     ) -> tuple[GraspSequence | None, str, dict]:
         """One candidate: (sequence or None, outcome, stats)."""
         t = template(kind)
-        w = self.pairs.width
+        pairs = self.pairs[t.section]
+        w = pairs.width
         sel = np.flatnonzero((w >= t.width[0]) & (w <= t.width[1]))
         if not len(sel):
             return None, "no_pair", {}
         i = int(rng.choice(sel))
-        pl = self.placer.place(t, self.pairs, i, rng)
+        pl = self.placer.place(t, pairs, i, rng)
         if pl is None:
             return None, "place", {"reason": self.placer.last_reject}
         st = _state(self.hand, pl.euler_pre, pl.global_orient, pl.trans, self.shape)
@@ -125,7 +126,13 @@ class SimGrasper:
             return (
                 None,
                 "stability",
-                {**pl.stats, "parts": sorted(cl.parts), "success_6dir": six["success_6dir"]},
+                {
+                    **pl.stats,
+                    "parts": sorted(cl.parts),
+                    "success_6dir": six["success_6dir"],
+                    "settle_disp_mm": (six.get("settle") or {}).get("settle_disp_mm"),
+                    "failed": [k for k, r in six.get("directions", {}).items() if not r.get("success")],
+                },
             )
         F = PHASE_FRAMES
         mv = lift_and_move(self.scene, gs, rng, frames=F["move"], fps=fps)
@@ -228,6 +235,7 @@ def synthesize_sim_grasps(
         ta = time.perf_counter()
         seq, outcome, stats = g.attempt(kind, np.random.default_rng([seed, a]), fps=fps)
         outcomes[f"{kind}:{outcome}"] += 1
+        log.debug("%s attempt %d (%s): %s %s", object_id, a, kind, outcome, stats)
         if seq is not None:
             seq.track.object_id = object_id
             seq.stats.update(attempt=a, attempts=a + 1, time_s=time.perf_counter() - ta)

@@ -42,6 +42,7 @@ class GraspTemplate:
     width: tuple[float, float]
     palm_facing: float = -1.0
     mode: str = "antipodal"  # or "wrap": the palm on p1, the fingers curling round the part's section
+    section: bool = False  # pairs across the whole section (wrap) instead of the first wall
     palm_gap: float = 0.012  # wrap: palm keypoints' distance from the surface (m)
     pre_scale: float = 0.35  # wrap: the pre-shape is the closed pose times this
     thumb_pre: tuple[float, float, float] | None = None  # wrap: thumb CMC Euler (deg) of the pre-shape
@@ -91,13 +92,14 @@ TEMPLATES: dict[str, GraspTemplate] = {
             (0.03, 0.085),
             mode="wrap",
             palm_gap=0.014,
+            section=True,
             thumb_pre=(0.0, 30.0, -20.0),
         ),
         GraspTemplate(
             "precision", "tripod", (8, 12), ("thumb", "index", "middle"), (0.015, 0.07), min_contacts=3
         ),
-        GraspTemplate("pinch", "pinch", (8,), ("thumb", "index"), (0.004, 0.05)),
-        GraspTemplate("lateral", "lateral", (6, 7), ("thumb",), (0.003, 0.03)),
+        GraspTemplate("pinch", "pinch", (8,), ("thumb", "index"), (0.0015, 0.05)),
+        GraspTemplate("lateral", "lateral", (6, 7), ("thumb",), (0.0015, 0.03)),
         GraspTemplate(
             "hook",
             "hook",

@@ -99,3 +99,51 @@ def test_closing_finger_stops_at_a_thin_wall(hand):
     assert tip_free > 0.01  # unobstructed, the tip sweeps past the wall's place
     assert through == 0
     assert "index" in cl.parts
+
+
+@pytest.fixture(scope="module")
+def sphere_sequence(hand):
+    from gshoi.data.families import make_object
+    from sim.synth.synthesize import synthesize_sim_grasps
+
+    mesh = make_object("sphere", 1)
+    seqs = synthesize_sim_grasps(hand, mesh, 1, seed=0, kinds=("power",), max_attempts=12)
+    assert seqs, "no power grasp of the sphere in 12 attempts"
+    return mesh, seqs[0]
+
+
+@pytest.mark.slow
+def test_sequence_phases_motion_and_world_continuity(hand, sphere_sequence):
+    """The track has every phase in order, the object is still until the move and then rises
+    10-15 cm, and the hand in the world (object pose x hand in the object frame) moves smoothly
+    across the hold/move boundary (no jump from re-anchoring the settled object)."""
+    from gshoi.data.track import PHASES
+
+    _, seq = sphere_sequence
+    tr = seq.track
+    assert tr.phase is not None and list(np.unique(tr.phase)) == [0, 1, 2, 3]
+    assert (np.diff(tr.phase) >= 0).all()
+    move = tr.phase == PHASES.index("move")
+    assert np.abs(tr.object_trans[~move]).max() == 0 and np.abs(tr.object_rot[~move]).max() == 0
+    rise = tr.object_trans[move][-1, 2]
+    assert 0.09 < rise < 0.16
+    world = tr.world_keypoints()
+    step = np.linalg.norm(world[1:, 0] - world[:-1, 0], axis=1)  # wrist, per frame
+    boundary = int(np.flatnonzero(move)[0])
+    assert step[boundary - 1] < 0.004  # first move frame: at most a few mm (rest to min-jerk start)
+    assert step.max() < 0.02
+    assert seq.stats["drift_mm"] < 10.0
+
+
+@pytest.mark.slow
+def test_sequence_skin_stays_out_of_the_object(hand, sphere_sequence):
+    """Every frame's skin, in the object frame, penetrates the object by at most ~1 mm."""
+    from gshoi.mesh import MeshSDF
+
+    mesh, seq = sphere_sequence
+    tr = seq.track
+    with torch.no_grad():
+        out = hand.forward(tr.pose, torch.as_tensor(tr.trans), torch.as_tensor(tr.shape), with_vertices=True)
+    sdf = MeshSDF.of(mesh)
+    depth = -np.array([sdf.distance(v).min() for v in out.vertices.numpy()[::3]])
+    assert depth.max() < 1.6e-3  # the grasp frame <= 1 mm; the carried frames move with the hand
