@@ -458,6 +458,7 @@ def build_dataset(
                 "or use synth: v1"
             )
         grasp_fn = synthesizer
+    _check_kinds(cfg)
     if cfg["sequences_per_object"] < 1:
         raise GshoiError(f"sequences per object must be ≥ 1, got {cfg['sequences_per_object']}")
     if workers < 1:
@@ -592,6 +593,21 @@ def object_kinds(cfg: dict, index: int) -> list[str] | None:
         raise GshoiError("preset grasp_kinds is an empty list: name at least one kind, or null for all")
     r = index % len(kinds)
     return kinds[r:] + kinds[:r]
+
+
+def _check_kinds(cfg: dict) -> None:
+    """Refuse unknown ``grasp_kinds`` before any object is built (the synthesiser would, per object)."""
+    if cfg["grasp_kinds"] is None:
+        return
+    if cfg["synth"] == "sim":
+        known: tuple[str, ...] = SIM_GRASP_KINDS
+    else:
+        from gshoi.data.grasps import GRASP_KINDS as known
+    bad = [k for k in cfg["grasp_kinds"] if k not in known]
+    if bad:
+        raise GshoiError(
+            f"preset grasp_kinds: unknown kind(s) {bad} for synth {cfg['synth']}; choose from {list(known)}"
+        )
 
 
 def _spec_name(spec: str | Callable) -> str:

@@ -118,9 +118,9 @@ def test_presets_hold_out_two_families_and_sizes():
     small, full = PRESETS["small"], PRESETS["full"]
     # small: every family, and enough objects that the kind rotation starts every kind somewhere
     n_small = len(FAMILIES) * small["instances_per_family"]
-    assert n_small * small["sequences_per_object"] >= 24 and n_small >= len(build.SIM_GRASP_KINDS)
+    assert n_small * small["sequences_per_object"] * 0.5 >= 24 and n_small >= len(build.SIM_GRASP_KINDS)
     # full: the requested sequences per split (assign_splits on the real plan) leave room for the
-    # objects that yield fewer than requested: ≥ 700 / 100 / 150 at 80 % of the request
+    # objects that yield fewer than requested: ≥ 700 / 100 / 150 at 70 % of the request
     n = full["instances_per_family"]
     objs = [(f"{f}-{i:04d}", f) for f in FAMILIES for i in range(n)]
     sp = full["splits"]
@@ -128,7 +128,8 @@ def test_presets_hold_out_two_families_and_sizes():
                           test_instances_per_family=sp["test_instances_per_family"],
                           val_instances_per_family=sp["val_instances_per_family"])  # fmt: skip
     per = {s: list(split.values()).count(s) * full["sequences_per_object"] for s in ("train", "val", "test")}
-    assert per["train"] * 0.8 >= 700 and per["val"] * 0.8 >= 100 and per["test"] * 0.8 >= 150, per
+    assert per["train"] * 0.7 >= 700 and per["val"] * 0.7 >= 100 and per["test"] * 0.7 >= 150, per
+    assert per == {"train": 1008, "val": 168, "test": 360}  # docs/dataset.md's presets table
     assert sum(s == "test" for o, s in split.items() if o.split("-")[0] not in sp["held_out_families"]) > 0
     custom = load_preset({"base": "full", "fit": {"iters": 7}})
     assert custom["fit"] == {**PRESETS["full"]["fit"], "iters": 7}

@@ -54,6 +54,10 @@ def test_preset_synth_field_is_checked():
 def test_sim_without_an_injected_synthesiser_is_refused(tmp_path):
     with pytest.raises(GshoiError, match="synth: sim needs the MuJoCo grasp synthesiser injected"):
         build_dataset(tmp_path / "ds", {"base": "small", "fit": FIT}, families=["box"], progress=False)
+    with pytest.raises(GshoiError, match=r"unknown kind\(s\) \['hook'\] for synth v1"):
+        build_dataset(tmp_path / "ds", {"base": "small", "grasp_kinds": ["power", "hook"]}, synth="v1")
+    with pytest.raises(GshoiError, match=r"unknown kind\(s\) \['grip'\] for synth sim"):
+        build_dataset(tmp_path / "ds", {"base": "small", "grasp_kinds": ["grip"]}, synthesizer=len)
     with pytest.raises(GshoiError, match="--synth must be one of"):
         build_dataset(tmp_path / "ds", "small", families=["box"], synth="v2", progress=False)
     assert not (tmp_path / "ds").exists()
