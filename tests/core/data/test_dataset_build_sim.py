@@ -114,7 +114,8 @@ def test_cli_synth_flag_reaches_the_builder(tmp_path, captured, monkeypatch):
 
 
 # -- one real synth: sim build --------------------------------------------------------------------------
-def test_sim_build_writes_moving_format2_tracks(tmp_path):  # ~3 s
+@pytest.mark.slow  # 3-10 s on the shared 2-core box
+def test_sim_build_writes_moving_format2_tracks(tmp_path):
     """sphere (1 object, 1 power grasp) with the real MuJoCo synthesiser through the CLI: a format-2
     gt.npz with the synthesiser's phases and a lifted object; the manifest records kind and synth."""
     from gshoi.cli.main import main
