@@ -113,9 +113,17 @@ class Placer:
         self, t: GraspTemplate, pairs: Pairs, i: int, rng: np.random.Generator, **kw
     ) -> Placement | None:
         """Place template ``t`` on pair ``i``, or None (``last_reject`` says why)."""
-        return (self._wrap if t.mode == "wrap" else self._antipodal)(t, pairs, i, rng, **kw)
+        out = self.place_all(t, pairs, i, rng, limit=1, **kw)
+        return out[0] if out else None
 
-    def _choose(self, pre, R, trans, n_h, max_pen, table_z, rng, stats, backoff_dir=None):
+    def place_all(
+        self, t: GraspTemplate, pairs: Pairs, i: int, rng: np.random.Generator, *, limit: int = 4, **kw
+    ) -> list[Placement]:
+        """Up to ``limit`` hull-clear placements of ``t`` on pair ``i`` in random order (empty:
+        ``last_reject`` says why)."""
+        return (self._wrap if t.mode == "wrap" else self._antipodal)(t, pairs, i, rng, limit=limit, **kw)
+
+    def _choose(self, pre, R, trans, n_h, max_pen, table_z, rng, stats, limit, backoff_dir=None):
         K = len(R)
         go = matrix_to_axis_angle(torch.as_tensor(R)).numpy()
         E = np.broadcast_to(np.asarray(pre), (K, 15, 3))
@@ -133,19 +141,22 @@ class Placer:
         ok = (pen <= max_pen) & (low >= table_z) & (n_w[:, 2] < 0.7)
         if not ok.any():
             self.last_reject = f"{stats['mode']}: pen {1e3 * pen.min():.1f} mm, low {1e3 * low.max():.1f} mm"
-            return None
-        k = int(rng.choice(np.flatnonzero(ok)))
-        stats.update(candidates_ok=int(ok.sum()), backoff_mm=1e3 * shift[k])
-        return Placement(
-            torch.as_tensor(pre),
-            torch.as_tensor(stats.pop("_closed")),
-            torch.as_tensor(go[k]),
-            torch.as_tensor(trans[k]),
-            n_w[k],
-            stats,
-        )
+            return []
+        closed = torch.as_tensor(stats.pop("_closed"))
+        stats["candidates_ok"] = int(ok.sum())
+        return [
+            Placement(
+                torch.as_tensor(pre),
+                closed,
+                torch.as_tensor(go[k]),
+                torch.as_tensor(trans[k]),
+                n_w[k],
+                {**stats, "backoff_mm": 1e3 * shift[k]},
+            )
+            for k in rng.permutation(np.flatnonzero(ok))[:limit]
+        ]
 
-    def _wrap(self, t, pairs, i, rng, *, max_pen=0.5e-3, table_z=-1e-3):
+    def _wrap(self, t, pairs, i, rng, *, limit=4, max_pen=0.5e-3, table_z=-1e-3):
         p1, n1 = pairs.p1[i], pairs.n1[i]
         closed = t.closed_euler(self.side)
         axis, defined = self.part_axis(p1)
@@ -170,9 +181,9 @@ class Placer:
         R = np.stack(Rs)
         trans = (p1 + n1 * t.palm_gap)[None] - R @ palm_h
         stats = {"mode": "wrap", "width_mm": 1e3 * float(pairs.width[i]), "_closed": closed}
-        return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, backoff_dir=n1)
+        return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, limit, backoff_dir=n1)
 
-    def _antipodal(self, t, pairs, i, rng, *, spins=12, max_pen=0.5e-3, table_z=-1e-3):
+    def _antipodal(self, t, pairs, i, rng, *, limit=4, spins=12, max_pen=0.5e-3, table_z=-1e-3):
         p1, p2 = pairs.p1[i], pairs.p2[i]
         w = float(np.linalg.norm(p2 - p1))
         closed = t.closed_euler(self.side)
@@ -184,7 +195,7 @@ class Placer:
         j = int(fits[0]) if len(fits) else int(np.argmax(ap))
         if ap[j] < w + 0.3 * t.clearance:
             self.last_reject = f"aperture {1e3 * ap[j]:.0f} mm < width {1e3 * w:.0f} mm"
-            return None
+            return []
         pre = closed * scales[j]
         u = (b_pts[j] - a_pts[j]) / np.linalg.norm(b_pts[j] - a_pts[j])
         axis = (p2 - p1) / w
@@ -194,4 +205,4 @@ class Placer:
         trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_pts[0] + b_pts[0]))
         _, n_h, _ = self.palm_frame(kps[j])
         stats = {"mode": "antipodal", "width_mm": 1e3 * w, "aperture_mm": 1e3 * ap[j], "_closed": closed}
-        return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats)
+        return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, limit)

@@ -39,6 +39,11 @@ log = logging.getLogger(__name__)
 PHASE_FRAMES = {"approach": 30, "close": 15, "hold": 10, "move": 35}
 MAX_PEN_MM = 1.0
 MAX_DRIFT_MM = 10.0
+#: Attempt outcomes, from the earliest stage to acceptance.
+OUTCOMES = ("no_pair", "place", "contacts", "penetration", "stability", "drift", "approach", "accepted")
+PAIRS_PER_ATTEMPT = 4
+PLACEMENTS_PER_PAIR = 3
+CANDIDATES_PER_ATTEMPT = 6
 
 
 def check_hand(hand, shape: torch.Tensor) -> None:
@@ -95,19 +100,53 @@ class SimGrasper:
         return float(max(0.0, -self.sdf.distance(out.vertices[0].numpy()).min()) * 1e3)
 
     def attempt(
-        self, kind: str, rng: np.random.Generator, *, fps: float = 30.0
+        self,
+        kind: str,
+        rng: np.random.Generator,
+        *,
+        fps: float = 30.0,
+        pairs_per_attempt: int = PAIRS_PER_ATTEMPT,
+        placements_per_pair: int = PLACEMENTS_PER_PAIR,
+        candidates: int = CANDIDATES_PER_ATTEMPT,
     ) -> tuple[GraspSequence | None, str, dict]:
-        """One candidate: (sequence or None, outcome, stats)."""
+        """One attempt: (sequence or None, outcome, stats).
+
+        Up to ``pairs_per_attempt`` pairs of the kind's width, up to ``placements_per_pair``
+        hull-clear placements each, at most ``candidates`` of them closed and tested; the first
+        accepted one is returned, otherwise the outcome of the candidate that got furthest
+        (:data:`OUTCOMES` order). ``stats['candidates']`` counts the closings.
+        """
         t = template(kind)
         pairs = self.pairs[t.section]
         w = pairs.width
         sel = np.flatnonzero((w >= t.width[0]) & (w <= t.width[1]))
         if not len(sel):
             return None, "no_pair", {}
-        i = int(rng.choice(sel))
-        pl = self.placer.place(t, pairs, i, rng)
-        if pl is None:
-            return None, "place", {"reason": self.placer.last_reject}
+        best: tuple[str, dict] = ("place", {})
+        reasons: list[str] = []
+        tried = 0
+        for i in rng.choice(sel, size=min(pairs_per_attempt, len(sel)), replace=False):
+            if tried >= candidates:
+                break
+            pls = self.placer.place_all(t, pairs, int(i), rng, limit=placements_per_pair)
+            if not pls:
+                reasons.append(self.placer.last_reject)
+            for pl in pls[: candidates - tried]:
+                tried += 1
+                seq, outcome, stats = self._candidate(t, pl, rng, fps)
+                stats["candidates"] = tried
+                if seq is not None:
+                    return seq, outcome, stats
+                if OUTCOMES.index(outcome) >= OUTCOMES.index(best[0]):
+                    best = (outcome, stats)
+        if best[0] == "place":
+            return None, "place", {"reason": "; ".join(reasons)}
+        best[1]["candidates"] = tried
+        return None, best[0], best[1]
+
+    def _candidate(self, t, pl, rng, fps) -> tuple[GraspSequence | None, str, dict]:
+        """Close, check and move one placement: (sequence or None, outcome, stats)."""
+        kind = t.kind
         st = _state(self.hand, pl.euler_pre, pl.global_orient, pl.trans, self.shape)
         cl = close_hand(self.scene, st, t, pl, self.parts)
         need = {"thumb"} | ({"index"} if kind in ("pinch", "lateral") else set())
