@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gshoi.errors import require
+from gshoi.hand.topology import FINGER_JOINTS
 from sim.scene import FrameState, Scene, apply_frame
 from sim.synth.place import Placement
 from sim.synth.templates import GraspTemplate
@@ -55,12 +56,16 @@ def geom_parts(scene: Scene) -> dict[int, str]:
 
 def touching(scene: Scene, data, parts: dict[int, str]) -> set[str]:
     """Parts with an active contact against the object."""
-    obj = set(int(g) for g in scene.object_geoms)
+    return _touching_fingers(data, set(int(g) for g in scene.object_geoms), parts)
+
+
+def _touching_fingers(d, obj: set[int], parts: dict[int, str]) -> set[str]:
+    """Parts with a hand–object contact within its margin in ``d`` (its last collision pass)."""
     out = set()
-    for c in data.contact[: data.ncon]:
-        g1, g2 = int(c.geom1), int(c.geom2)
+    for c in d.contact[: d.ncon]:
         if c.dist > c.includemargin:
             continue
+        g1, g2 = int(c.geom1), int(c.geom2)
         if g1 in obj and g2 in parts:
             out.add(parts[g2])
         elif g2 in obj and g1 in parts:
@@ -78,15 +83,24 @@ def close_hand(
     ramp_s: float = 0.3,
     hold_s: float = 0.1,
     margin: float = 2.0e-3,
-    hold_margin: float = 0.5e-3,
+    hold_margin: float | None = None,
+    stop_at_contact: bool | None = None,
+    press: float = 0.05,
     data=None,
 ) -> Closed:
     """Ramp the closing fingers from ``state`` (the pre-shape) with the object pinned.
 
     ``margin`` (m): hand contacts act this far out, because the capsules are thinner than the
     skin (a percentile of its radius): the fingers stop with the skin, not the capsule, at the
-    surface. During the final ``hold_s`` the margin drops to ``hold_margin`` so that the grasp
-    ends pressing (a finger left 2 mm short would strike the object when the squeeze starts).
+    surface. During the final ``hold_s`` the margin drops to ``hold_margin`` (default: the
+    template's) so that the grasp ends pressing: a finger left short strikes the object when the
+    squeeze starts, and the first pad to arrive pushes a free object out of a fingertip grasp
+    before the opposing pad engages (0.5 mm: tripods on a can ejected 200 mm in the settle).
+
+    ``stop_at_contact`` (default: the template's): a closing finger whose parts touch the object
+    stops ramping there, its targets held ``press`` rad of flexion past the angles it touched at,
+    so the pad stays where it landed (on the pair) instead of curling on round the part and
+    turning its contact normal away from the pair's axis.
     """
     mujoco = require("mujoco", "sim")
     m = scene.model
@@ -114,12 +128,29 @@ def close_hand(
     n_ramp = max(1, round(ramp_s / m.opt.timestep))
     n_hold = round(hold_s / m.opt.timestep)
     act = scene.hand_act.ravel()
+    hold_margin = t.hold_margin if hold_margin is None else hold_margin
+    stop = t.stop_at_contact if stop_at_contact is None else stop_at_contact
+    closing = [f for f in t.closing if f in FINGER_JOINTS]
+    frozen: dict[str, np.ndarray] = {}
+    obj = set(int(g) for g in scene.object_geoms)
+    qadr = scene.hand_qadr.reshape(15, 3)
     try:
         for i in range(n_ramp + n_hold):
             if i == n_ramp:
                 m.geom_margin[scene.hand_geoms] = hold_margin
             s = _ease((i + 1) / n_ramp)
-            d.ctrl[act] = (pre + s * (target - pre)).ravel()
+            ctrl = pre + s * (target - pre)
+            if stop:
+                if len(frozen) < len(closing):
+                    for f in _touching_fingers(d, obj, parts) - frozen.keys():
+                        if f in closing:
+                            rows = np.asarray(FINGER_JOINTS[f]) - 1
+                            q = d.qpos[qadr[rows]].copy()
+                            q[:, 2] += press
+                            frozen[f] = q
+                for f, q in frozen.items():
+                    ctrl[np.asarray(FINGER_JOINTS[f]) - 1] = q
+            d.ctrl[act] = ctrl.ravel()
             d.qpos[a : a + 7] = rest
             d.qvel[dof : dof + 6] = 0.0
             mujoco.mj_step(m, d)

@@ -187,7 +187,7 @@ class Placer:
         p1, p2 = pairs.p1[i], pairs.p2[i]
         w = float(np.linalg.norm(p2 - p1))
         closed = t.closed_euler(self.side)
-        scales = torch.linspace(1.0, 0.0, 11, dtype=torch.float64)
+        scales = torch.linspace(1.0, 0.0, 41, dtype=torch.float64)
         kps = self.keypoints(closed[None] * scales[:, None, None])
         a_pts, b_pts = kps[:, list(t.side_a)].mean(1), kps[:, list(t.opposing)].mean(1)
         ap = np.linalg.norm(a_pts - b_pts, axis=1) - t.pad
@@ -197,12 +197,15 @@ class Placer:
             self.last_reject = f"aperture {1e3 * ap[j]:.0f} mm < width {1e3 * w:.0f} mm"
             return []
         pre = closed * scales[j]
-        u = (b_pts[j] - a_pts[j]) / np.linalg.norm(b_pts[j] - a_pts[j])
+        # Where closing first meets the pair: the first scale (from the closed pose) whose aperture
+        # reaches the width. The two sides' points there go onto p1 and p2, so the pads land on the
+        # pair itself, not wherever their arcs cross the surface (off the axis, on one side).
+        c = int(np.flatnonzero(ap[: j + 1] >= w)[0]) if (ap[: j + 1] >= w).any() else 0
+        u = (b_pts[c] - a_pts[c]) / np.linalg.norm(b_pts[c] - a_pts[c])
         axis = (p2 - p1) / w
         ang = rng.uniform(0, 2 * math.pi) + np.arange(spins) * (2 * math.pi / spins)
         R = _rodrigues(axis, ang) @ _rot_between(u, axis)
-        # The closed pose's meeting point goes to the pair's midpoint: closing drives the pads there.
-        trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_pts[0] + b_pts[0]))
+        trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_pts[c] + b_pts[c]))
         _, n_h, _ = self.palm_frame(kps[j])
         stats = {"mode": "antipodal", "width_mm": 1e3 * w, "aperture_mm": 1e3 * ap[j], "_closed": closed}
         return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, limit)

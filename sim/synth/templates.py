@@ -51,6 +51,8 @@ class GraspTemplate:
     clearance: float = 0.012  # pre-shape aperture beyond the width (m)
     over_close: float = 0.5  # flexion (rad) the closing targets go past the closed pose
     min_contacts: int = 2  # touching parts (thumb, fingers, palm) after closing
+    hold_margin: float = 0.0  # closing's final contact margin (m): 0, every pad already touching
+    stop_at_contact: bool = False  # closing: a finger stops where it first touches (close.close_hand)
 
     def closed_euler(self, side: str = "right") -> torch.Tensor:
         """[15, 3] (rad) closed pose, mirrored for a left hand."""
