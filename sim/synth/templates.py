@@ -51,7 +51,7 @@ class GraspTemplate:
     clearance: float = 0.012  # pre-shape aperture beyond the width (m)
     over_close: float = 0.5  # flexion (rad) the closing targets go past the closed pose
     min_contacts: int = 2  # touching parts (thumb, fingers, palm) after closing
-    hold_margin: float = 0.0  # closing's final contact margin (m): 0, every pad already touching
+    hold_margin: float = 0.5e-3  # closing's final contact margin (m); 0: every pad already touching
     stop_at_contact: bool = False  # closing: a finger stops where it first touches (close.close_hand)
 
     def closed_euler(self, side: str = "right") -> torch.Tensor:
@@ -98,10 +98,16 @@ TEMPLATES: dict[str, GraspTemplate] = {
             thumb_pre=(0.0, 30.0, -20.0),
         ),
         GraspTemplate(
-            "precision", "tripod", (8, 12), ("thumb", "index", "middle"), (0.015, 0.07), min_contacts=3
+            "precision",
+            "tripod",
+            (8, 12),
+            ("thumb", "index", "middle"),
+            (0.015, 0.07),
+            min_contacts=3,
+            hold_margin=0.0,
         ),
-        GraspTemplate("pinch", "pinch", (8,), ("thumb", "index"), (0.0015, 0.05)),
-        GraspTemplate("lateral", "lateral", (6, 7), ("thumb",), (0.0015, 0.03)),
+        GraspTemplate("pinch", "pinch", (8,), ("thumb", "index"), (0.0015, 0.05), hold_margin=0.0),
+        GraspTemplate("lateral", "lateral", (6, 7), ("thumb",), (0.0015, 0.03), hold_margin=0.0),
         GraspTemplate(
             "hook",
             "hook",
