@@ -8,7 +8,11 @@ the ratios hold on a shared machine; the speed-up over the reference rasteriser 
 subset of the cameras and scaled), agreement figures, the first (JIT) call, a breakdown of
 where the time goes, and optionally reference RGB renders of 30k surfels at 256² and 512².
 
-    .venv/bin/python bench/splat.py [--cameras 5250] [--ref-cameras 64] [--fit] [--rgb] [--out FILE]
+Also the real J2GS layout (--no-j2gs skips it): the demo window's 10 frames × 21 joints × 25
+anchors on the demo Gaussians, with how many candidates the cameras looking at one anchor share.
+
+    .venv/bin/python bench/splat.py [--cameras 5250] [--ref-cameras 64] [--sizes 8,16] [--no-old]
+                                    [--no-j2gs] [--fit] [--rgb] [--out FILE]
 """
 
 from __future__ import annotations
@@ -126,13 +130,13 @@ def _agreement(got, want, mask) -> dict:
     }  # fmt: skip
 
 
-def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int, old=None) -> dict:
-    """Fast renderer on C cameras at size² px: time (stopped, unstopped, old kernel), stage
-    breakdown, counts, reference speed-up and agreement."""
+def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int, old=None, cams=None) -> dict:
+    """Fast renderer on C cameras at size² px (``cams``, or :func:`make_cameras`'s): time
+    (stopped, unstopped, old kernel), stage breakdown, counts, reference speed-up and agreement."""
     from gshoi.render import fast_depth as fd
     from gshoi.render.reference import rasterize
 
-    cams = make_cameras(obj, C, size, seed=seed)
+    cams = make_cameras(obj, C, size, seed=seed) if cams is None else cams
     args = (obj["means"], obj["quats"], obj["scales"], obj["opacities"], cams)
     out = fd.render_depth(*args)  # warm (JIT/cache load happened in the caller)
     full = fd.render_depth(*args, depth_tol=0.0)
@@ -211,6 +215,90 @@ def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int,
     return res
 
 
+def j2gs_cameras(frames: int = 10, seed: int = 0):
+    """The real J2GS layout: the demo window's joints (gshoi/assets/demo noisy.npz, first
+    ``frames`` frames) × the 25 anchors of J2GSRepresentation's defaults (8×8 px, 8°, near 1 mm,
+    far 1 m) on the demo's fitted Gaussians → (gaussians dict, Cameras [F·21·A], F, A, eye–anchor
+    distances [F·21·A] m). Camera order as in gshoi.reprs.j2gs: frame, joint, anchor."""
+    from gshoi.data.track import PoseTrack
+    from gshoi.gaussians.ply import read_ply
+    from gshoi.hand import OpenHand
+    from gshoi.render.fast_depth import joint_cameras
+    from gshoi.reprs import j2gs
+    from gshoi.reprs.anchor_selection import select_anchors
+
+    demo = Path(__file__).resolve().parents[1] / "gshoi" / "assets" / "demo"
+    track = PoseTrack.load(demo / "noisy.npz").frames(slice(0, frames))
+    g = read_ply(demo / "gaussians.ply")
+    with torch.no_grad():
+        J = (
+            OpenHand()
+            .forward(
+                track.pose.float(),
+                torch.from_numpy(track.trans).float(),
+                torch.from_numpy(track.shape).float(),
+            )
+            .keypoints
+        )
+    rep = j2gs.J2GSRepresentation()
+    sel = select_anchors(
+        J, g.means, rep.num_anchors, t_c=rep.t_c, generator=torch.Generator().manual_seed(seed)
+    )
+    F, A = J.shape[0], len(sel.index)
+    anchors = g.means[sel.index]
+    eyes = J[:, :, None, :].expand(F, 21, A, 3).reshape(-1, 3)
+    targets = anchors[None, None].expand(F, 21, A, 3).reshape(-1, 3)
+    cams = joint_cameras(
+        eyes, targets, fov_deg=j2gs.DEFAULT_FOV_DEG, size=j2gs.DEFAULT_SIZE, near=j2gs.DEFAULT_NEAR,
+        far=j2gs.DEFAULT_FAR,
+    )  # fmt: skip
+    obj = {"means": g.means, "quats": g.quats, "scales": g.scales, "opacities": g.opacities}
+    return obj, cams, F, A, (eyes - targets).norm(dim=-1)
+
+
+def candidate_sharing(obj, cams, F: int, A: int) -> dict:
+    """How many surfels pass the kernel's cheap per-surfel reach tests (the 2D term, or the 3D
+    box test of _depth_reach._reach3d_box, any depth) per camera, and in the union over the
+    cameras that look at one anchor: the same joint over the F frames, the 21 joints of one
+    frame, all 21·F cameras. A shared candidate list per group would be scanned instead of the
+    grid: it pays only where the union stays near the per-camera count."""
+    from gshoi.render.culling import surfel_bounds
+
+    V = cams.viewmats.double()
+    p = torch.einsum("cij,nj->cni", V[:, :3, :3], obj["means"].double()) + V[:, None, :3, 3]
+    r3, m2 = surfel_bounds(obj["scales"].double(), obj["opacities"].double())
+    K, W, H = cams.Ks.double(), int(cams.width), int(cams.height)
+    sx0, sx1 = ((0.5 - K[:, 0, 2]) / K[:, 0, 0])[:, None], ((W - 0.5 - K[:, 0, 2]) / K[:, 0, 0])[:, None]
+    sy0, sy1 = ((0.5 - K[:, 1, 2]) / K[:, 1, 1])[:, None], ((H - 0.5 - K[:, 1, 2]) / K[:, 1, 1])[:, None]
+    x, y, z = p.unbind(-1)
+    near, far = cams.near.double()[:, None], cams.far.double()[:, None]
+    h0, h1 = torch.maximum(z - r3, near), torch.minimum(z + r3, far)
+    box = (
+        (h0 <= h1)
+        & (x >= torch.minimum(sx0 * h0, sx0 * h1) - r3)
+        & (x <= torch.maximum(sx1 * h0, sx1 * h1) + r3)
+    )
+    box &= (y >= torch.minimum(sy0 * h0, sy0 * h1) - r3) & (y <= torch.maximum(sy1 * h0, sy1 * h1) + r3)
+    mx, my = m2 / K[:, 0, 0][:, None], m2 / K[:, 1, 1][:, None]
+    in2 = (
+        (z <= far)
+        & (x >= (sx0 - mx) * z)
+        & (x <= (sx1 + mx) * z)
+        & (y >= (sy0 - my) * z)
+        & (y <= (sy1 + my) * z)
+    )
+    cand = ((box | in2) & (z > near)).reshape(F, 21, A, -1)
+    mean = lambda t: float(t.sum(-1).double().mean())  # noqa: E731
+    return {
+        "per_camera": mean(cand),
+        "union_same_joint_and_anchor_over_frames": mean(cand.any(0)),
+        "union_one_frame_21_joints_same_anchor": mean(cand.any(1)),
+        "union_all_cameras_of_an_anchor": mean(cand.any(0).any(0)),
+        "surfels": int(cand.shape[-1]),
+        "test": "centre z > near and (2D reach of the image rectangle or 3D box reach), any depth",
+    }
+
+
 def bench_torch_backend(obj, C: int, size: int, sub: int, seed: int) -> dict:
     """The batched torch backend on the CPU (its real target is CUDA), on a subset, scaled."""
     from gshoi.render import fast_depth as fd
@@ -267,6 +355,7 @@ def main() -> None:
         "--old-rev", default=None, help="git revision of the old kernel (default: before issue 17)"
     )
     ap.add_argument("--no-old", action="store_true", help="skip the old-kernel comparison (needs git)")
+    ap.add_argument("--no-j2gs", action="store_true", help="skip the real J2GS layout (demo window)")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -351,6 +440,20 @@ def main() -> None:
         r = bench_fast(dobj, args.cameras, size, args.ref_cameras, args.repeat, args.seed, old)
         result[f"fast_depth_{size}x{size}_on_fitted_demo"] = r
         result[f"fast_depth_{size}x{size}_on_fitted_demo_s"] = r["s"]
+    if not args.no_j2gs:
+        jobj, jcams, F, A, dist = j2gs_cameras(seed=args.seed)
+        r = bench_fast(
+            jobj, len(jcams), int(jcams.width), args.ref_cameras, args.repeat, args.seed, old, jcams
+        )
+        qs = (("p5", 0.05), ("p50", 0.5), ("p95", 0.95))
+        r["layout"] = {
+            "frames": F, "joints": 21, "anchors": A, "cameras": len(jcams),
+            "eye_anchor_distance_mm": {q: float(dist.quantile(v) * 1e3) for q, v in qs},
+            "settings": "gshoi.reprs.j2gs defaults: 8x8 px, 8 deg, near 1 mm, far 1 m; demo",
+        }  # fmt: skip
+        r["candidate_sharing"] = candidate_sharing(jobj, jcams, F, A)
+        result["fast_depth_j2gs_demo_window"] = r
+        result["fast_depth_j2gs_demo_window_s"] = r["s"]
     result["targets_s"] = {f"{k}x{k}": v for k, v in targets.items()}
     result["targets_met"] = {
         f"{k}x{k}{suffix}": result[f"fast_depth_{k}x{k}{suffix}_s"] <= v
