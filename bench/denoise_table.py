@@ -9,6 +9,8 @@ For every sequence of the split and the chosen noisy track (``noisy``: the paper
 * ``lowpass_<NAME>_<source>``: a Gaussian low-pass (σ = 3 frames, end frames held) of the input
   keypoints, then the pose fit of the first checkpoint NAME (``gshoi.baselines.lowpass_baseline``),
   then GDP fast (the simplest baseline that does the same job);
+* ``lowpassworld_<NAME>_<source>`` (objects that move): the same low-pass applied to the world
+  keypoints, as a smoother that does not know the object's pose would, mapped back;
 * ``fitonly_<NAME>_<source>``: that pose fit of the input keypoints themselves
   (``gshoi.baselines.fit_baseline``), then GDP (no network);
 * ``<NAME>_<source>`` and ``<NAME>_<source>_gdp``: each checkpoint's denoiser before / after GDP;
@@ -54,6 +56,11 @@ def main() -> None:
     p.add_argument("--checkpoint", action="append", default=[], help="NAME=DIR (repeatable)")
     p.add_argument("--gain", type=float, default=None, help="DenoiseConfig.gain for every checkpoint")
     p.add_argument("--out")
+    p.add_argument(
+        "--baselines-only",
+        action="store_true",
+        help="only the baseline rows (the checkpoints give their pose fit)",
+    )
     a = p.parse_args()
     torch.set_num_threads(1)
     models = {}
@@ -74,12 +81,16 @@ def main() -> None:
         rows.setdefault("input", []).append(_mpjpe(track.keypoints, gt))
         # edges held ("nearest"), as this table has always been run
         lp = lowpass_baseline(track, base.fit, 3.0, edges="nearest")
-        for name, fitted in (("lowpass", lp), ("fitonly", fit_baseline(track, base.fit))):
+        baselines = [("lowpass", lp), ("fitonly", fit_baseline(track, base.fit))]
+        if not track.static:  # a moving object: the smoother that does not know its pose too
+            lpw = lowpass_baseline(track, base.fit, 3.0, edges="nearest", frame="world")
+            baselines.insert(1, ("lowpassworld", lpw))
+        for name, fitted in baselines:
             out = base.depenetrate(fitted, g)[0]
             ds.save_track(sid, f"{name}_{fit_tag}_{a.source}", out)
             rows.setdefault(f"{name} + fit", []).append(_mpjpe(fitted.keypoints, gt))
             rows.setdefault(f"{name} + fit + GDP", []).append(_mpjpe(out.keypoints, gt))
-        for name, den in models.items():
+        for name, den in models.items() if not a.baselines_only else ():
             res = den(track, g)
             ds.save_track(sid, f"{name}_{a.source}", res.diffused)
             ds.save_track(sid, f"{name}_{a.source}_gdp", res.track)

@@ -80,10 +80,32 @@ def _fit(track: PoseTrack, joints: np.ndarray, fit: Fit) -> PoseTrack:
 
 
 def lowpass_baseline(
-    track: PoseTrack, fit: Fit, sigma: float = DEFAULT_SIGMA, *, edges: str = "reflect"
+    track: PoseTrack, fit: Fit, sigma: float = DEFAULT_SIGMA, *, edges: str = "reflect", frame: str = "object"
 ) -> PoseTrack:
-    """The pose fit of the low-passed keypoints of ``track`` (see :func:`lowpass_keypoints`)."""
-    return _fit(track, lowpass_keypoints(track.keypoints, sigma, edges=edges), fit)
+    """The pose fit of the low-passed keypoints of ``track`` (see :func:`lowpass_keypoints`).
+
+    ``frame``: where the keypoints are smoothed. "object" (the track's own frame: the object's
+    motion, which the virtual scene knows, is taken out first) or "world" (what a tracker
+    reports: a smoother that knows nothing of the object blurs the carried hand's motion too),
+    mapped back to the object frame afterwards. The two agree for a still object.
+    """
+    if frame == "object":
+        kp = lowpass_keypoints(track.keypoints, sigma, edges=edges)
+    elif frame == "world":
+        kp = _to_object(track, lowpass_keypoints(track.world_keypoints(), sigma, edges=edges))
+    else:
+        raise GshoiError(f"low-pass frame must be 'object' or 'world', got {frame!r}")
+    return _fit(track, kp, fit)
+
+
+def _to_object(track: PoseTrack, world: np.ndarray) -> np.ndarray:
+    """World-frame points [F, N, 3] in ``track``'s object frame (the inverse of ``to_world``)."""
+    import torch
+
+    from gshoi.geometry import axis_angle_to_matrix
+
+    R = axis_angle_to_matrix(torch.from_numpy(track.object_rot.astype(np.float64))).numpy()  # [F, 3, 3]
+    return np.einsum("fji,fnj->fni", R, world - track.object_trans.astype(np.float64)[:, None])
 
 
 def fit_baseline(track: PoseTrack, fit: Fit) -> PoseTrack:

@@ -165,3 +165,32 @@ def test_the_denoiser_keeps_the_object_motion_too(noisy):
         np.testing.assert_array_equal(out.phase, noisy.phase)
     with pytest.raises(GshoiError, match="object motion of a 12-frame track"):
         noisy.frames(slice(0, 3)).with_object_motion(noisy)
+
+
+def test_world_frame_lowpass_blurs_a_carried_hand_the_object_frame_does_not():
+    """A hand still in the object frame while the object accelerates: smoothing in the object
+    frame returns it unchanged (a constant), smoothing the world keypoints does not; for a still
+    object the two frames give the same keypoints."""
+    from gshoi.baselines import _to_object
+
+    hand = OpenHand()
+    F = 30
+    pose = named_pose(hand, "grasp").expand(F, 16, 3).clone()
+    u = np.linspace(0, 1, F)
+    lift = np.zeros((F, 3))
+    lift[:, 2] = 0.12 * u**3 * (10 - 15 * u + 6 * u * u)  # min-jerk 12 cm
+    rot = np.zeros((F, 3))
+    rot[:, 0] = 0.5 * u**2
+    carried = PoseTrack.from_pose(hand, pose, torch.zeros(F, 3), object_rot=rot, object_trans=lift)
+    kp = carried.keypoints.astype(np.float64)
+    np.testing.assert_allclose(_to_object(carried, carried.world_keypoints()), kp, atol=1e-6)
+    obj = lowpass_keypoints(kp, 3.0)
+    world = _to_object(carried, lowpass_keypoints(carried.world_keypoints(), 3.0))
+    np.testing.assert_allclose(obj, kp, atol=1e-6)
+    assert np.linalg.norm(world - kp, axis=-1).max() > 1e-3  # > 1 mm of blur somewhere
+    still = PoseTrack.from_pose(hand, pose, torch.zeros(F, 3))
+    a = lowpass_baseline(still, small_fit, 3.0, frame="object")
+    b = lowpass_baseline(still, small_fit, 3.0, frame="world")
+    np.testing.assert_allclose(a.keypoints, b.keypoints, atol=1e-5)
+    with pytest.raises(GshoiError, match="frame"):
+        lowpass_baseline(still, small_fit, 3.0, frame="camera")
