@@ -183,6 +183,20 @@ class Placer:
         stats = {"mode": "wrap", "width_mm": 1e3 * float(pairs.width[i]), "_closed": closed}
         return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, limit, backoff_dir=n1)
 
+    def _contact_points(self, t: GraspTemplate, closed, pre, w: float) -> tuple[np.ndarray, np.ndarray]:
+        """The two sides' points [3], [3] (wrist frame) where the closing ramp's aperture reaches w."""
+        mask = torch.as_tensor(t.closing_mask())
+        target = pre.clone()
+        target[mask] = closed[mask]
+        target[mask, 2] += t.over_close
+        s = torch.linspace(0.0, 1.0, 26, dtype=torch.float64)
+        kps = self.keypoints(pre[None] + s[:, None, None] * (target - pre)[None])
+        a, b = kps[:, list(t.side_a)].mean(1), kps[:, list(t.opposing)].mean(1)
+        ap = np.linalg.norm(a - b, axis=1) - t.pad
+        hit = np.flatnonzero(ap <= w)
+        c = int(hit[0]) if len(hit) else int(np.argmin(ap))
+        return a[c], b[c]
+
     def _antipodal(self, t, pairs, i, rng, *, limit=4, spins=12, max_pen=0.5e-3, table_z=-1e-3):
         p1, p2 = pairs.p1[i], pairs.p2[i]
         w = float(np.linalg.norm(p2 - p1))
@@ -197,15 +211,17 @@ class Placer:
             self.last_reject = f"aperture {1e3 * ap[j]:.0f} mm < width {1e3 * w:.0f} mm"
             return []
         pre = closed * scales[j]
-        # Where closing first meets the pair: the first scale (from the closed pose) whose aperture
-        # reaches the width. The two sides' points there go onto p1 and p2, so the pads land on the
-        # pair itself, not wherever their arcs cross the surface (off the axis, on one side).
-        c = int(np.flatnonzero(ap[: j + 1] >= w)[0]) if (ap[: j + 1] >= w).any() else 0
-        u = (b_pts[c] - a_pts[c]) / np.linalg.norm(b_pts[c] - a_pts[c])
+        # Where closing first meets the pair, on the path MuJoCo's ramp drives (close.close_hand:
+        # the closing fingers from the pre-shape towards the closed pose plus ``over_close`` of
+        # flexion, the others held): the first step whose aperture is down to the width. The two
+        # sides' points there go onto p1 and p2, so the pads land on the pair itself, not wherever
+        # their arcs cross the surface (off the axis, on one side of a can).
+        a_c, b_c = self._contact_points(t, closed, pre, w)
+        u = (b_c - a_c) / np.linalg.norm(b_c - a_c)
         axis = (p2 - p1) / w
         ang = rng.uniform(0, 2 * math.pi) + np.arange(spins) * (2 * math.pi / spins)
         R = _rodrigues(axis, ang) @ _rot_between(u, axis)
-        trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_pts[c] + b_pts[c]))
+        trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_c + b_c))
         _, n_h, _ = self.palm_frame(kps[j])
         stats = {"mode": "antipodal", "width_mm": 1e3 * w, "aperture_mm": 1e3 * ap[j], "_closed": closed}
         return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, limit)

@@ -44,6 +44,10 @@ OUTCOMES = ("no_pair", "place", "contacts", "penetration", "stability", "drift",
 PAIRS_PER_ATTEMPT = 4
 PLACEMENTS_PER_PAIR = 3
 CANDIDATES_PER_ATTEMPT = 6
+#: Antipodal kinds draw pairs with weight exp(-d / COM_SCALE), d the distance (m) of the pair's
+#: axis from the object's centre of mass: two pads cannot resist a torque about their own axis
+#: (a pinch on a mug's rim spins the mug out in the settle), so the axis should pass near it.
+COM_SCALE = 0.01
 
 
 def check_hand(hand, shape: torch.Tensor) -> None:
@@ -54,6 +58,14 @@ def check_hand(hand, shape: torch.Tensor) -> None:
         raise GshoiError(
             f"grasp synthesis needs a hand whose rest wrist is at its origin; this one is at {j0.tolist()}"
         )
+
+
+def _line_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """[N] distance of point x [3] from the lines through a [N, 3] and b [N, 3]."""
+    u = b - a
+    u = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    r = x[None] - a
+    return np.linalg.norm(r - np.einsum("ij,ij->i", r, u)[:, None] * u, axis=1)
 
 
 def _state(hand, euler, go, trans, shape) -> FrameState:
@@ -83,6 +95,8 @@ class SimGrasper:
         self.placer = Placer(hand, mesh, self.shape, self.collide)
         self.pairs = {sec: antipodal_pairs(mesh, 1500, seed=seed, section=sec) for sec in (False, True)}
         self.sdf = MeshSDF.of(mesh)
+        com = np.asarray(mesh.center_mass, np.float64)
+        self._com_offset = {sec: _line_distance(com, p.p1, p.p2) for sec, p in self.pairs.items()}
 
     def pose(self, euler, go) -> torch.Tensor:
         return self.hand.euler_to_pose(
@@ -125,7 +139,11 @@ class SimGrasper:
         best: tuple[str, dict] = ("place", {})
         reasons: list[str] = []
         tried = 0
-        for i in rng.choice(sel, size=min(pairs_per_attempt, len(sel)), replace=False):
+        wt = None
+        if t.mode == "antipodal":  # pairs whose axis passes near the centre of mass first
+            wt = np.exp(-self._com_offset[t.section][sel] / COM_SCALE)
+            wt = wt / wt.sum()
+        for i in rng.choice(sel, size=min(pairs_per_attempt, len(sel)), replace=False, p=wt):
             if tried >= candidates:
                 break
             pls = self.placer.place_all(t, pairs, int(i), rng, limit=placements_per_pair)

@@ -105,9 +105,14 @@ TEMPLATES: dict[str, GraspTemplate] = {
             (0.015, 0.07),
             min_contacts=3,
             hold_margin=0.0,
+            stop_at_contact=True,
         ),
-        GraspTemplate("pinch", "pinch", (8,), ("thumb", "index"), (0.0015, 0.05), hold_margin=0.0),
-        GraspTemplate("lateral", "lateral", (6, 7), ("thumb",), (0.0015, 0.03), hold_margin=0.0),
+        GraspTemplate(
+            "pinch", "pinch", (8,), ("thumb", "index"), (0.0015, 0.05), hold_margin=0.0, stop_at_contact=True
+        ),
+        GraspTemplate(
+            "lateral", "lateral", (6, 7), ("thumb",), (0.0015, 0.03), hold_margin=0.0, stop_at_contact=True
+        ),
         GraspTemplate(
             "hook",
             "hook",
