@@ -16,7 +16,7 @@ from sim.synth.close import close_hand, geom_parts
 from sim.synth.pairs import antipodal_pairs
 from sim.synth.place import Placement
 from sim.synth.synthesize import _state
-from sim.synth.templates import GraspTemplate
+from sim.synth.templates import GraspTemplate, template
 
 
 def test_pairs_of_a_sphere_are_diameters():
@@ -147,3 +147,44 @@ def test_sequence_skin_stays_out_of_the_object(hand, sphere_sequence):
     sdf = MeshSDF.of(mesh)
     depth = -np.array([sdf.distance(v).min() for v in out.vertices.numpy()[::3]])
     assert depth.max() < 1.6e-3  # the grasp frame <= 1 mm; the carried frames move with the hand
+
+
+def test_line_distance_is_the_perpendicular_distance():
+    from sim.synth.synthesize import _line_distance
+
+    a = np.array([[0.0, 0, 0], [1.0, 1, 0], [0.0, 0, 5]])
+    b = np.array([[1.0, 0, 0], [1.0, 3, 0], [0.0, 0, 7]])
+    x = np.array([2.0, 0.5, 0.0])
+    # Lines: the x axis, x = 1 in the z = 0 plane (along y), the z axis.
+    np.testing.assert_allclose(_line_distance(x, a, b), [0.5, 1.0, np.hypot(2.0, 0.5)])
+
+
+@pytest.mark.slow
+def test_pinch_pads_land_on_the_pair(hand):
+    """A pinch on a lying cylinder (r = 16 mm): closed in MuJoCo, the thumb and index tips end
+    within 15 mm of the pair's two points (the keypoints sit about 7 mm inside the pad skin).
+    Without the ramp-path mapping and the stop at contact they ended 50-100 mm along the axis."""
+    from sim.synth.synthesize import SimGrasper, _state
+
+    mesh = trimesh.creation.cylinder(radius=0.016, height=0.17, sections=48)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    mesh.apply_translation([0, 0, 0.016])
+    g = SimGrasper(hand, mesh)
+    t = template("pinch")
+    pairs = g.pairs[t.section]
+    near = np.flatnonzero((np.abs(pairs.p1[:, 0]) < 0.03) & (pairs.width > 0.025))
+    rng = np.random.default_rng(0)
+    landed = 0
+    for i in near[:10]:
+        for pl in g.placer.place_all(t, pairs, int(i), rng, limit=1):
+            st = _state(hand, pl.euler_pre, pl.global_orient, pl.trans, g.shape)
+            cl = close_hand(g.scene, st, t, pl, g.parts)
+            with torch.no_grad():
+                kp = hand.forward(g.pose(cl.q, pl.global_orient)[None], pl.trans[None], g.shape).keypoints[0]
+            if not {"thumb", "index"} <= cl.parts:
+                continue  # a pad missed (an attempt's ``contacts`` outcome)
+            d1 = np.linalg.norm(kp[4].numpy() - pairs.p1[i])
+            d2 = np.linalg.norm(kp[8].numpy() - pairs.p2[i])
+            assert max(d1, d2) < 0.015, (d1, d2)
+            landed += 1
+    assert landed >= 2
