@@ -40,7 +40,7 @@ PHASE_FRAMES = {"approach": 30, "close": 15, "hold": 10, "move": 35}
 MAX_PEN_MM = 1.0
 MAX_DRIFT_MM = 10.0
 #: Attempt outcomes, from the earliest stage to acceptance.
-OUTCOMES = ("no_pair", "place", "contacts", "penetration", "stability", "drift", "approach", "accepted")
+OUTCOMES = ("no_pair", "place", "contacts", "penetration", "approach", "stability", "drift", "accepted")
 PAIRS_PER_ATTEMPT = 4
 PLACEMENTS_PER_PAIR = 3
 CANDIDATES_PER_ATTEMPT = 6
@@ -48,6 +48,9 @@ CANDIDATES_PER_ATTEMPT = 6
 #: axis from the object's centre of mass: two pads cannot resist a torque about their own axis
 #: (a pinch on a mug's rim spins the mug out in the settle), so the axis should pass near it.
 COM_SCALE = 0.01
+#: Approach directions tried in turn: the palm normal plus this much of "down" (the hand comes
+#: from above), normalised.
+APPROACH_LIFTS = (0.0, 0.6, 1.7, 6.0)
 
 
 def check_hand(hand, shape: torch.Tensor) -> None:
@@ -177,6 +180,9 @@ class SimGrasper:
         pen = self.skin_penetration_mm(cl.q, go, trans)
         if pen > MAX_PEN_MM:
             return None, "penetration", {**pl.stats, "pen_mm": pen}
+        static = self._approach(pl, cl.q, go, trans, rng)
+        if static is None:
+            return None, "approach", {**pl.stats}
         gs = _state(self.hand, cl.q, go, trans, self.shape)
         six = six_direction_test(self.scene, gs, min_rate=1.0)
         if six["success_6dir"] < 1.0:
@@ -195,9 +201,7 @@ class SimGrasper:
         mv = lift_and_move(self.scene, gs, rng, frames=F["move"], fps=fps)
         if not mv["finite"] or mv["drift_mm"] > MAX_DRIFT_MM:
             return None, "drift", {**pl.stats, "drift_mm": mv["drift_mm"]}
-        seq = self._sequence(pl, cl.q, go, trans, mv, rng, fps)
-        if seq is None:
-            return None, "approach", {}
+        seq = self._sequence(pl, static, cl.q, go, trans, mv, fps)
         stats = {
             **pl.stats,
             "parts": sorted(cl.parts),
@@ -209,23 +213,39 @@ class SimGrasper:
         }
         return GraspSequence(seq, kind, stats), "accepted", stats
 
-    def _sequence(self, pl, q, go, trans, mv, rng, fps) -> PoseTrack | None:
+    def _approach(self, pl, q, go, trans, rng):
+        """The static frames (approach, closing, hold): (euler [N,15,3], orient [N,3], trans [N,3]),
+        or None when every approach direction's hull meets the object or the table."""
         F = PHASE_FRAMES
         pre = pl.euler_pre.numpy()
         A, C, H = F["approach"], F["close"], F["hold"]
         back = rng.uniform(0.06, 0.10)
         u = min_jerk(np.arange(A) / (A - 1))
-        appr_t = trans[None] - (1 - u)[:, None] * back * pl.palm_normal[None]
         appr_e = (0.5 + 0.5 * u)[:, None, None] * pre[None]
         uc = min_jerk(np.arange(1, C + 1) / C)
         close_e = pre[None] + uc[:, None, None] * (q - pre)[None]
         E = np.concatenate([appr_e, close_e, np.repeat(q[None], H, 0)])
         n_static = A + C + H
-        Tr = np.concatenate([appr_t, np.repeat(trans[None], C + H, 0)])
         Go = np.repeat(go[None], n_static, 0)
-        pen, low = self.collide(E[: A + C - 1], Go[: A + C - 1], Tr[: A + C - 1])
-        if pen.max() > 2e-3 or low.min() < -2e-3:  # the hull is fatter than the skin at contact
+        # The wrist comes in along the palm normal or, where that passes under the table or
+        # through the object (a hand low beside a lying banana), tilted up towards the vertical.
+        n = np.asarray(pl.palm_normal, np.float64)
+        for lift in APPROACH_LIFTS:
+            d = n - lift * np.array([0.0, 0.0, 1.0])  # the hand backs off along -d
+            d /= np.linalg.norm(d)
+            appr_t = trans[None] - (1 - u)[:, None] * back * d[None]
+            Tr = np.concatenate([appr_t, np.repeat(trans[None], C + H, 0)])
+            pen, low = self.collide(E[: A + C - 1], Go[: A + C - 1], Tr[: A + C - 1])
+            if pen.max() <= 2e-3 and low.min() >= -2e-3:  # the hull is fatter than the skin at contact
+                break
+        else:
             return None
+        return E, Go, Tr
+
+    def _sequence(self, pl, static, q, go, trans, mv, fps) -> PoseTrack:
+        F = PHASE_FRAMES
+        E, Go, Tr = static
+        n_static = len(E)
         # Move: object O_f = M_f S_0^-1 S_f (world), hand H_f = S_f^-1 S_0 G (object frame).
         S_R, S_t, M_R, M_t = mv["sim_R"], mv["sim_t"], mv["move_R"], mv["move_t"]
         rel_R = np.einsum("ji,fjk->fik", S_R[0], S_R)  # S_0^-1 S_f
