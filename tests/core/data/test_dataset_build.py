@@ -360,3 +360,11 @@ def test_parallel_build_matches_serial(tmp_path, monkeypatch):
             ka = PoseTrack.load(tmp_path / "serial" / "sequences" / sid / f"{name}.npz").keypoints
             kb = PoseTrack.load(tmp_path / "parallel" / "sequences" / sid / f"{name}.npz").keypoints
             np.testing.assert_array_equal(ka, kb)
+
+
+def test_shipped_v2_power_preset_file_loads():
+    """configs/benchmark_v2_power.yaml (the README's v2 table) is a valid preset over small."""
+    cfg = load_preset(REPO_ROOT / "configs" / "benchmark_v2_power.yaml")
+    assert cfg["synth"] == "sim" and cfg["grasp_kinds"] == ["power"]
+    assert cfg["instances_per_family"] == 3 and len(cfg["families"]) == 7
+    assert cfg["splits"]["held_out_families"] == ["bottle"]
