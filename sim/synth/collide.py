@@ -25,8 +25,10 @@ class HullCollider:
         self.caps = np.array(
             [g for g in scene.hand_geoms if m.geom_type[g] == self.mujoco.mjtGeom.mjGEOM_CAPSULE], np.int64
         )
-        self.obj = set(int(g) for g in scene.object_geoms)
-        self.hand = set(int(g) for g in scene.hand_geoms)
+        self.is_obj = np.zeros(m.ngeom, bool)
+        self.is_obj[scene.object_geoms] = True
+        self.is_hand = np.zeros(m.ngeom, bool)
+        self.is_hand[scene.hand_geoms] = True
 
     def __call__(self, euler, global_orient, trans) -> tuple[np.ndarray, np.ndarray]:
         import torch
@@ -46,12 +48,11 @@ class HullCollider:
             d.qpos[a : a + 7] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
             mj.mj_kinematics(m, d)
             mj.mj_collision(m, d)
-            deepest = 0.0
-            for c in d.contact[: d.ncon]:
-                g1, g2 = int(c.geom1), int(c.geom2)
-                if (g1 in self.obj and g2 in self.hand) or (g2 in self.obj and g1 in self.hand):
-                    deepest = max(deepest, -float(c.dist))
-            pen[k] = deepest
+            if d.ncon:
+                g, dist = d.contact.geom[: d.ncon], d.contact.dist[: d.ncon]
+                o, h = self.is_obj[g], self.is_hand[g]
+                ho = (o[:, 0] & h[:, 1]) | (o[:, 1] & h[:, 0])
+                pen[k] = max(0.0, -float(dist[ho].min())) if ho.any() else 0.0
             z = d.geom_xpos[self.caps, 2]
             axis_z = np.abs(d.geom_xmat[self.caps].reshape(-1, 3, 3)[:, 2, 2])
             low[k] = float((z - axis_z * m.geom_size[self.caps, 1] - m.geom_size[self.caps, 0]).min())

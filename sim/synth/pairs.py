@@ -54,27 +54,39 @@ def antipodal_pairs(
     between the axis and either (inverted) normal; ``min_z``: both points at least this far above
     the table (z = 0), where a pad can reach them.
     """
+    return antipodal_pair_sets(mesh, n, seed=seed, cone_deg=cone_deg, min_z=min_z)[section]
+
+
+def antipodal_pair_sets(
+    mesh: trimesh.Trimesh, n: int = 3000, *, seed: int = 0, cone_deg: float = 25.0, min_z: float = 0.006
+) -> dict[bool, Pairs]:
+    """Both sets of :func:`antipodal_pairs` (``False``: first exit, ``True``: section) from one
+    pass of the same rays (every ray's hits once, instead of casting each ray twice)."""
     pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
     n1 = mesh.face_normals[fid]
     origins = pts - 1e-5 * n1
     V = np.ascontiguousarray(mesh.vertices, np.float64)
     F = np.ascontiguousarray(mesh.faces, np.int64)
-    ray_idx, tri, locs = [], [], []
+    found: dict[bool, tuple[list, list, list]] = {False: ([], [], []), True: ([], [], [])}
     for i in range(len(pts)):
-        hits = igl.ray_mesh_intersect(origins[i], -n1[i], V, F, first=not section)
+        hits = igl.ray_mesh_intersect(origins[i], -n1[i], V, F, first=False)
         if hits:
-            f, t = int(hits[-1][0]), float(hits[-1][1])  # sorted: [0] first, [-1] last
-            ray_idx.append(i)
-            tri.append(f)
-            locs.append(origins[i] - t * n1[i])
-    ray_idx = np.asarray(ray_idx, np.int64)
-    locs = np.asarray(locs, np.float64).reshape(-1, 3)
-    p1, m1 = pts[ray_idx], n1[ray_idx]
-    n2 = mesh.face_normals[np.asarray(tri, np.int64)]
-    axis = locs - p1
-    w = np.linalg.norm(axis, axis=1)
-    ok = w > 1e-4
+            for sec, h in ((False, hits[0]), (True, hits[-1])):  # sorted: [0] first, [-1] last
+                ray_idx, tri, locs = found[sec]
+                ray_idx.append(i)
+                tri.append(int(h[0]))
+                locs.append(origins[i] - float(h[1]) * n1[i])
     cos = np.cos(np.radians(cone_deg))
-    ok &= np.einsum("ij,ij->i", axis, n2) >= cos * w
-    ok &= (p1[:, 2] > min_z) & (locs[:, 2] > min_z)
-    return Pairs(p1[ok], m1[ok], locs[ok], n2[ok])
+    out = {}
+    for sec, (ray_idx, tri, locs) in found.items():
+        ray_idx = np.asarray(ray_idx, np.int64)
+        locs = np.asarray(locs, np.float64).reshape(-1, 3)
+        p1, m1 = pts[ray_idx], n1[ray_idx]
+        n2 = mesh.face_normals[np.asarray(tri, np.int64)]
+        axis = locs - p1
+        w = np.linalg.norm(axis, axis=1)
+        ok = w > 1e-4
+        ok &= np.einsum("ij,ij->i", axis, n2) >= cos * w
+        ok &= (p1[:, 2] > min_z) & (locs[:, 2] > min_z)
+        out[sec] = Pairs(p1[ok], m1[ok], locs[ok], n2[ok])
+    return out

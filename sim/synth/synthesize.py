@@ -29,7 +29,7 @@ from sim.stability import six_direction_test
 from sim.synth.close import close_hand, geom_parts
 from sim.synth.collide import HullCollider
 from sim.synth.motion import lift_and_move, min_jerk
-from sim.synth.pairs import antipodal_pairs
+from sim.synth.pairs import antipodal_pair_sets
 from sim.synth.place import Placer
 from sim.synth.templates import GRASP_KINDS, template
 
@@ -96,7 +96,7 @@ class SimGrasper:
         self.parts = geom_parts(self.scene)
         self.collide = HullCollider(self.scene)
         self.placer = Placer(hand, mesh, self.shape, self.collide)
-        self.pairs = {sec: antipodal_pairs(mesh, 1500, seed=seed, section=sec) for sec in (False, True)}
+        self.pairs = antipodal_pair_sets(mesh, 1500, seed=seed)
         self.sdf = MeshSDF.of(mesh)
         com = np.asarray(mesh.center_mass, np.float64)
         self._com_offset = {sec: _line_distance(com, p.p1, p.p2) for sec, p in self.pairs.items()}
