@@ -170,9 +170,7 @@ class SimGrasper:
         kind = t.kind
         st = _state(self.hand, pl.euler_pre, pl.global_orient, pl.trans, self.shape)
         cl = close_hand(self.scene, st, t, pl, self.parts)
-        need = {"thumb"} | ({"index"} if kind in ("pinch", "lateral") else set())
-        if kind == "precision":
-            need |= {"index", "middle"}
+        need = set(t.needs)
         fingers = cl.parts - {"palm", "thumb"}
         if not need <= cl.parts or len(cl.parts) < t.min_contacts or (t.mode == "wrap" and len(fingers) < 2):
             return None, "contacts", {**pl.stats, "parts": sorted(cl.parts)}

@@ -52,6 +52,7 @@ class GraspTemplate:
     over_close: float = 0.5  # flexion (rad) the closing targets go past the closed pose
     min_contacts: int = 2  # touching parts (thumb, fingers, palm) after closing
     hold_margin: float = 0.5e-3  # closing's final contact margin (m); 0: every pad already touching
+    needs: tuple[str, ...] = ("thumb",)  # parts that must touch after closing
     stop_at_contact: bool = False  # closing: a finger stops where it first touches (close.close_hand)
 
     def closed_euler(self, side: str = "right") -> torch.Tensor:
@@ -104,14 +105,29 @@ TEMPLATES: dict[str, GraspTemplate] = {
             ("thumb", "index", "middle"),
             (0.015, 0.07),
             min_contacts=3,
+            needs=("thumb", "index", "middle"),
             hold_margin=0.0,
             stop_at_contact=True,
         ),
         GraspTemplate(
-            "pinch", "pinch", (8,), ("thumb", "index"), (0.0015, 0.05), hold_margin=0.0, stop_at_contact=True
+            "pinch",
+            "pinch",
+            (8,),
+            ("thumb", "index"),
+            (0.0015, 0.05),
+            needs=("thumb", "index"),
+            hold_margin=0.0,
+            stop_at_contact=True,
         ),
         GraspTemplate(
-            "lateral", "lateral", (6, 7), ("thumb",), (0.0015, 0.03), hold_margin=0.0, stop_at_contact=True
+            "lateral",
+            "lateral",
+            (6, 7),
+            ("thumb",),
+            (0.0015, 0.03),
+            needs=("thumb", "index"),
+            hold_margin=0.0,
+            stop_at_contact=True,
         ),
         GraspTemplate(
             "hook",
