@@ -188,3 +188,18 @@ def test_pinch_pads_land_on_the_pair(hand):
             assert max(d1, d2) < 0.015, (d1, d2)
             landed += 1
     assert landed >= 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family", ["cup", "wine_glass"])
+def test_thin_walled_objects_yield_accepted_grasps(hand, family):
+    """Cups and wine glasses (2-3 mm walls) give power grasps that pass the settle-then-test
+    six-direction criterion, with the skin out of the thin wall (<= 1 mm at the grasp frame)."""
+    from gshoi.data.families import make_object
+    from sim.synth.synthesize import synthesize_sim_grasps
+
+    mesh = make_object(family, 1)
+    seqs = synthesize_sim_grasps(hand, mesh, 1, seed=0, kinds=("power",), max_attempts=8)
+    assert seqs, f"no accepted power grasp of {family} in 8 attempts"
+    assert seqs[0].stats["max_penetration_mm"] <= 1.0
+    assert seqs[0].track.phase is not None
