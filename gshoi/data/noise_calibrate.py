@@ -106,6 +106,18 @@ def _frames_of(poses, shape) -> tuple[torch.Tensor, torch.Tensor | None]:
     return pose, shape
 
 
+def _solve_for(f, target: float, hi: float, limit: float, too_far: str) -> float:
+    """The x in [0, hi·2^k] with f(x) = target, f increasing from f(0) < target: ``hi`` doubled
+    until f(hi) ≥ target (GshoiError ``too_far`` past ``limit``), then Brent's method."""
+    from scipy.optimize import brentq
+
+    while f(hi) < target:
+        hi *= 2
+        if hi > limit:
+            raise GshoiError(too_far)
+    return float(brentq(lambda x: f(x) - target, 0.0, hi, xtol=1e-4))
+
+
 def calibrate_pose_std(
     poses,
     pca: PosePCA,
@@ -128,7 +140,6 @@ def calibrate_pose_std(
     the root to 1e-4; a fresh set of draws then validates the result. Also reports the
     MPJPE at the paper's nominal 0.4, of each noise source alone and each component's share.
     """
-    from scipy.optimize import brentq
 
     hand = hand if hand is not None else _openhand("right")
     pose, shp = _frames_of(poses, shape)
@@ -168,12 +179,13 @@ def calibrate_pose_std(
             f"translation ({trans_std} m) and rotation ({rot_std} rad) noise alone give {base:.1f} mm "
             f"≥ the {target_mm} mm target; lower them"
         )
-    hi = 0.5
-    while mpjpe(hi) < target_mm:
-        hi *= 2
-        if hi > max_std:
-            raise GshoiError(f"pose noise up to std {max_std} ({pose_unit}) does not reach {target_mm} mm")
-    s = float(brentq(lambda x: mpjpe(x) - target_mm, 0.0, hi, xtol=1e-4))
+    s = _solve_for(
+        mpjpe,
+        target_mm,
+        0.5,
+        max_std,
+        f"pose noise up to std {max_std} ({pose_unit}) does not reach {target_mm} mm",
+    )
     t_b, go_b, d_b = draws(r_b)
     m = min(n, 200)  # per-component shares on a subset: K × m frames in one batch
     K = pca.n_components
@@ -242,7 +254,6 @@ def calibrate_tracker_scale(
     and every track's noise seed are fixed, so the MPJPE is a continuous function of the
     factor; Brent's method finds it to 1e-4 and fresh seeds validate it.
     """
-    from scipy.optimize import brentq
 
     from gshoi.data.noise_base import _hand_for
 
@@ -283,12 +294,13 @@ def calibrate_tracker_scale(
             f"the tracker's dropped frames alone give {floor:.1f} mm ≥ the {target_mm} mm target; "
             "lower drop_rate or raise the target"
         )
-    hi = 1.0
-    while mpjpe(hi) < target_mm:
-        hi *= 2
-        if hi > max_scale:
-            raise GshoiError(f"tracker noise scaled up to {max_scale} does not reach {target_mm} mm")
-    s = float(brentq(lambda x: mpjpe(x) - target_mm, 0.0, hi, xtol=1e-4))
+    s = _solve_for(
+        mpjpe,
+        target_mm,
+        1.0,
+        max_scale,
+        f"tracker noise scaled up to {max_scale} does not reach {target_mm} mm",
+    )
     hidden = [o for o in occ if o is not None]
     cal = TrackerCalibration(
         scale=s, target_mm=float(target_mm), mpjpe_mm=mpjpe(s), validation_mpjpe_mm=mpjpe(s, seeds_b),

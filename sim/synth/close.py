@@ -20,8 +20,6 @@ from sim.scene import FrameState, Scene, apply_frame
 from sim.synth.place import Placement
 from sim.synth.templates import GraspTemplate
 
-#: Geom owner → part: 0 palm, 1 thumb, 2 index, 3 middle, 4 ring, 5 pinky.
-PART_NAMES = ("palm", "thumb", "index", "middle", "ring", "pinky")
 PIN_MASS_FACTOR = 1e6
 
 
@@ -54,12 +52,7 @@ def geom_parts(scene: Scene) -> dict[int, str]:
     return out
 
 
-def touching(scene: Scene, data, parts: dict[int, str]) -> set[str]:
-    """Parts with an active contact against the object."""
-    return _touching_fingers(data, set(int(g) for g in scene.object_geoms), parts)
-
-
-def _touching_fingers(d, obj: set[int], parts: dict[int, str]) -> set[str]:
+def touching(d, obj: set[int], parts: dict[int, str]) -> set[str]:
     """Parts with a hand–object contact within its margin in ``d`` (its last collision pass)."""
     out = set()
     for c in d.contact[: d.ncon]:
@@ -142,7 +135,7 @@ def close_hand(
             ctrl = pre + s * (target - pre)
             if stop:
                 if len(frozen) < len(closing):
-                    for f in _touching_fingers(d, obj, parts) - frozen.keys():
+                    for f in touching(d, obj, parts) - frozen.keys():
                         if f in closing:
                             rows = np.asarray(FINGER_JOINTS[f]) - 1
                             q = d.qpos[qadr[rows]].copy()
@@ -162,4 +155,4 @@ def close_hand(
         m.geom_margin[scene.hand_geoms] = saved_margin
         m.body_mass[b], m.body_inertia[b] = saved_mass
     q = d.qpos[scene.hand_qadr.ravel()].reshape(15, 3).copy()
-    return Closed(q, touching(scene, d, parts), n_ramp + n_hold)
+    return Closed(q, touching(d, obj, parts), n_ramp + n_hold)

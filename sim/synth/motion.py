@@ -39,17 +39,6 @@ def min_jerk_acc(u: float) -> float:
     return 60 * u - 180 * u * u + 120 * u**3
 
 
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def _rot(axis: np.ndarray, ang: float) -> np.ndarray:
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     return np.eye(3) + math.sin(ang) * K + (1 - math.cos(ang)) * K @ K
@@ -85,7 +74,9 @@ def lift_and_move(
     for _ in range(max(1, round(settle_s / m.opt.timestep))):
         mujoco.mj_step(m, d)
     pw = d.mocap_pos[scene.palm_mocap].copy()  # the pivot: the wrist, fixed in the sim frame
-    Rw = _quat_mat(d.mocap_quat[scene.palm_mocap])
+    Rw = np.zeros(9)
+    mujoco.mju_quat2Mat(Rw, d.mocap_quat[scene.palm_mocap])
+    Rw = Rw.reshape(3, 3)
     dz = float(rng.uniform(*lift))
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)

@@ -33,9 +33,6 @@ class Pairs:
     def __len__(self) -> int:
         return len(self.p1)
 
-    def take(self, idx) -> Pairs:
-        return Pairs(self.p1[idx], self.n1[idx], self.p2[idx], self.n2[idx])
-
 
 def antipodal_pairs(
     mesh: trimesh.Trimesh,

@@ -109,13 +109,6 @@ class Placer:
         f -= np.dot(f, n) * n
         return palm, n, f / np.linalg.norm(f)
 
-    def place(
-        self, t: GraspTemplate, pairs: Pairs, i: int, rng: np.random.Generator, **kw
-    ) -> Placement | None:
-        """Place template ``t`` on pair ``i``, or None (``last_reject`` says why)."""
-        out = self.place_all(t, pairs, i, rng, limit=1, **kw)
-        return out[0] if out else None
-
     def place_all(
         self, t: GraspTemplate, pairs: Pairs, i: int, rng: np.random.Generator, *, limit: int = 4, **kw
     ) -> list[Placement]:

@@ -71,7 +71,8 @@ def _line_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(r - np.einsum("ij,ij->i", r, u)[:, None] * u, axis=1)
 
 
-def _state(hand, euler, go, trans, shape) -> FrameState:
+def _state(euler, go, trans) -> FrameState:
+    """The scene's frame input for a pose (no skin: the scene checks run on the hull)."""
     R = axis_angle_to_matrix(torch.as_tensor(go, dtype=torch.float64)[None])[0].numpy()
     return FrameState(np.asarray(trans, np.float64), _quat(R), np.asarray(euler, np.float64), None)
 
@@ -90,7 +91,6 @@ class SimGrasper:
             else torch.as_tensor(shape).double()
         )
         check_hand(hand, self.shape)
-        self.mesh = mesh
         asset = load_object(mesh, self.cfg.object) if asset is None else asset
         self.scene = build_scene(hand, asset, self.shape.numpy(), self.cfg)
         self.parts = geom_parts(self.scene)
@@ -168,7 +168,7 @@ class SimGrasper:
     def _candidate(self, t, pl, rng, fps) -> tuple[GraspSequence | None, str, dict]:
         """Close, check and move one placement: (sequence or None, outcome, stats)."""
         kind = t.kind
-        st = _state(self.hand, pl.euler_pre, pl.global_orient, pl.trans, self.shape)
+        st = _state(pl.euler_pre, pl.global_orient, pl.trans)
         cl = close_hand(self.scene, st, t, pl, self.parts)
         need = set(t.needs)
         fingers = cl.parts - {"palm", "thumb"}
@@ -181,8 +181,9 @@ class SimGrasper:
         static = self._approach(pl, cl.q, go, trans, rng)
         if static is None:
             return None, "approach", {**pl.stats}
-        gs = _state(self.hand, cl.q, go, trans, self.shape)
+        gs = _state(cl.q, go, trans)
         six = six_direction_test(self.scene, gs, min_rate=1.0)
+        settle_mm = (six.get("settle") or {}).get("settle_disp_mm")
         if six["success_6dir"] < 1.0:
             return (
                 None,
@@ -191,7 +192,7 @@ class SimGrasper:
                     **pl.stats,
                     "parts": sorted(cl.parts),
                     "success_6dir": six["success_6dir"],
-                    "settle_disp_mm": (six.get("settle") or {}).get("settle_disp_mm"),
+                    "settle_disp_mm": settle_mm,
                     "failed": [k for k, r in six.get("directions", {}).items() if not r.get("success")],
                 },
             )
@@ -204,7 +205,7 @@ class SimGrasper:
             **pl.stats,
             "parts": sorted(cl.parts),
             "max_penetration_mm": pen,
-            "settle_disp_mm": six.get("settle", {}) and six["settle"]["settle_disp_mm"],
+            "settle_disp_mm": settle_mm,
             "drift_mm": mv["drift_mm"],
             "lift_mm": mv["lift_mm"],
             "rot_deg": mv["rot_deg"],

@@ -85,7 +85,7 @@ def test_closing_finger_stops_at_a_thin_wall(hand):
         t = GraspTemplate("t", "fist", (8,), ("index",), (0.0, 1.0), over_close=0.3)
         zero = torch.zeros(3, dtype=torch.float64)
         pl = Placement(torch.zeros(15, 3, dtype=torch.float64), fist, zero, zero, np.zeros(3), {})
-        state = _state(hand, pl.euler_pre, pl.global_orient, pl.trans, None)
+        state = _state(pl.euler_pre, pl.global_orient, pl.trans)
         cl = close_hand(scene, state, t, pl, geom_parts(scene))
         out = _fk(hand, torch.as_tensor(cl.q))
         skin = out.vertices[0].numpy()[index_skin] - centre
@@ -177,7 +177,7 @@ def test_pinch_pads_land_on_the_pair(hand):
     landed = 0
     for i in near[:10]:
         for pl in g.placer.place_all(t, pairs, int(i), rng, limit=1):
-            st = _state(hand, pl.euler_pre, pl.global_orient, pl.trans, g.shape)
+            st = _state(pl.euler_pre, pl.global_orient, pl.trans)
             cl = close_hand(g.scene, st, t, pl, g.parts)
             with torch.no_grad():
                 kp = hand.forward(g.pose(cl.q, pl.global_orient)[None], pl.trans[None], g.shape).keypoints[0]
