@@ -92,20 +92,10 @@ def lowpass_baseline(
     if frame == "object":
         kp = lowpass_keypoints(track.keypoints, sigma, edges=edges)
     elif frame == "world":
-        kp = _to_object(track, lowpass_keypoints(track.world_keypoints(), sigma, edges=edges))
+        kp = track.to_object(lowpass_keypoints(track.world_keypoints(), sigma, edges=edges))
     else:
         raise GshoiError(f"low-pass frame must be 'object' or 'world', got {frame!r}")
     return _fit(track, kp, fit)
-
-
-def _to_object(track: PoseTrack, world: np.ndarray) -> np.ndarray:
-    """World-frame points [F, N, 3] in ``track``'s object frame (the inverse of ``to_world``)."""
-    import torch
-
-    from gshoi.geometry import axis_angle_to_matrix
-
-    R = axis_angle_to_matrix(torch.from_numpy(track.object_rot.astype(np.float64))).numpy()  # [F, 3, 3]
-    return np.einsum("fji,fnj->fni", R, world - track.object_trans.astype(np.float64)[:, None])
 
 
 def fit_baseline(track: PoseTrack, fit: Fit) -> PoseTrack:

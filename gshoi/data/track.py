@@ -98,16 +98,24 @@ class PoseTrack:
     def to_world(self, points: np.ndarray) -> np.ndarray:
         """Object-frame points ``[F, N, 3]`` (one set per frame) in the world frame, ``[F, N, 3]``
         float32: ``R(object_rot[f]) @ p + object_trans[f]``."""
+        R, pts = self._object_rotations(points, "to_world")
+        world = np.einsum("fij,fnj->fni", R, pts) + self.object_trans.astype(np.float64)[:, None]
+        return world.astype(np.float32)
+
+    def to_object(self, points: np.ndarray) -> np.ndarray:
+        """World-frame points ``[F, N, 3]`` in the object frame, ``[F, N, 3]`` float64: the inverse
+        of :meth:`to_world`, ``R(object_rot[f])ᵀ (p − object_trans[f])``."""
+        R, pts = self._object_rotations(points, "to_object")
+        return np.einsum("fji,fnj->fni", R, pts - self.object_trans.astype(np.float64)[:, None])
+
+    def _object_rotations(self, points: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+        """(object rotations [F, 3, 3], points [F, N, 3]) in float64, the points' shape checked."""
         from gshoi.geometry import axis_angle_to_matrix
 
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 3 or pts.shape[0] != len(self) or pts.shape[2] != 3:
-            raise GshoiError(
-                f"to_world needs points [{len(self)}, N, 3] (one set per frame), got {pts.shape}"
-            )
-        R = axis_angle_to_matrix(torch.from_numpy(self.object_rot.astype(np.float64))).numpy()  # [F, 3, 3]
-        world = np.einsum("fij,fnj->fni", R, pts) + self.object_trans.astype(np.float64)[:, None]
-        return world.astype(np.float32)
+            raise GshoiError(f"{what} needs points [{len(self)}, N, 3] (one set per frame), got {pts.shape}")
+        return axis_angle_to_matrix(torch.from_numpy(self.object_rot.astype(np.float64))).numpy(), pts
 
     def world_keypoints(self) -> np.ndarray:
         """[F, 21, 3] keypoints in the world frame (the object-frame :attr:`keypoints` moved by the

@@ -171,8 +171,6 @@ def test_world_frame_lowpass_blurs_a_carried_hand_the_object_frame_does_not():
     """A hand still in the object frame while the object accelerates: smoothing in the object
     frame returns it unchanged (a constant), smoothing the world keypoints does not; for a still
     object the two frames give the same keypoints."""
-    from gshoi.baselines import _to_object
-
     hand = OpenHand()
     F = 30
     pose = named_pose(hand, "grasp").expand(F, 16, 3).clone()
@@ -183,9 +181,9 @@ def test_world_frame_lowpass_blurs_a_carried_hand_the_object_frame_does_not():
     rot[:, 0] = 0.5 * u**2
     carried = PoseTrack.from_pose(hand, pose, torch.zeros(F, 3), object_rot=rot, object_trans=lift)
     kp = carried.keypoints.astype(np.float64)
-    np.testing.assert_allclose(_to_object(carried, carried.world_keypoints()), kp, atol=1e-6)
+    np.testing.assert_allclose(carried.to_object(carried.world_keypoints()), kp, atol=1e-6)
     obj = lowpass_keypoints(kp, 3.0)
-    world = _to_object(carried, lowpass_keypoints(carried.world_keypoints(), 3.0))
+    world = carried.to_object(lowpass_keypoints(carried.world_keypoints(), 3.0))
     np.testing.assert_allclose(obj, kp, atol=1e-6)
     assert np.linalg.norm(world - kp, axis=-1).max() > 1e-3  # > 1 mm of blur somewhere
     still = PoseTrack.from_pose(hand, pose, torch.zeros(F, 3))
