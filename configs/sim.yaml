@@ -70,9 +70,17 @@ hand:
   armature: 2.0e-4
   # Actuator damping as a fraction of critical (kv from kp and the joint inertia).
   dampratio: 1.0
-  # Flexion targets are this much further closed than the pose: the grip a holding hand
-  # applies (torque ~ kp x squeeze when a finger is blocked by the object).
+  # The grip a holding hand applies (sim/squeeze.py): actuator targets past the pose.
+  # "flexion": every flexion target squeeze_rad further closed (torque ~ kp x squeeze when a
+  # finger is blocked). "contact": each finger within squeeze_reach_mm of the object gets the
+  # torque J^T (f n) that presses its contact points along their normals with
+  # squeeze_force_n newtons (targets offset by torque / kp, capped at squeeze_max_rad), so a
+  # fingertip pad is pushed into the surface instead of curled across it.
+  squeeze: contact
   squeeze_rad: 0.15
+  squeeze_force_n: 3.0
+  squeeze_reach_mm: 3.0
+  squeeze_max_rad: 0.4
   # Fingers do not sag under their own weight (a living hand holds its pose).
   gravcomp: true
   # Joint limits = the hand model's anatomical limits widened by this much, and never

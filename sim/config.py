@@ -66,7 +66,11 @@ class HandConfig:
     density: float = 1000.0
     armature: float = 2e-4
     dampratio: float = 1.0
+    squeeze: str = "contact"
     squeeze_rad: float = 0.15
+    squeeze_force_n: float = 3.0
+    squeeze_reach_mm: float = 3.0
+    squeeze_max_rad: float = 0.4
     gravcomp: bool = True
     limit_margin_rad: float = 0.1
     kp: dict[str, Triple] = field(

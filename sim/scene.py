@@ -27,6 +27,7 @@ import numpy as np
 from gshoi.errors import GshoiError, require
 from sim import constants as C
 from sim.config import HandConfig, SimConfig, load_config
+from sim.squeeze import squeeze_offsets
 
 if TYPE_CHECKING:
     from sim.objects import ObjectAsset
@@ -420,7 +421,12 @@ def apply_frame(scene: Scene, data, state: FrameState, *, squeeze: bool = True) 
     q = np.asarray(state.q, np.float64)
     target = q.copy()
     if squeeze:
-        target[:, 2] += scene.config.hand.squeeze_rad
+        if scene.config.hand.squeeze == "contact":  # the offsets depend on the frame's contacts
+            data.qpos[scene.hand_qadr.ravel()] = q.ravel()
+            a = scene.object_qadr
+            data.qpos[a : a + 7] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+            mujoco.mj_forward(m, data)
+        target += squeeze_offsets(scene, data, q)
     # Joint ranges never exclude the frame's own angles or targets.
     rng = scene.base_range.copy()
     rng[..., 0] = np.minimum(rng[..., 0], np.minimum(q, target) - 1e-3)

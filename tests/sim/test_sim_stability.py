@@ -147,7 +147,7 @@ def _steps(scene, seconds: float) -> int:
 @dataclass
 class Box:
     """A 5 × 4 × 8 cm box (base at z = 0) held by a constructed side grasp, in a light (500 kg/m³,
-    80 g) and a heavy (10 000 kg/m³, 1.6 kg) version: same geometry, same grasp."""
+    80 g) and a heavy (2 000 kg/m³, 320 g) version: same geometry, same grasp."""
 
     light: object
     heavy: object
@@ -168,7 +168,7 @@ def box(setup, tmp_path_factory) -> Box:
         build_scene(
             hand, mesh, track.shape, load_config(overrides={"object": {"cache_dir": cache, "density": rho}})
         )
-        for rho in (500.0, 10000.0)
+        for rho in (500.0, 2000.0)
     ]
     state = frame_states(hand, track.pose.numpy(), track.trans, track.shape)[0]
     return Box(scenes[0], scenes[1], state)
@@ -219,7 +219,7 @@ def test_settle_held_box_passes_six_of_six(box):
 
 
 def test_heavy_box_slips_and_early_abort_stops_at_the_limit(box):
-    """The same grip on a box 20 times heavier: the settle (no gravity) still holds it, but it slips
+    """The same grip on a box four times heavier: the settle (no gravity) still holds it, but it slips
     out in some directions. Early abort ends those runs at the first step past the displacement
     limit, long before the full duration, and gives
     the verdicts of the full-length runs."""
@@ -283,9 +283,11 @@ def test_min_rate_stops_the_test_once_out_of_reach(box):
 
 
 def test_release_fails_what_only_the_settling_moved(setup, firm):
-    """With a 2 mm tolerance, the squeeze alone (gravity off) moves the can further than that, so the
-    release criterion fails every direction; measured from the settled pose the can holds in all."""
+    """With a 2 mm tolerance, the flexion squeeze alone (gravity off) moves the can further than
+    that, so the release criterion fails every direction; measured from the settled pose the can
+    holds in all."""
     scene = _with_stability(setup.scene, success_disp_mm=2.0)
+    scene.config.hand.squeeze = "flexion"  # read at run time (apply_frame), like the stability settings
     state = firm[0]
     release = six_direction_test(scene, state, criterion="release")
     settled = six_direction_test(scene, state, criterion="settle")
