@@ -25,19 +25,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from gshoi.errors import GshoiError, require
+from gshoi.hand.topology import FINGER_JOINTS, FINGERS
 
 if TYPE_CHECKING:
     from sim.scene import Scene
 
 SQUEEZE_MODES = ("flexion", "contact")
-#: MANO joints 1…15 per finger, in the scene's joint order (rows of ``Scene.hand_qadr``).
-FINGER_ROWS = {
-    "index": (0, 1, 2),
-    "middle": (3, 4, 5),
-    "pinky": (6, 7, 8),
-    "ring": (9, 10, 11),
-    "thumb": (12, 13, 14),
-}
+#: MANO joints 1…15 per finger, in the scene's joint order (rows of ``Scene.hand_qadr``: joint k
+#: is row k − 1).
+FINGER_ROWS: dict[str, tuple[int, ...]] = {f: tuple(k - 1 for k in FINGER_JOINTS[f]) for f in FINGERS}
 
 
 def check_mode(mode: str) -> str:
