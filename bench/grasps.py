@@ -1,7 +1,7 @@
 """Grasp synthesis benchmark (issue 14): acceptance, throughput, kinds, object motion, GT penetration.
 
     .venv/bin/python bench/grasps.py [--families all|F,F,...] [--instances 1] [--n 3] [--workers 2]
-                                     [--seed 0] [--out FILE.json]
+                                     [--seed 0] [--squeeze contact|flexion] [--out FILE.json]
     .venv/bin/python bench/grasps.py --synth v1 --families can,box,torus,book --n 4 [--no-filter]
 
 Prints one JSON object (and writes it to ``--out``).
@@ -78,11 +78,14 @@ def _one_object(job: dict) -> dict:
 
     ss.SimGrasper.attempt = counting
     try:
+        from sim.config import load_config
+
         hand = OpenHand(side="right")
         mesh = make_object(job["family"], job["object_seed"])
+        config = load_config(overrides={"hand": {"squeeze": job["squeeze"]}})
         t0 = time.perf_counter()
         seqs = ss.synthesize_sim_grasps(hand, mesh, job["n"], seed=job["seed"], kinds=job["kinds"],
-                                        object_id=job["oid"])  # fmt: skip
+                                        object_id=job["oid"], config=config)  # fmt: skip
         dt = time.perf_counter() - t0
     finally:
         ss.SimGrasper.attempt = real
@@ -151,7 +154,8 @@ def main_sim(args: argparse.Namespace) -> dict:
             oid = object_id(f, i)
             kinds = object_kinds({"synth": "sim", "grasp_kinds": None}, len(jobs))
             seed = derive_seed(args.seed, oid, "grasps")
-            job = {"family": f, "object_seed": i, "oid": oid, "n": args.n, "seed": seed, "kinds": kinds}
+            job = {"family": f, "object_seed": i, "oid": oid, "n": args.n, "seed": seed, "kinds": kinds,
+                   "squeeze": args.squeeze}  # fmt: skip
             jobs.append(job)
     method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
     t0 = time.perf_counter()
@@ -272,6 +276,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="dataset seed of the grasp seeds (v1: the seed)")
     ap.add_argument("--object-seed", type=int, default=0, help="v1: the object seed")
     ap.add_argument("--no-filter", action="store_true", help="v1: no six-direction filter")
+    ap.add_argument("--squeeze", choices=("contact", "flexion"), default="contact",
+                    help="sim: the grip's squeeze (hand.squeeze, sim/squeeze.py)")  # fmt: skip
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR if args.synth == "sim" else logging.WARNING)

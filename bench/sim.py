@@ -108,15 +108,18 @@ def _early_abort(hand, mesh, cfg, pose, trans, n: int, seed: int) -> dict:
 
 
 def _settle_table(hand, cfg) -> dict:
-    """Constructed grasps (can, a 5 x 4 x 8 cm box, the mug from three sides): the settle
-    displacement after 0.5 and 1 s, the rates of both criteria, the displacement range over
-    the directions."""
+    """Constructed grasps (can, a 5 x 4 x 8 cm box, the mug from three sides), per squeeze
+    mode (``hand.squeeze``): the settle displacement after 0.5 and 1 s, the rates of both
+    criteria, the displacement range over the directions."""
+    import copy
+
     import mujoco
     import trimesh
 
     from gshoi.data.shapes import make_shape
     from sim.constructed_grasp import side_grasp
     from sim.scene import build_scene, frame_states
+    from sim.squeeze import SQUEEZE_MODES
     from sim.stability import settle, six_direction_test
 
     box = trimesh.creation.box(extents=(0.05, 0.04, 0.08))
@@ -124,24 +127,28 @@ def _settle_table(hand, cfg) -> dict:
     cases = [("can", make_shape("cylinder"), "+x"), ("box_5x4x8cm", box, "+x")]
     mug = make_shape("mug")
     cases += [(f"mug{a}", mug, a) for a in ("-x", "-y", "+y")]
-    out = {}
+    out: dict = {}
     scenes: dict[int, object] = {}
     for name, mesh, approach in cases:
-        scene = scenes.setdefault(id(mesh), build_scene(hand, mesh, config=cfg))
+        base = scenes.setdefault(id(mesh), build_scene(hand, mesh, config=cfg))
         pose, trans = side_grasp(hand, mesh, approach=approach)
         state = frame_states(hand, pose[None], trans[None])[0]
-        row: dict = {}
-        for T in (0.5, 1.0):
-            r = settle(scene, state, mujoco.MjData(scene.model), seconds=T)
-            row[f"settle_disp_mm_{T:g}s"] = round(r["settle_disp_mm"], 2)
-        for crit in ("release", "settle"):
-            r = six_direction_test(scene, state, criterion=crit, early_abort=False)
-            d = [v["disp_mm"] for v in r["directions"].values()]
-            row[crit] = {
-                "success_6dir": round(r["success_6dir"], 3),
-                "disp_mm": [round(min(d), 2), round(max(d), 2)],
-            }
-        out[name] = row
+        for mode in SQUEEZE_MODES:
+            scene = copy.copy(base)
+            scene.config = copy.deepcopy(base.config)
+            scene.config.hand.squeeze = mode
+            row: dict = {}
+            for T in (0.5, 1.0):
+                r = settle(scene, state, mujoco.MjData(scene.model), seconds=T)
+                row[f"settle_disp_mm_{T:g}s"] = round(r["settle_disp_mm"], 2)
+            for crit in ("release", "settle"):
+                r = six_direction_test(scene, state, criterion=crit, early_abort=False)
+                d = [v["disp_mm"] for v in r["directions"].values()]
+                row[crit] = {
+                    "success_6dir": round(r["success_6dir"], 3),
+                    "disp_mm": [round(min(d), 2), round(max(d), 2)],
+                }
+            out.setdefault(name, {})[mode] = row
     return out
 
 
