@@ -43,7 +43,8 @@ def antipodal_pairs(
     min_z: float = 0.006,
     section: bool = False,
 ) -> Pairs:
-    """Up to ``n`` rays from area-weighted surface samples, inwards along −n1; the antipodal pairs.
+    """Rays from ``n`` area-weighted surface samples, inwards along −n1 (and along its horizontal
+    part where that is within ``cone_deg`` of it); the antipodal pairs.
 
     ``section=False`` ends each pair where the ray first leaves the material (a wall, a handle
     bar, a rim: what fingertips pinch); ``section=True`` where it leaves the object for good (the
@@ -55,30 +56,44 @@ def antipodal_pairs(
 
 
 def antipodal_pair_sets(
-    mesh: trimesh.Trimesh, n: int = 3000, *, seed: int = 0, cone_deg: float = 25.0, min_z: float = 0.006
+    mesh: trimesh.Trimesh,
+    n: int = 3000,
+    *,
+    seed: int = 0,
+    cone_deg: float = 25.0,
+    min_z: float = 0.006,
 ) -> dict[bool, Pairs]:
     """Both sets of :func:`antipodal_pairs` (``False``: first exit, ``True``: section) from one
     pass of the same rays (every ray's hits once, instead of casting each ray twice)."""
     pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
     n1 = mesh.face_normals[fid]
-    origins = pts - 1e-5 * n1
+    cos = np.cos(np.radians(cone_deg))
+    # Rays along -n1, and also along its horizontal part where that lies within the cone: a
+    # cone's or a bottle shoulder's slanted side has its opposite side across a horizontal axis,
+    # which the inward normal misses (it runs down into the base); horizontal axes are also the
+    # ones a hand reaches above the table.
+    horiz = -n1 * np.array([1.0, 1.0, 0.0])
+    hn = np.linalg.norm(horiz, axis=1)
+    tilt = (hn > 1e-3) & (hn < 1 - 1e-6) & (hn >= cos)  # angle(horiz, -n1) = acos(hn)
+    src = np.concatenate([np.arange(len(pts)), np.flatnonzero(tilt)])
+    dirs = np.concatenate([-n1, horiz[tilt] / hn[tilt, None]])
+    origins = pts[src] - 1e-5 * n1[src]
     V = np.ascontiguousarray(mesh.vertices, np.float64)
     F = np.ascontiguousarray(mesh.faces, np.int64)
     found: dict[bool, tuple[list, list, list]] = {False: ([], [], []), True: ([], [], [])}
-    for i in range(len(pts)):
-        hits = igl.ray_mesh_intersect(origins[i], -n1[i], V, F, first=False)
+    for i in range(len(src)):
+        hits = igl.ray_mesh_intersect(origins[i], dirs[i], V, F, first=False)
         if hits:
             for sec, h in ((False, hits[0]), (True, hits[-1])):  # sorted: [0] first, [-1] last
                 ray_idx, tri, locs = found[sec]
                 ray_idx.append(i)
                 tri.append(int(h[0]))
-                locs.append(origins[i] - float(h[1]) * n1[i])
-    cos = np.cos(np.radians(cone_deg))
+                locs.append(origins[i] + float(h[1]) * dirs[i])
     out = {}
     for sec, (ray_idx, tri, locs) in found.items():
         ray_idx = np.asarray(ray_idx, np.int64)
         locs = np.asarray(locs, np.float64).reshape(-1, 3)
-        p1, m1 = pts[ray_idx], n1[ray_idx]
+        p1, m1 = pts[src[ray_idx]], n1[src[ray_idx]]
         n2 = mesh.face_normals[np.asarray(tri, np.int64)]
         axis = locs - p1
         w = np.linalg.norm(axis, axis=1)
@@ -87,3 +102,4 @@ def antipodal_pair_sets(
         ok &= (p1[:, 2] > min_z) & (locs[:, 2] > min_z)
         out[sec] = Pairs(p1[ok], m1[ok], locs[ok], n2[ok])
     return out
+

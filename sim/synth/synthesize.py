@@ -42,6 +42,9 @@ MAX_DRIFT_MM = 10.0
 #: Attempt outcomes, from the earliest stage to acceptance.
 OUTCOMES = ("no_pair", "place", "contacts", "penetration", "approach", "stability", "drift", "accepted")
 PAIRS_PER_ATTEMPT = 4
+#: Largest angle (deg) between a pair's axis and either inward normal: inside the friction cone
+#: of the scene's hand-object friction 0.8 (38.7 deg) with a margin; a cone's 32 deg side passes.
+PAIR_CONE_DEG = 35.0
 PLACEMENTS_PER_PAIR = 3
 CANDIDATES_PER_ATTEMPT = 6
 #: Antipodal kinds draw pairs with weight exp(-d / COM_SCALE), d the distance (m) of the pair's
@@ -96,7 +99,7 @@ class SimGrasper:
         self.parts = geom_parts(self.scene)
         self.collide = HullCollider(self.scene)
         self.placer = Placer(hand, mesh, self.shape, self.collide)
-        self.pairs = antipodal_pair_sets(mesh, 1500, seed=seed)
+        self.pairs = antipodal_pair_sets(mesh, 1500, seed=seed, cone_deg=PAIR_CONE_DEG)
         self.sdf = MeshSDF.of(mesh)
         com = np.asarray(mesh.center_mass, np.float64)
         self._com_offset = {sec: _line_distance(com, p.p1, p.p2) for sec, p in self.pairs.items()}
@@ -292,7 +295,12 @@ def synthesize_sim_grasps(
     progress: bool = False,
     **_ignored,
 ) -> list[GraspSequence]:
-    """Up to ``n`` accepted sequences of ``mesh``; attempt ``a`` uses kind ``kinds[a % len(kinds)]``."""
+    """Up to ``n`` accepted sequences of ``mesh``, the attempts cycling through ``kinds``.
+
+    A kind the object has no pair for (``no_pair``: no pair of its width, which no seed changes)
+    leaves the rotation after its first attempt, which does not count towards ``max_attempts``
+    (default 6 n): a can is never pinched, and its attempts go to the kinds it affords.
+    """
     from tqdm import tqdm
 
     kinds = tuple(kinds or GRASP_KINDS)
@@ -304,17 +312,23 @@ def synthesize_sim_grasps(
     outcomes: Counter = Counter()
     t0 = time.perf_counter()
     bar = tqdm(total=n, desc=f"grasps {object_id}", disable=not progress)
-    for a in range(max_attempts):
-        if len(out) >= n:
-            break
-        kind = kinds[a % len(kinds)]
+    active = list(kinds)
+    a = k = spent = 0
+    while spent < max_attempts and len(out) < n and active:
+        kind = active[k % len(active)]
         ta = time.perf_counter()
         seq, outcome, stats = g.attempt(kind, np.random.default_rng([seed, a]), fps=fps)
         outcomes[f"{kind}:{outcome}"] += 1
         log.debug("%s attempt %d (%s): %s %s", object_id, a, kind, outcome, stats)
+        a += 1
+        if outcome == "no_pair":
+            active.remove(kind)  # the next kind takes its place in the rotation
+        else:
+            k += 1
+            spent += 1
         if seq is not None:
             seq.track.object_id = object_id
-            seq.stats.update(attempt=a, attempts=a + 1, time_s=time.perf_counter() - ta)
+            seq.stats.update(attempt=a - 1, attempts=a, time_s=time.perf_counter() - ta)
             out.append(seq)
             bar.update()
     bar.close()

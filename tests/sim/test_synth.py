@@ -19,15 +19,24 @@ from sim.synth.synthesize import _state
 from sim.synth.templates import GraspTemplate, template
 
 
-def test_pairs_of_a_sphere_are_diameters():
+def test_pairs_of_a_sphere_are_diameters_or_horizontal_chords():
+    """Rays along −n1 cross a sphere through its centre; those along −n1's horizontal part (within
+    the cone) cross it horizontally through its vertical axis: width 2·sqrt(r² − (z − r)²)."""
     r = 0.03
     m = trimesh.creation.icosphere(subdivisions=4, radius=r)
     m.apply_translation([0, 0, r])
     p = antipodal_pairs(m, 400, seed=1, min_z=0.005)
     assert len(p) > 100
-    np.testing.assert_allclose(p.width, 2 * r, atol=1e-3)
-    np.testing.assert_allclose(0.5 * (p.p1 + p.p2), np.tile([0, 0, r], (len(p), 1)), atol=1.5e-3)
-    assert (np.einsum("ij,ij->i", p.n1, p.n2) < -0.9).all()
+    mid = 0.5 * (p.p1 + p.p2)
+    chord = np.abs(p.p1[:, 2] - p.p2[:, 2]) < 2e-5  # horizontal (rays start 1e-5 inside the surface)
+    diameter = ~chord
+    assert diameter.sum() > 100 and chord.sum() > 20
+    np.testing.assert_allclose(p.width[diameter], 2 * r, atol=1e-3)
+    np.testing.assert_allclose(mid[diameter], np.tile([0, 0, r], (diameter.sum(), 1)), atol=1.5e-3)
+    z = mid[chord, 2]
+    np.testing.assert_allclose(p.width[chord], 2 * np.sqrt(r**2 - (z - r) ** 2), atol=1e-3)
+    np.testing.assert_allclose(mid[chord, :2], 0.0, atol=1.5e-3)
+    assert (np.einsum("ij,ij->i", p.n1, p.n2) < -0.4).all()  # within 25° of the axis each: ≥ −cos 50°
 
 
 def test_pairs_of_a_box_are_its_extents():
@@ -203,3 +212,26 @@ def test_thin_walled_objects_yield_accepted_grasps(hand, family):
     assert seqs, f"no accepted power grasp of {family} in 8 attempts"
     assert seqs[0].stats["max_penetration_mm"] <= 1.0
     assert seqs[0].track.phase is not None
+
+
+def test_kinds_without_pairs_leave_the_rotation(monkeypatch):
+    """A kind that finds no pair of its width (no_pair, whatever the seed) is tried once and then
+    dropped; its attempt does not count towards max_attempts, the other kinds keep rotating."""
+    from sim.synth import synthesize as ss
+
+    calls: list[str] = []
+
+    class Fake:
+        def __init__(self, *a, **kw):
+            pass
+
+        def attempt(self, kind, rng, **kw):
+            calls.append(kind)
+            if kind == "pinch":
+                return None, "no_pair", {}
+            return None, "stability", {}
+
+    monkeypatch.setattr(ss, "SimGrasper", Fake)
+    out = ss.synthesize_sim_grasps(None, None, 2, seed=0, kinds=("power", "pinch", "hook"), max_attempts=5)
+    assert out == []
+    assert calls == ["power", "pinch", "hook", "power", "hook", "power"]
