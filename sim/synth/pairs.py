@@ -102,4 +102,3 @@ def antipodal_pair_sets(
         ok &= (p1[:, 2] > min_z) & (locs[:, 2] > min_z)
         out[sec] = Pairs(p1[ok], m1[ok], locs[ok], n2[ok])
     return out
-

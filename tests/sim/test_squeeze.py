@@ -15,7 +15,14 @@ from gshoi.hand.topology import MANO_JOINT_NAMES
 from sim.config import load_config
 from sim.constructed_grasp import side_grasp
 from sim.scene import build_scene, frame_states
-from sim.squeeze import FINGER_ROWS, _finger_contacts, _row_of_body, balanced_forces, check_mode, squeeze_offsets
+from sim.squeeze import (
+    FINGER_ROWS,
+    _finger_contacts,
+    _row_of_body,
+    balanced_forces,
+    check_mode,
+    squeeze_offsets,
+)
 
 
 def _net(normals, forces):
@@ -55,7 +62,7 @@ def test_finger_rows_name_their_fingers():
 
 
 def test_unknown_mode_is_refused():
-    with pytest.raises(GshoiError, match="hand.squeeze must be one of"):
+    with pytest.raises(GshoiError, match=r"hand\.squeeze must be one of"):
         check_mode("harder")
 
 
