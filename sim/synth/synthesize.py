@@ -42,9 +42,11 @@ MAX_DRIFT_MM = 10.0
 #: Attempt outcomes, from the earliest stage to acceptance.
 OUTCOMES = ("no_pair", "place", "contacts", "penetration", "approach", "stability", "drift", "accepted")
 PAIRS_PER_ATTEMPT = 4
-#: Largest angle (deg) between a pair's axis and either inward normal: inside the friction cone
-#: of the scene's hand-object friction 0.8 (38.7 deg) with a margin; a cone's 32 deg side passes.
-PAIR_CONE_DEG = 35.0
+#: Largest angle (deg) between a pair's axis and either inward normal: about 0.65 of the friction
+#: cone of the scene's hand-object friction 0.8 (38.7 deg). 35 deg gave the wide cone (32 deg
+#: sides) pairs, but its pads slid off them: 0 of 15 simulated accepted, bench all-family
+#: acceptance 0.28 -> 0.24.
+PAIR_CONE_DEG = 25.0
 PLACEMENTS_PER_PAIR = 3
 CANDIDATES_PER_ATTEMPT = 6
 #: Antipodal kinds draw pairs with weight exp(-d / COM_SCALE), d the distance (m) of the pair's
