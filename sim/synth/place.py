@@ -27,9 +27,15 @@ import torch
 
 from gshoi.geometry import axis_angle_to_matrix, matrix_to_axis_angle
 from gshoi.hand.poses import named_euler
+from gshoi.mesh import MeshSDF
 from sim.synth.pairs import Pairs
 from sim.synth.templates import GraspTemplate
 
+#: Antipodal pads: each pad keypoint's nearest surface normal within this angle (deg) of its
+#: pair point's normal, and the keypoint at most this far (m) from the surface (the pad's
+#: skin is about 7 mm thick over the keypoint).
+PAD_FACE_DEG = 45.0
+PAD_FACE_DIST = 0.015
 #: collide(euler [K,15,3], global_orient [K,3], trans [K,3]) -> (penetration [K] m, lowest z [K] m)
 Collide = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -75,6 +81,7 @@ class Placer:
         self.side = getattr(hand, "side", "right")
         pts, fid = trimesh.sample.sample_surface(mesh, 4000, seed=0)
         self.samples, self.sample_normals = np.asarray(pts), np.asarray(mesh.face_normals[fid])
+        self.sdf = MeshSDF.of(mesh)
         self.last_reject = ""
         fist = named_euler("fist", torch.float64)
         if self.side == "left":
@@ -176,8 +183,11 @@ class Placer:
         stats = {"mode": "wrap", "width_mm": 1e3 * float(pairs.width[i]), "_closed": closed}
         return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, limit, backoff_dir=n1)
 
-    def _contact_points(self, t: GraspTemplate, closed, pre, w: float) -> tuple[np.ndarray, np.ndarray]:
-        """The two sides' points [3], [3] (wrist frame) where the closing ramp's aperture reaches w."""
+    def _contact_points(
+        self, t: GraspTemplate, closed, pre, w: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The two sides' points [3], [3] (wrist frame) where the closing ramp's aperture reaches
+        w, and all keypoints [21, 3] there."""
         mask = torch.as_tensor(t.closing_mask())
         target = pre.clone()
         target[mask] = closed[mask]
@@ -188,7 +198,7 @@ class Placer:
         ap = np.linalg.norm(a - b, axis=1) - t.pad
         hit = np.flatnonzero(ap <= w)
         c = int(hit[0]) if len(hit) else int(np.argmin(ap))
-        return a[c], b[c]
+        return a[c], b[c], kps[c]
 
     def _antipodal(self, t, pairs, i, rng, *, limit=4, spins=12, max_pen=0.5e-3, table_z=-1e-3):
         p1, p2 = pairs.p1[i], pairs.p2[i]
@@ -209,12 +219,34 @@ class Placer:
         # flexion, the others held): the first step whose aperture is down to the width. The two
         # sides' points there go onto p1 and p2, so the pads land on the pair itself, not wherever
         # their arcs cross the surface (off the axis, on one side of a can).
-        a_c, b_c = self._contact_points(t, closed, pre, w)
+        a_c, b_c, kp_c = self._contact_points(t, closed, pre, w)
         u = (b_c - a_c) / np.linalg.norm(b_c - a_c)
         axis = (p2 - p1) / w
         ang = rng.uniform(0, 2 * math.pi) + np.arange(spins) * (2 * math.pi / spins)
         R = _rodrigues(axis, ang) @ _rot_between(u, axis)
         trans = (0.5 * (p1 + p2))[None] - R @ (0.5 * (a_c + b_c))
+        on = self._pads_on_faces(t, kp_c, R, trans, pairs.n1[i], pairs.n2[i])
+        if not on.any():
+            self.last_reject = "antipodal: a pad off the pair's faces at every spin"
+            return []
+        R, trans = R[on], trans[on]
         _, n_h, _ = self.palm_frame(kps[j])
         stats = {"mode": "antipodal", "width_mm": 1e3 * w, "aperture_mm": 1e3 * ap[j], "_closed": closed}
         return self._choose(pre, R, trans, n_h, max_pen, table_z, rng, stats, limit)
+
+    def _pads_on_faces(self, t, kp, R, trans, n1, n2, *, max_deg=PAD_FACE_DEG, max_dist=PAD_FACE_DIST):
+        """[K] bool: at the contact step each side's pad keypoints (every one of them, not only
+        their mean, which is on the pair) lie over the surface facing their pair point's way.
+
+        A tripod whose spin stacks the index above the middle puts the index on a box's top face
+        (it then presses the box down, out of the grip) while the mean of the two pads is on the
+        side; such spins are dropped before the hull check. kp [21, 3] (wrist frame), R
+        [K, 3, 3], trans [K, 3], n1, n2 [3] the outward normals at p1 (side_a) and p2.
+        """
+        ids = list(t.side_a) + list(t.opposing)
+        want = np.array([n1] * len(t.side_a) + [n2] * len(t.opposing))  # [P, 3]
+        pts = np.einsum("kij,pj->kpi", R, kp[ids]) + trans[:, None]  # [K, P, 3]
+        s, _, nrm = self.sdf.closest(pts.reshape(-1, 3))
+        s, nrm = s.reshape(len(R), len(ids)), nrm.reshape(len(R), len(ids), 3)
+        facing = np.einsum("kpi,pi->kp", nrm, want) >= math.cos(math.radians(max_deg))
+        return (facing & (np.abs(s) <= max_dist)).all(1)

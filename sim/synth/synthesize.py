@@ -22,7 +22,6 @@ from gshoi.data.grasps import GraspSequence
 from gshoi.data.track import PHASES, PoseTrack
 from gshoi.errors import GshoiError
 from gshoi.geometry import axis_angle_to_matrix, matrix_to_axis_angle
-from gshoi.mesh import MeshSDF
 from sim.config import SimConfig, load_config
 from sim.scene import FrameState, _quat, build_scene
 from sim.stability import six_direction_test
@@ -102,7 +101,7 @@ class SimGrasper:
         self.collide = HullCollider(self.scene)
         self.placer = Placer(hand, mesh, self.shape, self.collide)
         self.pairs = antipodal_pair_sets(mesh, 1500, seed=seed, cone_deg=PAIR_CONE_DEG)
-        self.sdf = MeshSDF.of(mesh)
+        self.sdf = self.placer.sdf
         com = np.asarray(mesh.center_mass, np.float64)
         self._com_offset = {sec: _line_distance(com, p.p1, p.p2) for sec, p in self.pairs.items()}
 

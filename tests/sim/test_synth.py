@@ -235,3 +235,26 @@ def test_kinds_without_pairs_leave_the_rotation(monkeypatch):
     out = ss.synthesize_sim_grasps(None, None, 2, seed=0, kinds=("power", "pinch", "hook"), max_attempts=5)
     assert out == []
     assert calls == ["power", "pinch", "hook", "power", "hook", "power"]
+
+
+def test_tripod_pads_must_sit_on_the_pair_faces(hand):
+    """A tripod whose thumb and two finger pads lie on a box's opposite side faces passes; the same
+    pads turned 60° about the pair axis put the index over the top face (nearest surface facing
+    up, 23 mm away) and the placement is dropped."""
+    from scipy.spatial.transform import Rotation
+
+    from sim.synth.place import Placer
+
+    box = trimesh.creation.box(extents=(0.04, 0.06, 0.06))
+    box.apply_translation([0, 0, 0.03])  # side faces y = ±0.03, top z = 0.06
+    placer = Placer(hand, box, torch.zeros(hand.shape_dim), collide=lambda *a: None)
+    kp = np.zeros((21, 3))
+    kp[4] = (0.0, -0.037, 0.0)  # thumb tip, 7 mm outside the −y face
+    kp[8] = (0.0, 0.037, 0.012)  # index tip
+    kp[12] = (0.0, 0.037, -0.012)  # middle tip
+    R = np.stack([np.eye(3), Rotation.from_euler("x", 60, degrees=True).as_matrix()])
+    trans = np.array([[0.0, 0.0, 0.03], [0.0, 0.0, 0.045]])
+    ok = placer._pads_on_faces(
+        template("precision"), kp, R, trans, np.array([0.0, -1, 0]), np.array([0.0, 1, 0])
+    )
+    assert ok.tolist() == [True, False]
