@@ -1,4 +1,5 @@
-"""``gshoi dataset make`` (build the benchmark), ``gshoi dataset show`` (contact sheets, a video)."""
+"""``gshoi dataset make`` (build the benchmark), ``gshoi dataset show`` (contact sheets, a video),
+``gshoi dataset summary`` (what a built dataset holds)."""
 
 from __future__ import annotations
 
@@ -114,6 +115,13 @@ def _cmd_make(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_summary(args: argparse.Namespace) -> int:
+    from gshoi.data.dataset import Dataset, manifest_summary
+
+    print(json.dumps(manifest_summary(Dataset.open(args.dir).manifest), indent=2))
+    return 0
+
+
 def _cmd_show(args: argparse.Namespace) -> int:
     from gshoi.data import contact_sheet as cs
 
@@ -138,7 +146,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``gshoi dataset make`` and ``gshoi dataset show`` to the main CLI."""
+    """Add ``gshoi dataset make``, ``show`` and ``summary`` to the main CLI."""
     ds = subparsers.add_parser("dataset", help="the synthetic hand-object benchmark dataset")
     sub = ds.add_subparsers(dest="dataset_cmd", required=True)
     p = sub.add_parser("make", help="build (or resume) a benchmark dataset directory")
@@ -184,3 +192,8 @@ def register(subparsers) -> None:
     s.add_argument("--fps", type=float, default=None, help="--video: frame rate (default: the track's)")
     s.add_argument("--quiet", action="store_true", help="--video: no progress bar")
     s.set_defaults(func=_cmd_show)
+    m = sub.add_parser(
+        "summary", help="JSON: sequences per split, kind and family, object motion, noise, timings"
+    )
+    m.add_argument("dir", help="dataset directory")
+    m.set_defaults(func=_cmd_summary)

@@ -267,7 +267,8 @@ class DatasetWriter:
 
 
 def manifest_summary(manifest: dict) -> dict:
-    """Counts per split, the noise calibration and the timings of a dataset manifest."""
+    """Counts per split, grasp kind and family, the objects' motion, the noise calibration and the
+    timings of a dataset manifest (what ``gshoi dataset make`` and ``gshoi dataset summary`` print)."""
     objs, seqs = manifest["objects"], manifest["sequences"]
     noise = _section(manifest, "noise")
     cal = _section(noise, "calibration")
@@ -278,6 +279,9 @@ def manifest_summary(manifest: dict) -> dict:
         "preset": manifest.get("preset"),
         "objects": {s: count(objs, s) for s in ("train", "val", "test")},
         "sequences": {s: count(seqs, s) for s in ("train", "val", "test")},
+        "sequences_per_kind": _tally(seqs.values(), lambda e: e.get("kind")),
+        "sequences_per_family": _per_family(objs, seqs),
+        "object_motion": _motion(seqs.values()),
         "held_out_families": manifest.get("held_out_families"),
         "pose_std": paper.get("pose_std"),
         "pose_unit": paper.get("pose_unit"),
@@ -285,6 +289,40 @@ def manifest_summary(manifest: dict) -> dict:
         "achieved_mpjpe_mm": noise.get("achieved_mpjpe_mm"),
         "nominal_pose_std_0.4_mpjpe_mm": noise.get("nominal_pose_std_0.4_mpjpe_mm"),
         "timings_s": {k: v for k, v in _section(manifest, "timings").items() if isinstance(v, float)},
+    }
+
+
+def _tally(entries, key) -> dict[str, int]:
+    """Entries per key (``None`` keys as ``"unknown"``), most frequent first."""
+    from collections import Counter
+
+    c = Counter(str(k) if (k := key(e)) is not None else "unknown" for e in entries)
+    return dict(c.most_common())
+
+
+def _per_family(objs: dict, seqs: dict) -> dict[str, int]:
+    """Sequences per object family, families whose objects yielded none included (as 0)."""
+    fam = {oid: str(_section(objs, oid).get("family") or "unknown") for oid in objs}
+    out = dict.fromkeys(sorted(set(fam.values())), 0)
+    for e in seqs.values():
+        f = fam.get(e.get("object"), "unknown")
+        out[f] = out.get(f, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def _motion(entries) -> dict:
+    """The objects' largest displacements (``object_moved_mm``): median, and the share ≥ 5 cm."""
+    moved = [
+        float(e["object_moved_mm"]) for e in entries if isinstance(e.get("object_moved_mm"), int | float)
+    ]
+    if not moved:
+        return {"sequences": 0}
+    from statistics import median
+
+    return {
+        "sequences": len(moved),
+        "median_mm": median(moved),
+        "moved_5cm_fraction": sum(m >= 50.0 for m in moved) / len(moved),
     }
 
 

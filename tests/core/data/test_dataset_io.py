@@ -102,3 +102,25 @@ def test_a_complete_build_opens_silently(tmp_path, caplog):
         with caplog.at_level("WARNING", logger="gshoi.data.dataset"):
             Dataset.open(tmp_path)
     assert not caplog.records
+
+
+def test_summary_counts_kinds_families_and_motion(tmp_path, capsys):
+    """``gshoi dataset summary``: sequences per kind and per family (a family whose objects yielded
+    nothing as 0), the median motion and the share that moved >= 5 cm, from the manifest."""
+    from gshoi.cli.main import main
+
+    mesh = make_shape("box")
+    w = DatasetWriter(tmp_path, preset="tiny", seed=0)
+    w.add_object("box-0000", mesh, None, split="train", meta={"family": "box"})
+    w.add_object("can-0000", mesh, None, split="test", meta={"family": "can"})
+    w.add_object("cup-0000", mesh, None, split="train", meta={"family": "cup"})
+    for i, (kind, moved) in enumerate([("power", 120.0), ("pinch", 30.0), ("power", 80.0)]):
+        w.add_sequence(f"box-0000-s{i}", "box-0000", _track(), kind=kind, object_moved_mm=moved)
+    w.add_sequence("can-0000-s0", "can-0000", _track(oid="can-0000"), kind="hook", object_moved_mm=60.0)
+    w.write_manifest()
+    assert main(["dataset", "summary", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["sequences"] == {"train": 3, "val": 0, "test": 1}
+    assert out["sequences_per_kind"] == {"power": 2, "pinch": 1, "hook": 1}
+    assert out["sequences_per_family"] == {"box": 3, "can": 1, "cup": 0}
+    assert out["object_motion"] == {"sequences": 4, "median_mm": 70.0, "moved_5cm_fraction": 0.75}
