@@ -1,7 +1,10 @@
 """The denoiser against its baselines on a benchmark split, stage by stage; prints ONE JSON object.
 
     python bench/denoise_table.py --data DIR [--split test] [--source noisy|tracker] \
-        --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--gain G] [--out FILE.json]
+        --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--gain G] [--every K] [--out FILE.json]
+
+``--every K`` takes every K-th sequence of the split in id order (ids are grouped by object, so
+the subset spreads over the objects and families of a large split).
 
 For every sequence of the split and the chosen noisy track (``noisy``: the paper's noise,
 ``tracker``: the tracker-like noise), it writes into the dataset (use a copy you may write to):
@@ -55,6 +58,7 @@ def main() -> None:
     p.add_argument("--source", default="noisy")
     p.add_argument("--checkpoint", action="append", default=[], help="NAME=DIR (repeatable)")
     p.add_argument("--gain", type=float, default=None, help="DenoiseConfig.gain for every checkpoint")
+    p.add_argument("--every", type=int, default=1, help="every K-th sequence of the split (id order)")
     p.add_argument("--out")
     p.add_argument(
         "--baselines-only",
@@ -69,7 +73,9 @@ def main() -> None:
         check_name(name, "--checkpoint NAME")
         models[name] = Denoiser(path or None, config=DenoiseConfig(gain=a.gain))
     ds = Dataset.open(a.data)
-    sids = ds.sequences(a.split)
+    if a.every < 1:
+        raise SystemExit(f"--every must be >= 1, got {a.every}")
+    sids = sorted(ds.sequences(a.split))[:: a.every]
     base = next(iter(models.values()), None) or Denoiser()
     fit_tag = next(iter(models), "default")  # the baselines use the first checkpoint's pose fit
     rows: dict[str, list[float]] = {}
@@ -99,7 +105,7 @@ def main() -> None:
             rows.setdefault(f"{name}: + fit + GDP", []).append(_mpjpe(res.track.keypoints, gt))
     result = {
         "benchmark": "denoiser stages against baselines (MPJPE mm, mean over sequences)",
-        "data": a.data, "split": a.split, "source": a.source, "sequences": len(sids),
+        "data": a.data, "split": a.split, "source": a.source, "sequences": len(sids), "every": a.every,
         "mpjpe_mm": {k: round(float(np.mean(v)), 3) for k, v in rows.items()},
         "models": {n: d.describe() for n, d in models.items()},
         "seconds": round(time.perf_counter() - t0, 1),
