@@ -20,15 +20,10 @@ Two ways to set that offset (``HandConfig.squeeze``):
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from gshoi.errors import GshoiError, require
 from gshoi.hand.topology import FINGER_JOINTS, FINGERS
-
-if TYPE_CHECKING:
-    from sim.scene import Scene
 
 SQUEEZE_MODES = ("flexion", "contact")
 #: MANO joints 1…15 per finger, in the scene's joint order (rows of ``Scene.hand_qadr``: joint k
@@ -44,14 +39,15 @@ def check_mode(mode: str) -> str:
     return mode
 
 
-def _row_of_body(scene: Scene) -> dict[int, int]:
+def _row_of_body(scene) -> dict[int, int]:
     """Body id → joint row (0…14) for the finger bodies (each body carries one joint's 3 hinges)."""
     m = scene.model
     return {int(m.jnt_bodyid[scene.hand_jnt[r, 0]]): r for r in range(15)}
 
 
-def squeeze_offsets(scene: Scene, data, q: np.ndarray) -> np.ndarray:
-    """[15, 3] target offsets (rad) past ``q`` [15, 3] for the scene's squeeze mode.
+def squeeze_offsets(scene, data, q: np.ndarray) -> np.ndarray:
+    """[15, 3] target offsets (rad) past ``q`` [15, 3] for the squeeze mode of ``scene`` (a
+    :class:`sim.scene.Scene`, not imported here: sim.scene imports this module).
 
     ``data`` must hold the frame (hand at ``q``, object at rest) after ``mj_forward``; under
     ``"contact"`` it is left after a collision pass with the hand geoms' margins restored.
@@ -130,7 +126,7 @@ def balanced_forces(normals: np.ndarray, palm: np.ndarray, per_finger: float) ->
     return lo + g[:k]
 
 
-def _finger_contacts(scene: Scene, data, reach: float) -> list[tuple[int, np.ndarray, np.ndarray]]:
+def _finger_contacts(scene, data, reach: float) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """(hand body, point [3], unit normal hand → object [3]) of each hand–object contact in reach."""
     m = scene.model
     obj = set(int(g) for g in scene.object_geoms)
