@@ -30,7 +30,10 @@ def six_direction_filter(
     Args:
         mesh: the object (Trimesh, path or built-in name) in the track's object frame.
         hand: the hand model the tracks are made with.
-        config: simulation settings (default :func:`sim.config.load_config`).
+        config: simulation settings (default :func:`sim.config.load_config` with
+            ``hand.squeeze: flexion``, the grip the v1 synthesiser's kinematic grasps were made
+            for: under the contact squeeze its can power grasps settle 77-112 mm or fail a
+            direction, under flexion the first passes with 0.4 mm).
         frames: ``"last"``, ``"all"`` or a frame index (see :func:`sim.evaluate.select_frames`).
         min_rate: a frame passes when at least this fraction of the six directions succeeds;
             passed to :func:`sim.stability.six_direction_test`, which stops a frame's test once
@@ -44,7 +47,7 @@ def six_direction_filter(
         diverged), ``settle_disp_mm`` (worst settle displacement, None under ``"release"``),
         ``per_frame`` rates (of the frames tested) and ``steps`` (simulated steps in all).
     """
-    cfg = load_config() if config is None else config
+    cfg = load_config(overrides={"hand": {"squeeze": "flexion"}}) if config is None else config
     asset = load_object(mesh, cfg.object)
     scenes: dict[bytes, object] = {}
 
