@@ -63,8 +63,10 @@ class DenoiseResult:
 
 #: The checkpoints shipped in the package (gshoi/assets/denoiser/<name>/, docs/denoise.md):
 #: "j2gs" and "anchor" the conditional denoisers (the defaults), "anchor_causal" the live model
-#: (gshoi.online), "j2gs_prior" and "anchor_prior" the first, unconditional priors (the ablation).
-SHIPPED = ("j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior")
+#: (gshoi.online), "j2gs_prior" and "anchor_prior" the first, unconditional priors (the ablation),
+#: "anchor_v2" the conditional anchor denoiser trained on benchmark v2's full build (not yet the
+#: default: its fit and gain are not tuned, README "Benchmark v2, full build").
+SHIPPED = ("j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior", "anchor_v2")
 
 
 def shipped_checkpoint(name: str = "j2gs") -> Path:

@@ -109,7 +109,9 @@ def test_timed_frames_are_resampled_at_the_model_rate(tmp_path, ball):
         live.step(kp[0], t=0.0)
 
 
-@pytest.mark.parametrize("name", ["j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior"])
+@pytest.mark.parametrize(
+    "name", ["j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior", "anchor_v2"]
+)
 def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
     from gshoi.denoiser import SHIPPED, Denoiser, shipped_checkpoint
 
@@ -118,6 +120,9 @@ def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
     assert net.conditional == (not name.endswith("_prior")) and net.causal == (name == "anchor_causal")
     assert cfg["representation"]["name"] == name.split("_")[0]
     assert (shipped_checkpoint(name) / "model.safetensors").stat().st_size < 20 << 20  # ≤ 20 MB each
+    if name == "anchor_v2":  # trained on benchmark v2 with both noise models (README, docs/denoise.md)
+        pairs = cfg["representation"]["pairs"]
+        assert pairs["noise"] == ["paper", "tracker"] and len(pairs["train_sequences"]) == 598
     if name == "anchor_causal":
         out = OnlineDenoiser(ball, f"shipped:{name}").run(_track(3))
         assert out.shape == (3, 21, 3) and np.isfinite(out).all()
