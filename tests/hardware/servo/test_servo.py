@@ -437,9 +437,12 @@ def test_signal_disables_torque_and_chains_to_the_previous_handler(leap):
 
 CHILD = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
     import numpy as np
     from hardware.servo import open_servo
+    # Ctrl-C as in a terminal, also when the suite runs under nohup or in a background job,
+    # whose children inherit SIGINT ignored (Python then never raises KeyboardInterrupt).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     with open_servo("dynamixel:" + sys.argv[1], sys.argv[2]) as hand:
         print("ready", flush=True)
         t0 = time.monotonic()
