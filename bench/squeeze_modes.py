@@ -39,9 +39,8 @@ def main() -> None:
     from gshoi.hand import OpenHand
     from gshoi.versions import with_versions
     from sim.config import load_config
-    from sim.scene import build_scene, frame_states
+    from sim.grasp_filter import six_direction_filter
     from sim.squeeze import SQUEEZE_MODES
-    from sim.stability import six_direction_test
 
     torch.set_num_threads(1)
     ds = Dataset.open(a.data)
@@ -50,23 +49,17 @@ def main() -> None:
     sids = sorted(ds.sequences(a.split))[:: a.every]
     held: dict[str, dict[str, list[float]]] = {m: {t: [] for t in tracks} for m in SQUEEZE_MODES}
     t0 = time.perf_counter()
-    scenes: dict[tuple[str, str], object] = {}
+    filters: dict[tuple[str, str], object] = {}
     for sid in tqdm(sids, desc=a.split, unit="seq"):
         oid = ds.object_of(sid)
-        if not any(k[0] == oid for k in scenes):
-            scenes.clear()  # ids are grouped by object: keep one object's scenes
-        shape = ds.load_track(sid, "gt").shape
+        if not any(k[0] == oid for k in filters):
+            filters.clear()  # ids are grouped by object: keep one object's scenes
         for mode in SQUEEZE_MODES:
-            if (oid, mode) not in scenes:
+            if (oid, mode) not in filters:
                 cfg = load_config(overrides={"hand": {"squeeze": mode}})
-                scenes[(oid, mode)] = build_scene(hand, ds.object_mesh(oid), shape, cfg)
+                filters[(oid, mode)] = six_direction_filter(ds.object_mesh(oid), hand, config=cfg)
             for t in tracks:
-                tr = ds.load_track(sid, t)
-                last = slice(len(tr) - 1, len(tr))
-                pose, trans = torch.as_tensor(tr.pose[last]), torch.as_tensor(tr.trans[last])
-                state = frame_states(hand, pose, trans, tr.shape)[0]
-                r = six_direction_test(scenes[(oid, mode)], state, min_rate=1.0)
-                held[mode][t].append(float(r["success_6dir"] >= 1.0))
+                held[mode][t].append(float(filters[(oid, mode)](ds.load_track(sid, t))["success"]))
     out = {
         "benchmark": "share of sequences holding all six directions at the last frame, per squeeze mode",
         "data": a.data, "split": a.split, "every": a.every, "sequences": len(sids),

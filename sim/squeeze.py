@@ -29,6 +29,8 @@ SQUEEZE_MODES = ("flexion", "contact")
 #: MANO joints 1…15 per finger, in the scene's joint order (rows of ``Scene.hand_qadr``: joint k
 #: is row k − 1).
 FINGER_ROWS: dict[str, tuple[int, ...]] = {f: tuple(k - 1 for k in FINGER_JOINTS[f]) for f in FINGERS}
+#: The finger of each joint row.
+FINGER_OF_ROW: dict[int, str] = {r: f for f, rows in FINGER_ROWS.items() for r in rows}
 
 
 def check_mode(mode: str) -> str:
@@ -71,13 +73,12 @@ def squeeze_offsets(scene, data, q: np.ndarray) -> np.ndarray:
     if not contacts:
         return out
     rows = _row_of_body(scene)
-    finger_of_row = {r: f for f, rs in FINGER_ROWS.items() for r in rs}
     dof = m.jnt_dofadr[scene.hand_jnt]  # [15, 3]
     jacp = np.zeros((3, m.nv))
     taus: dict[str, list[np.ndarray]] = {}
     normals: dict[str, list[np.ndarray]] = {}
     for body, point, normal in contacts:
-        finger = "palm" if body not in rows else finger_of_row[rows[body]]
+        finger = "palm" if body not in rows else FINGER_OF_ROW[rows[body]]
         normals.setdefault(finger, []).append(normal)
         if finger == "palm":
             continue

@@ -314,9 +314,9 @@ def synthesize_sim_grasps(
     t0 = time.perf_counter()
     bar = tqdm(total=n, desc=f"grasps {object_id}", disable=not progress)
     active = list(kinds)
-    a = k = spent = 0
+    a = spent = 0  # attempts made; of them, those that count (not no_pair)
     while spent < max_attempts and len(out) < n and active:
-        kind = active[k % len(active)]
+        kind = active[spent % len(active)]
         ta = time.perf_counter()
         seq, outcome, stats = g.attempt(kind, np.random.default_rng([seed, a]), fps=fps)
         outcomes[f"{kind}:{outcome}"] += 1
@@ -325,7 +325,6 @@ def synthesize_sim_grasps(
         if outcome == "no_pair":
             active.remove(kind)  # the next kind takes its place in the rotation
         else:
-            k += 1
             spent += 1
         if seq is not None:
             seq.track.object_id = object_id

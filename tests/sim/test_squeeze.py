@@ -16,6 +16,7 @@ from sim.config import load_config
 from sim.constructed_grasp import side_grasp
 from sim.scene import build_scene, frame_states
 from sim.squeeze import (
+    FINGER_OF_ROW,
     FINGER_ROWS,
     _finger_contacts,
     _row_of_body,
@@ -112,8 +113,7 @@ def test_contact_mode_presses_the_pads_into_the_object(can, mujoco):
     assert np.all(np.abs(out) <= scene.config.hand.squeeze_max_rad + 1e-12)
     contacts = _finger_contacts(scene, data, 1e-3 * scene.config.hand.squeeze_reach_mm)
     rows = _row_of_body(scene)
-    finger_of_row = {r: f for f, rs in FINGER_ROWS.items() for r in rs}
-    touching = {finger_of_row[rows[b]] for b, _p, _n in contacts if b in rows}
+    touching = {FINGER_OF_ROW[rows[b]] for b, _p, _n in contacts if b in rows}
     assert len(touching) >= 3  # the constructed power grasp: thumb and fingers on the can
     m = scene.model
     dof = m.jnt_dofadr[scene.hand_jnt]
@@ -128,7 +128,7 @@ def test_contact_mode_presses_the_pads_into_the_object(can, mujoco):
         assert np.abs(out[r]).max() > 1e-4
         work = []
         for b, p, n in contacts:
-            if b in rows and finger_of_row[rows[b]] == finger:
+            if b in rows and FINGER_OF_ROW[rows[b]] == finger:
                 mujoco.mj_jac(m, data, jacp, None, p, b)
                 work.append(float(n @ (jacp @ dq)))
         assert np.mean(work) > 0.0, finger
