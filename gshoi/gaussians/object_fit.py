@@ -62,6 +62,8 @@ class FitConfig:
     lr_colors: float = 5e-2
     alpha_weight: float = 1.0
     depth_weight: float = 2.0
+    distortion_weight: float = 0.0  # 2DGS's depth distortion, per pixel, in units of the object radius²
+    opacity_weight: float = 0.0  # binary entropy of the opacities: surfels either opaque or gone
     relocate_every: int = 50
 
 
@@ -326,6 +328,11 @@ def _fit(
             if bool(full.any()):
                 dz = (out.depth_expected - gt["depth"][idx])[full].abs().mean() / radius
                 loss = loss + cfg.depth_weight * dz
+        if cfg.distortion_weight > 0:
+            loss = loss + cfg.distortion_weight * out.distortion.mean() / radius**2
+        if cfg.opacity_weight > 0:
+            o = torch.sigmoid(params["opacity_logits"]).clamp(1e-6, 1 - 1e-6)
+            loss = loss - cfg.opacity_weight * (o * o.log() + (1 - o) * (1 - o).log()).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -26,6 +26,9 @@ Per pixel ray ``d`` (camera space, through the pixel centre) and surfel ``i`` wi
   ``z_i`` of the first composited surfel after which ``T < 0.5`` (0 if T never drops
   below 0.5); normals ``Σ w_i n_i`` in **world** space, each ``n_i`` flipped per surfel to
   face the camera (``n·p_cam < 0``), as 2DGS does.
+* Depth distortion ``Σ_{i<j} w_i w_j (z_i − z_j)² = alpha · Σ w_i (z_i − D)²`` (D the expected
+  depth): how far the pixel's weight is spread in depth, the squared form of 2DGS's distortion
+  regulariser (order-free, so no sort by hit depth is needed). 0 for a single layer.
 
 Culling is exact: a surfel only matters where ``ρ ≤ r² = 2 ln(255 o)`` (else α < 1/255),
 i.e. inside the perspective projection of the ellipse ``u² + v² ≤ r²`` (bounded by its
@@ -91,6 +94,7 @@ class RenderOutput:
     depth_expected: Tensor  # [C, H, W]  Σ w_i z_i / Σ w_i, 0 where alpha == 0
     depth_median: Tensor  # [C, H, W]  z of the surfel after which T < 0.5, else 0
     normals: Tensor  # [C, H, W, 3]  Σ w_i n_i (world frame, facing the camera)
+    distortion: Tensor  # [C, H, W]  Σ_{i<j} w_i w_j (z_i − z_j)² (m²)
 
 
 def _check_inputs(means, quats, scales, opacities, colors, cameras) -> int:
@@ -289,8 +293,9 @@ def _render_group(means, quats, scales, opacities, colors, cams: Cameras, bg, cu
     rgb = bg.expand(C, H * W, D).reshape(C * H * W, D)
     depth, med = torch.zeros_like(acc), torch.zeros_like(acc)
     nrm = torch.zeros(C * H * W, 3, dtype=dtype, device=dev)
+    dist = torch.zeros_like(acc)
     if N == 0:
-        return acc, rgb, depth, med, nrm
+        return acc, rgb, depth, med, nrm, dist
 
     p, a, b, n = _surfel_frames(means, quats, scales, cams)
     lo, hi, live = footprint_boxes(p, a, b, opacities, cams)
@@ -353,18 +358,21 @@ def _render_group(means, quats, scales, opacities, colors, cams: Cameras, bg, cu
         m_pix = torch.where(has, z[first.clamp(max=len(pix) - 1)], zero)
         wn = torch.stack([w * r for r in rows[_NFEAT + D :]], 1)
         n_pix = torch.zeros(S, 3, dtype=dtype, device=dev).index_add(0, seg, wn)
+        dz = z - d_pix[seg]  # about the expected depth: no cancellation of Σwz² − (Σwz)²/Σw
+        v_pix = a_pix * zero.index_add(0, seg, w * dz * dz)
         out_pix.append(upix)
-        outs.append((a_pix, c_pix, d_pix, m_pix, n_pix))
+        outs.append((a_pix, c_pix, d_pix, m_pix, n_pix, v_pix))
     if not out_pix:
-        return acc, rgb, depth, med, nrm
+        return acc, rgb, depth, med, nrm, dist
     idx = torch.cat(out_pix)
-    cols = [torch.cat([o[j] for o in outs]) for j in range(5)]
+    cols = [torch.cat([o[j] for o in outs]) for j in range(6)]
     acc = acc.index_put((idx,), cols[0])
     rgb = rgb.index_put((idx,), cols[1])
     depth = depth.index_put((idx,), cols[2])
     med = med.index_put((idx,), cols[3])
     nrm = nrm.index_put((idx,), cols[4])
-    return acc, rgb, depth, med, nrm
+    dist = dist.index_put((idx,), cols[5])
+    return acc, rgb, depth, med, nrm, dist
 
 
 def rasterize(
@@ -415,13 +423,14 @@ def rasterize(
         results.append(
             _render_group(means, quats, scales, opacities, col, cams[sl], bg[sl], cull, int(max_pairs))
         )
-    acc, rgb, depth, med, nrm = (torch.cat([r[j] for r in results]) for j in range(5))
+    acc, rgb, depth, med, nrm, dist = (torch.cat([r[j] for r in results]) for j in range(6))
     return RenderOutput(
         rgb=rgb.reshape(C, H, W, D),
         alpha=acc.reshape(C, H, W),
         depth_expected=depth.reshape(C, H, W),
         depth_median=med.reshape(C, H, W),
         normals=nrm.reshape(C, H, W, 3),
+        distortion=dist.reshape(C, H, W),
     )
 
 

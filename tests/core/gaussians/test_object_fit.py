@@ -95,6 +95,25 @@ def test_fit_is_deterministic_for_a_seed():
     assert torch.equal(g1.means, g2.means) and torch.equal(g1.sh, g2.sh)
 
 
+def test_regularisers_do_what_they_say():
+    """The opacity term makes surfels more opaque; the distortion term concentrates each pixel's
+    weight in depth (mean reference distortion over the held-out rig drops)."""
+    from gshoi.render.reference import rasterize_gaussians
+
+    mesh = make_shape("sphere")
+    kw = dict(num_gaussians=300, views=12, iters=80, image_size=32, seed=1, progress=False)
+    settings = {"plain": {}, "opacity": {"opacity_weight": 2.0}, "distortion": {"distortion_weight": 100.0}}
+    runs = {
+        k: fit_object_gaussians(mesh, **kw, config=FitConfig(heldout=4, **v)) for k, v in settings.items()
+    }
+    assert runs["opacity"][1]["opacity_mean"] > runs["plain"][1]["opacity_mean"] + 0.05
+    V = np.asarray(mesh.vertices)
+    c = 0.5 * (V.min(0) + V.max(0))
+    cams = rig(c, float(np.linalg.norm(V - c, axis=1).max()), fibonacci_sphere(6), fov_deg=40.0, size=32)
+    dist = {k: float(rasterize_gaussians(g, cams).distortion.mean()) for k, (g, _) in runs.items()}
+    assert dist["distortion"] < 0.75 * dist["plain"], dist
+
+
 def test_relocate_moves_dead_surfels_onto_live_ones():
     gen = torch.Generator().manual_seed(0)
     n = 20

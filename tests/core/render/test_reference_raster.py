@@ -16,7 +16,7 @@ from gshoi.render.camera import Cameras
 from gshoi.render.reference import rasterize, rasterize_gaussians
 
 F64 = torch.float64
-FIELDS = ("rgb", "alpha", "depth_expected", "depth_median", "normals")
+FIELDS = ("rgb", "alpha", "depth_expected", "depth_median", "normals", "distortion")
 
 
 # ---------------------------------------------------------------- helpers
@@ -63,7 +63,7 @@ def _brute_force(means, quats, scales, opac, colors, cams: Cameras, bg):
     q = np.asarray(quats, dtype=np.float64)
     rot = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # scipy wants (x, y, z, w)
     C, H, W, D = len(cams), cams.height, cams.width, col.shape[1]
-    out = {k: np.zeros((C, H, W) + e) for k, e in zip(FIELDS, [(D,), (), (), (), (3,)], strict=True)}
+    out = {k: np.zeros((C, H, W) + e) for k, e in zip(FIELDS, [(D,), (), (), (), (3,), ()], strict=True)}
     for c in range(C):
         V = cams.viewmats[c].numpy()
         K = cams.Ks[c].numpy()
@@ -75,6 +75,7 @@ def _brute_force(means, quats, scales, opac, colors, cams: Cameras, bg):
             for i in range(W):
                 d = np.linalg.solve(K, [i + 0.5, j + 0.5, 1.0])
                 T, rgb, acc, zs, nsum, med = 1.0, np.zeros(D), 0.0, 0.0, np.zeros(3), 0.0
+                layers = []  # (w, z) of every composited surfel
                 for k in order:
                     if pc[k, 2] <= near:
                         continue
@@ -92,6 +93,7 @@ def _brute_force(means, quats, scales, opac, colors, cams: Cameras, bg):
                     if a < 1 / 255 or z < near or z > far:
                         continue
                     w = a * T
+                    layers.append((w, z))
                     rgb += w * col[k]
                     acc += w
                     zs += w * z
@@ -107,6 +109,11 @@ def _brute_force(means, quats, scales, opac, colors, cams: Cameras, bg):
                 out["depth_expected"][c, j, i] = zs / acc if acc > 0 else 0.0
                 out["depth_median"][c, j, i] = med
                 out["normals"][c, j, i] = nsum
+                out["distortion"][c, j, i] = sum(
+                    wa * wb * (za - zb) ** 2
+                    for ia, (wa, za) in enumerate(layers)
+                    for wb, zb in layers[ia + 1 :]
+                )
     return out
 
 
@@ -192,6 +199,15 @@ def test_front_to_back_order_weights_and_depths():
     assert out.depth_expected.item() == pytest.approx((0.6 * 0.2 + 0.2 * 0.3) / 0.8)
     assert out.depth_median.item() == pytest.approx(0.2)  # T = 0.4 < 0.5 after the first
     assert out.normals[0, 0, 0].tolist() == pytest.approx([0.0, 0.0, -0.8])  # towards the camera
+    assert out.distortion.item() == pytest.approx(0.6 * 0.2 * 0.1**2)  # w0 w1 (z0 − z1)²
+
+
+def test_distortion_is_zero_for_one_layer_and_grows_with_the_gap():
+    assert _render1([0.2], [0.7]).distortion.item() == pytest.approx(0.0, abs=1e-15)
+    assert _render1([0.2, 0.2], [0.7, 0.7]).distortion.item() == pytest.approx(0.0, abs=1e-15)
+    gaps = [_render1([0.2, 0.2 + g], [0.7, 0.7]).distortion.item() for g in (0.001, 0.002, 0.004)]
+    w0, w1 = 0.7, 0.3 * 0.7
+    assert gaps == pytest.approx([w0 * w1 * g * g for g in (0.001, 0.002, 0.004)], rel=1e-9)
 
 
 def test_ties_by_index():
@@ -346,7 +362,7 @@ def test_gradcheck_tiny_scene():
 
     def f(*p):
         out = rasterize(*p, cams)
-        return out.rgb, out.alpha, out.depth_expected, out.depth_median, out.normals
+        return out.rgb, out.alpha, out.depth_expected, out.depth_median, out.normals, out.distortion
 
     params = tuple(t.clone().requires_grad_(True) for t in (means, quats, scales, opac, colors))
     assert float(rasterize(*params, cams).alpha.detach().max()) > 0.5
