@@ -1,7 +1,8 @@
 """The denoiser against its baselines on a benchmark split, stage by stage; prints ONE JSON object.
 
     python bench/denoise_table.py --data DIR [--split test] [--source noisy|tracker] \
-        --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--gain G] [--every K] [--out FILE.json]
+        --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--gain G] [--every K] \
+        [--fit-shape track|joints] [--out FILE.json]
 
 ``--every K`` takes every K-th sequence of the split in id order (ids are grouped by object, so
 the subset spreads over the objects and families of a large split).
@@ -59,6 +60,12 @@ def main() -> None:
     p.add_argument("--checkpoint", action="append", default=[], help="NAME=DIR (repeatable)")
     p.add_argument("--gain", type=float, default=None, help="DenoiseConfig.gain for every checkpoint")
     p.add_argument("--every", type=int, default=1, help="every K-th sequence of the split (id order)")
+    p.add_argument(
+        "--fit-shape",
+        default="track",
+        choices=("track", "joints"),
+        help="DenoiseConfig.fit_shape for every checkpoint (and so for the baselines' fit)",
+    )
     p.add_argument("--out")
     p.add_argument(
         "--baselines-only",
@@ -71,7 +78,7 @@ def main() -> None:
     for spec in a.checkpoint:
         name, _, path = spec.partition("=")
         check_name(name, "--checkpoint NAME")
-        models[name] = Denoiser(path or None, config=DenoiseConfig(gain=a.gain))
+        models[name] = Denoiser(path or None, config=DenoiseConfig(gain=a.gain, fit_shape=a.fit_shape))
     ds = Dataset.open(a.data)
     if a.every < 1:
         raise SystemExit(f"--every must be >= 1, got {a.every}")

@@ -246,10 +246,14 @@ class Denoiser:
 
         ``smooth``: a :class:`~gshoi.hand.fit.Smoothness` instead of the config's (for searches).
         """
-        from gshoi.hand.fit import fit_track
+        from gshoi.hand.fit import calibrate_shape, fit_track
 
         smooth = self.smoothness() if smooth is None else smooth
-        return fit_track(self._hand_for(track), joints, track, smooth, self.config.fit_iterations)
+        hand = self._hand_for(track)
+        shape = None
+        if self.config.fit_shape == "joints":
+            shape = calibrate_shape(hand, torch.as_tensor(joints).float())
+        return fit_track(hand, joints, track, smooth, self.config.fit_iterations, shape=shape)
 
     def smoothness(self):
         """The pose fit's :class:`~gshoi.hand.fit.Smoothness` from the config (metric or legacy)."""

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from gshoi.errors import GshoiError
 
-__all__ = ["FIT_SMOOTHNESS", "GDP_METHODS", "SAMPLERS", "DenoiseConfig"]
+__all__ = ["FIT_SHAPES", "FIT_SMOOTHNESS", "GDP_METHODS", "SAMPLERS", "DenoiseConfig"]
 
 GDP_METHODS = ("off", "paper", "fast")
 #: t0 and DDIM steps for checkpoints that record no inference setting (the unconditional priors).
@@ -15,6 +15,7 @@ DEFAULT_T0, DEFAULT_STEPS = 300, 10
 DEFAULT_SMOOTH = {"trans": 30.0, "rot": 10.0, "fingers": 10.0}
 SAMPLERS = ("ddim", "ddpm")
 FIT_SMOOTHNESS = ("metric", "legacy")
+FIT_SHAPES = ("track", "joints")
 
 
 @dataclass
@@ -50,6 +51,11 @@ class DenoiseConfig:
     smooth_fingers: float | None = None
     smooth_order: int = 2
     smooth_weight: float = 0.3  # legacy only
+    # The hand shape the pose fit uses: "track" keeps the input's (exact where the tracker's
+    # calibration is); "joints" measures the bone lengths of the denoised joints
+    # (gshoi.hand.fit.calibrate_shape), for trackers whose hand lengths are off (the benchmark's
+    # tracker noise: 0.45 mm better there, 0.18 mm worse on paper noise, docs/denoise.md).
+    fit_shape: str = "track"
     diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
     refine: int = 0  # J2GS: rebuild the surface points at the decoded joints and decode again
     threads: int | None = 1  # torch CPU threads during a call (restored after); None: leave as is
@@ -60,6 +66,8 @@ class DenoiseConfig:
             raise GshoiError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
         if self.fit_smoothness not in FIT_SMOOTHNESS:
             raise GshoiError(f"fit_smoothness must be one of {FIT_SMOOTHNESS}, got {self.fit_smoothness!r}")
+        if self.fit_shape not in FIT_SHAPES:
+            raise GshoiError(f"fit_shape must be one of {FIT_SHAPES}, got {self.fit_shape!r}")
         if self.smooth_order not in (1, 2):
             raise GshoiError(f"smooth_order must be 1 or 2, got {self.smooth_order}")
         given = [v for v in (self.smooth_trans, self.smooth_rot, self.smooth_fingers) if v is not None]

@@ -15,7 +15,7 @@ log = logging.getLogger(__name__)
 
 def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     """Options shared by ``gshoi denoise`` and ``gshoi demo``."""
-    from gshoi.denoiser_config import FIT_SMOOTHNESS, GDP_METHODS, SAMPLERS, DenoiseConfig
+    from gshoi.denoiser_config import FIT_SHAPES, FIT_SMOOTHNESS, GDP_METHODS, SAMPLERS, DenoiseConfig
 
     d = DenoiseConfig()
     p.add_argument("--checkpoint",
@@ -46,6 +46,10 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
         "--fit-smoothness", default=d.fit_smoothness, choices=FIT_SMOOTHNESS,
         help="pose-fit smoothness: per-group metric weights, or the legacy raw-parameter weight",
     )  # fmt: skip
+    p.add_argument(
+        "--fit-shape", default=d.fit_shape, choices=FIT_SHAPES,
+        help="hand shape of the pose fit: the input track's, or measured from the denoised joints",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
@@ -65,6 +69,7 @@ def make_denoiser(args: argparse.Namespace):
         diffusion=not args.no_diffusion,
         refine=args.refine,
         fit_smoothness=args.fit_smoothness,
+        fit_shape=args.fit_shape,
     )
     shipped = args.checkpoint is not None and args.checkpoint.startswith("shipped:")
     if args.checkpoint is not None and not shipped and not Path(args.checkpoint).is_dir():

@@ -507,12 +507,21 @@ def calibrate_shape(
     return s
 
 
-def fit_track(hand: HandModel, joints: Tensor, track, smooth: Smoothness | None, iterations: int = 30):
+def fit_track(
+    hand: HandModel,
+    joints: Tensor,
+    track,
+    smooth: Smoothness | None,
+    iterations: int = 30,
+    *,
+    shape: Tensor | None = None,
+):
     """A :class:`~gshoi.data.track.PoseTrack` of ``hand`` fitted to joints [F, 21, 3], warm-started
-    from ``track``'s pose (its shape, side, fps and ids are kept): the denoiser's pose fit."""
+    from ``track``'s pose (its side, fps and ids are kept; its shape too unless ``shape`` [S] is
+    given): the denoiser's pose fit."""
     from gshoi.data.track import PoseTrack
 
-    shape = torch.as_tensor(track.shape).float()
+    shape = torch.as_tensor(track.shape if shape is None else shape).float()
     res = fit_pose(
         hand, torch.as_tensor(joints).float(), shape=shape, init_pose=track.pose.float(),
         init_trans=torch.as_tensor(track.trans).float(), smooth=smooth, iterations=iterations,
