@@ -18,7 +18,10 @@ denoiser reads its default.
 network pass per track, the decode being linear in the gain): for gains 0.5, 0.6, …, 1 the
 mean MPJPE after the pose fit over the validation tracks of every
 ``--source`` (default both noise kinds, one gain for both), and ``--write`` stores the best as
-``inference.gain``, the Denoiser's default.
+``inference.gain``, the Denoiser's default. ``--fit-search`` then also chooses the pose fit's
+smoothness at that gain, one group at a time (translation, global rotation, fingers; each over
+1, 3, 10, 30, 100 with the others held, starting from the checkpoint's own), by the same mean,
+and ``--write`` stores it as ``inference.fit``.
 """
 
 from __future__ import annotations
@@ -54,6 +57,11 @@ def main() -> None:
     p.add_argument("--source", default=None, help="default: tracker (online), noisy,tracker (--window)")
     p.add_argument("--window", action="store_true", help="the window denoiser's gain (inference.gain)")
     p.add_argument("--write", action="store_true", help="store the best gain in the checkpoint's config")
+    p.add_argument(
+        "--fit-search",
+        action="store_true",
+        help="--window: also choose the pose-fit smoothness (inference.fit)",
+    )
     p.add_argument("--out")
     a = p.parse_args()
     torch.set_num_threads(1)
@@ -103,6 +111,7 @@ def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
     base = Denoiser(path, config=DenoiseConfig(gdp="off"))
     rows = {s: {g: {"network_mm": [], "fit_mm": []} for g in gains} for s in sources}
     inputs = {s: [] for s in sources}
+    kept = []  # (source, track, gt, noisy joints, the network's joints at gain 1), for --fit-search
     for sid in tqdm(sids, desc="window gain (val)", unit="seq"):
         gt = np.asarray(ds.load_track(sid, "gt").keypoints, dtype=np.float64)
         g_obj = ds.object_gaussians(ds.object_of(sid))
@@ -113,6 +122,8 @@ def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
             # mean), so one network pass serves every gain; only the pose fit is rerun.
             noisy = torch.as_tensor(track.keypoints).float()
             full = base.with_config(gain=1.0).denoise_joints(noisy, g_obj)[0]
+            if a.fit_search:
+                kept.append((s, track, gt, noisy, full))
             for g in gains:
                 joints = noisy + g * (full - noisy)
                 rows[s][g]["network_mm"].append(mpjpe(joints.numpy(), gt))
@@ -129,7 +140,49 @@ def _window(a, ds, path, cfg, cfg_path, sids, t_all) -> None:
     }  # fmt: skip
     how = (f"the checkpoint's {len(sids)} validation sequences ({', '.join(sources)} noise), gains 0.5-1 "
            "by 0.1, mean MPJPE after the pose fit (bench/online_gain.py --window)")  # fmt: skip
+    if a.fit_search:
+        result["fit_search"] = _fit_search(base, kept, sources, best)
+        if a.write:
+            cfg.setdefault("inference", {})["fit"] = result["fit_search"]["best"]
+            cfg["inference"]["fit_chosen_on"] = (
+                f"the checkpoint's {len(sids)} validation sequences ({', '.join(sources)} noise) at gain "
+                f"{best}, one group at a time over 1-100 (bench/online_gain.py --window --fit-search)"
+            )
+        result["seconds"] = round(time.perf_counter() - t_all, 1)
     _finish(a, cfg, cfg_path, result, "gain", how)
+
+
+def _fit_search(base, kept, sources, gain) -> dict:
+    """Coordinate search of the pose-fit smoothness at ``gain``: mean MPJPE (mm) over ``sources``."""
+    from tqdm import tqdm
+
+    from gshoi.eval.metrics import mpjpe
+    from gshoi.hand.fit import Smoothness
+
+    seen: dict[tuple[float, float, float], dict] = {}
+
+    def score(w: tuple[float, float, float]) -> float:
+        if w not in seen:
+            per = {s: [] for s in sources}
+            for s, track, gt, noisy, full in tqdm(kept, desc=f"fit {w}", unit="track", leave=False):
+                joints = noisy + gain * (full - noisy)
+                fitted = base.fit(joints, track, smooth=Smoothness(*w, order=2))
+                per[s].append(mpjpe(fitted.keypoints, gt))
+            means = {s: float(np.mean(v)) for s, v in per.items()}
+            seen[w] = {
+                **{s: round(v, 3) for s, v in means.items()},
+                "mean": round(float(np.mean(list(means.values()))), 3),
+            }
+        return seen[w]["mean"]
+
+    start = base.inference["fit"]
+    w = [float(start["trans"]), float(start["rot"]), float(start["fingers"])]
+    for i in range(3):
+        best_v = min((1.0, 3.0, 10.0, 30.0, 100.0), key=lambda v: score(tuple(w[:i] + [v] + w[i + 1 :])))
+        w[i] = best_v
+    best = {"trans": w[0], "rot": w[1], "fingers": w[2]}
+    table = {f"{k[0]:g}/{k[1]:g}/{k[2]:g}": v for k, v in sorted(seen.items(), key=lambda kv: kv[1]["mean"])}
+    return {"gain": gain, "start": dict(start), "best": best, "tried_trans_rot_fingers": table}
 
 
 def _finish(a, cfg: dict, cfg_path: Path, result: dict, key: str, how: str) -> None:
