@@ -33,6 +33,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         ("--frames", args.frames, 1),
         ("--iv-frames", args.iv_frames, 1),
         ("--hand-gaussians", args.hand_gaussians, 100),
+        ("--every", args.every, 1),
     ):
         if v < lo:
             raise GshoiError(f"{name} must be at least {lo}, got {v}")
@@ -59,11 +60,17 @@ def run_evaluate(args: argparse.Namespace) -> int:
         from sim.evaluate import track_sim_metrics
 
         sim_fn = track_sim_metrics
+    sequences = None
+    if args.every > 1:  # ids are grouped by object: every K-th spreads over the objects
+        from gshoi.data.dataset import Dataset
+
+        sequences = sorted(Dataset.open(args.data).sequences(args.split))[:: args.every]
     t0 = time.perf_counter()
     report = evaluate_dataset(
         args.data,
         args.split,
         tracks,
+        sequences=sequences,
         sim_fn=sim_fn,
         sim_frames=args.sim_frames,
         render=not args.no_render,
@@ -114,5 +121,8 @@ def register(subparsers) -> None:
     p.add_argument("--iv-pitch-mm", type=float, default=2.0, help="voxel pitch of iv_cm3 (mm)")
     p.add_argument("--contact-mm", type=float, default=4.0, help="contact threshold tau (mm)")
     p.add_argument("--hand-gaussians", type=int, default=4000, help="hand surfels posed for PD/contact")
+    p.add_argument(
+        "--every", type=int, default=1, help="every K-th sequence of the split, in id order (as the benches)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_evaluate)

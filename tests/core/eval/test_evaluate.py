@@ -150,6 +150,13 @@ def test_cli_writes_json_and_markdown(data_dir, tmp_path, capsys):
     with pytest.raises(GshoiError, match="--views"):
         bad.func(bad)
     assert np.isfinite(rep["methods"]["noisy"]["mean"]["psnr"])
+    # --every 2: the first of the two test sequences only (s0, s1 in id order)
+    args = parser.parse_args(
+        ["evaluate", "--data", str(data_dir), "--tracks", "gt", "--out", str(out), "--no-render",
+         "--iv-frames", "1", "--hand-gaussians", str(NUM), "--every", "2", "--quiet"]
+    )  # fmt: skip
+    assert args.func(args) == 0
+    assert list(json.loads(out.read_text())["sequences"]) == ["s0"]
 
 
 @pytest.mark.slow
