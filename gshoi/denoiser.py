@@ -1,7 +1,7 @@
 """The denoiser (paper Eq. 1): noisy hand poses near object Gaussians → clean, penetration-free poses.
 
-Steps, per 10-frame window of the input track (windows overlap; joints are averaged where
-they do):
+Steps, per window of the input track (the checkpoint's training window: 10 frames for the shipped
+ones; windows overlap by half, joints are averaged where they do):
 
 1. representation (:mod:`gshoi.reprs`): anchors near the noisy joints, then J2GS (or the
    anchor-offset baseline) features of the noisy joints;
@@ -143,6 +143,21 @@ class Denoiser:
         return float(g if g is not None else self.inference.get("gain", 1.0))
 
     @property
+    def window(self) -> int:
+        """Frames per window: the config's, else the checkpoint's training window (its model's frames)."""
+        if self.config.window is not None:
+            return int(self.config.window)
+        trained = (self.ckpt_config.get("representation", {}).get("pairs") or {}).get("window")
+        return int(trained or self.model.cfg.frames)
+
+    @property
+    def stride(self) -> int:
+        """Frames between window starts: the config's, else half the window."""
+        if self.config.stride is not None:
+            return min(int(self.config.stride), self.window)
+        return max(1, self.window // 2)
+
+    @property
     def t0(self) -> int:
         """The diffusion start step in use: the config's, else the checkpoint's inference setting."""
         return self.config.t0 if self.config.t0 is not None else self.inference["t0"]
@@ -206,11 +221,15 @@ class Denoiser:
         cfg = self.config
         gen = generator or torch.Generator().manual_seed(cfg.seed)
         F = joints.shape[0]
-        W = cfg.window
+        W = self.window
+        if W > self.model.cfg.frames:
+            raise GshoiError(
+                f"window {W} is longer than the {self.model.cfg.frames} frames this network takes"
+            )
         times = {"repr_s": 0.0, "diffusion_s": 0.0, "decode_s": 0.0}
         t = time.perf_counter()
         windows, ctxs, xs = [], [], []
-        for s in window_starts(F, W, cfg.stride, partial=True):
+        for s in window_starts(F, W, self.stride, partial=True):
             idx = torch.arange(s, s + W).clamp_max(F - 1)  # short tracks: repeat the last frame
             jw = joints[idx].float()
             ctx = self.repr.context(jw, gaussians, generator=gen)
@@ -360,7 +379,13 @@ class Denoiser:
             "checkpoint": str(self.checkpoint),
             "representation": self.repr.config,
             "conditional": self.conditional,
-            "config": {**asdict(self.config), "t0": self.t0, "steps": self.steps},
+            "config": {
+                **asdict(self.config),
+                "t0": self.t0,
+                "steps": self.steps,
+                "window": self.window,
+                "stride": self.stride,
+            },
             "fit": self.inference["fit"],
         }
 

@@ -28,8 +28,10 @@ class DenoiseConfig:
     sampler: str = "ddim"
     steps: int | None = None
     seeds: int = 1
-    window: int = 10
-    stride: int = 5
+    # Frames per window and the step between windows; None: the checkpoint's training window
+    # (its model's frames), and half of the window.
+    window: int | None = None
+    stride: int | None = None
     gdp: str = "fast"
     # Contact closing after GDP (gshoi.gdp.close): curl the fingers the fitted estimate says
     # touch, and that end within 5 mm of the object, back onto it (docs/denoise.md).
@@ -81,5 +83,9 @@ class DenoiseConfig:
             raise GshoiError(f"t0 must be in [0, 1000), got {self.t0}")
         if (self.steps is not None and self.steps < 1) or self.seeds < 1 or self.fit_iterations < 1:
             raise GshoiError("steps, seeds and fit_iterations must be >= 1")
-        if not 1 <= self.stride <= self.window:
-            raise GshoiError(f"need 1 <= stride <= window, got stride {self.stride}, window {self.window}")
+        if (self.window is not None and self.window < 1) or (self.stride is not None and self.stride < 1):
+            raise GshoiError(
+                f"window and stride must be >= 1, got window {self.window}, stride {self.stride}"
+            )
+        if self.window is not None and self.stride is not None and self.stride > self.window:
+            raise GshoiError(f"need stride <= window, got stride {self.stride}, window {self.window}")
