@@ -215,11 +215,12 @@ def bench_fast(obj, C: int, size: int, ref_cameras: int, repeat: int, seed: int,
     return res
 
 
-def j2gs_cameras(frames: int = 10, seed: int = 0):
+def j2gs_cameras(frames: int = 10, seed: int = 0, gaussians=None):
     """The real J2GS layout: the demo window's joints (gshoi/assets/demo noisy.npz, first
     ``frames`` frames) × the 25 anchors of J2GSRepresentation's defaults (8×8 px, 8°, near 1 mm,
-    far 1 m) on the demo's fitted Gaussians → (gaussians dict, Cameras [F·21·A], F, A, eye–anchor
-    distances [F·21·A] m). Camera order as in gshoi.reprs.j2gs: frame, joint, anchor."""
+    far 1 m) on the demo's fitted Gaussians (or on ``gaussians``, another fit of the demo object)
+    → (gaussians dict, Cameras [F·21·A], F, A, eye–anchor distances [F·21·A] m). Camera order
+    as in gshoi.reprs.j2gs: frame, joint, anchor."""
     from gshoi.data.track import PoseTrack
     from gshoi.gaussians.ply import read_ply
     from gshoi.hand import OpenHand
@@ -229,7 +230,7 @@ def j2gs_cameras(frames: int = 10, seed: int = 0):
 
     demo = Path(__file__).resolve().parents[1] / "gshoi" / "assets" / "demo"
     track = PoseTrack.load(demo / "noisy.npz").frames(slice(0, frames))
-    g = read_ply(demo / "gaussians.ply")
+    g = read_ply(demo / "gaussians.ply") if gaussians is None else gaussians
     with torch.no_grad():
         J = (
             OpenHand()

@@ -86,36 +86,6 @@ def render_stats(g, cams) -> dict:
     }
 
 
-def j2gs_layout_cameras(g):
-    """The demo window's 10 frames × 21 joints × 25 anchors (gshoi.reprs.j2gs defaults) on ``g``."""
-    from gshoi.data.track import PoseTrack
-    from gshoi.hand import OpenHand
-    from gshoi.render.fast_depth import joint_cameras
-    from gshoi.reprs import j2gs
-    from gshoi.reprs.anchor_selection import select_anchors
-
-    track = PoseTrack.load(DEMO / "noisy.npz").frames(slice(0, 10))
-    with torch.no_grad():
-        J = (
-            OpenHand()
-            .forward(
-                track.pose.float(),
-                torch.from_numpy(track.trans).float(),
-                torch.from_numpy(track.shape).float(),
-            )
-            .keypoints
-        )
-    rep = j2gs.J2GSRepresentation()
-    sel = select_anchors(J, g.means, rep.num_anchors, t_c=rep.t_c, generator=torch.Generator().manual_seed(0))
-    F, A = J.shape[0], len(sel.index)
-    eyes = J[:, :, None, :].expand(F, 21, A, 3).reshape(-1, 3)
-    targets = g.means[sel.index][None, None].expand(F, 21, A, 3).reshape(-1, 3)
-    return joint_cameras(
-        eyes, targets, fov_deg=j2gs.DEFAULT_FOV_DEG, size=j2gs.DEFAULT_SIZE, near=j2gs.DEFAULT_NEAR,
-        far=j2gs.DEFAULT_FAR,
-    )  # fmt: skip
-
-
 def fit_config(spec: str):
     """``d=100;o=0.2`` → FitConfig(distortion_weight=100, opacity_weight=0.2)."""
     from gshoi.gaussians.object_fit import FitConfig
@@ -146,7 +116,7 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
 
-    from splat import make_cameras
+    from splat import j2gs_cameras, make_cameras
 
     from gshoi.data.presets import PRESETS
     from gshoi.gaussians.object_fit import fit_object_gaussians
@@ -172,7 +142,7 @@ def main() -> None:
             obj = {"means": g.means, "quats": g.quats, "scales": g.scales, "opacities": g.opacities}
             layouts = {"bench_8x8": make_cameras(obj, args.cameras, 8, seed=args.seed)}
             if name == "demo":
-                layouts["j2gs_demo_window"] = j2gs_layout_cameras(g)
+                layouts["j2gs_demo_window"] = j2gs_cameras(gaussians=g)[1]
             fd.render_depth(g.means, g.quats, g.scales, g.opacities, layouts["bench_8x8"][torch.arange(4)])
             rows[w] = {
                 "fit": {
