@@ -51,6 +51,7 @@ def main() -> None:
     from gshoi.baselines import fit_baseline, lowpass_baseline
     from gshoi.data.dataset import Dataset, check_name
     from gshoi.denoiser import DenoiseConfig, Denoiser
+    from gshoi.denoiser_config import FIT_SHAPES
     from gshoi.eval.metrics import mpjpe as _mpjpe
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -63,7 +64,7 @@ def main() -> None:
     p.add_argument(
         "--fit-shape",
         default="track",
-        choices=("track", "joints"),
+        choices=FIT_SHAPES,
         help="DenoiseConfig.fit_shape for every checkpoint (and so for the baselines' fit)",
     )
     p.add_argument("--out")
@@ -80,9 +81,7 @@ def main() -> None:
         check_name(name, "--checkpoint NAME")
         models[name] = Denoiser(path or None, config=DenoiseConfig(gain=a.gain, fit_shape=a.fit_shape))
     ds = Dataset.open(a.data)
-    if a.every < 1:
-        raise SystemExit(f"--every must be >= 1, got {a.every}")
-    sids = sorted(ds.sequences(a.split))[:: a.every]
+    sids = ds.sequences(a.split, every=a.every)
     base = next(iter(models.values()), None) or Denoiser()
     fit_tag = next(iter(models), "default")  # the baselines use the first checkpoint's pose fit
     rows: dict[str, list[float]] = {}

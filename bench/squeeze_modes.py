@@ -28,8 +28,6 @@ def main() -> None:
     p.add_argument("--split", default="test")
     p.add_argument("--every", type=int, default=1, help="every K-th sequence of the split (id order)")
     a = p.parse_args()
-    if a.every < 1:
-        raise SystemExit(f"--every must be >= 1, got {a.every}")
 
     import numpy as np
     import torch
@@ -46,7 +44,7 @@ def main() -> None:
     ds = Dataset.open(a.data)
     tracks = [t for t in a.tracks.split(",") if t]
     hand = OpenHand(side="right")
-    sids = sorted(ds.sequences(a.split))[:: a.every]
+    sids = ds.sequences(a.split, every=a.every)
     held: dict[str, dict[str, list[float]]] = {m: {t: [] for t in tracks} for m in SQUEEZE_MODES}
     t0 = time.perf_counter()
     filters: dict[tuple[str, str], object] = {}

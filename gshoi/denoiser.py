@@ -65,7 +65,7 @@ class DenoiseResult:
 #: "j2gs" and "anchor" the conditional denoisers (the defaults), "anchor_causal" the live model
 #: (gshoi.online), "j2gs_prior" and "anchor_prior" the first, unconditional priors (the ablation),
 #: "anchor_v2" the conditional anchor denoiser trained on benchmark v2's full build (not yet the
-#: default: its fit and gain are not tuned, README "Benchmark v2, full build").
+#: default anchor, which the demo and the v1 tables use; README "Benchmark v2, full build").
 SHIPPED = ("j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior", "anchor_v2")
 
 

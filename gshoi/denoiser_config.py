@@ -56,7 +56,7 @@ class DenoiseConfig:
     # The hand shape the pose fit uses: "track" keeps the input's (exact where the tracker's
     # calibration is); "joints" measures the bone lengths of the denoised joints
     # (gshoi.hand.fit.calibrate_shape), for trackers whose hand lengths are off (the benchmark's
-    # tracker noise: 0.45 mm better there, 0.18 mm worse on paper noise, docs/denoise.md).
+    # tracker noise: better there, slightly worse on paper noise; docs/denoise.md has the numbers).
     fit_shape: str = "track"
     diffusion: bool = True  # False: skip representation, diffusion and fit (GDP alone)
     refine: int = 0  # J2GS: rebuild the surface points at the decoded joints and decode again

@@ -33,7 +33,6 @@ def run_evaluate(args: argparse.Namespace) -> int:
         ("--frames", args.frames, 1),
         ("--iv-frames", args.iv_frames, 1),
         ("--hand-gaussians", args.hand_gaussians, 100),
-        ("--every", args.every, 1),
     ):
         if v < lo:
             raise GshoiError(f"{name} must be at least {lo}, got {v}")
@@ -61,10 +60,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
         sim_fn = track_sim_metrics
     sequences = None
-    if args.every > 1:  # ids are grouped by object: every K-th spreads over the objects
+    if args.every != 1:
         from gshoi.data.dataset import Dataset
 
-        sequences = sorted(Dataset.open(args.data).sequences(args.split))[:: args.every]
+        sequences = Dataset.open(args.data).sequences(args.split, every=args.every)
     t0 = time.perf_counter()
     report = evaluate_dataset(
         args.data,

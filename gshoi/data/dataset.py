@@ -87,11 +87,14 @@ class Dataset:
         objs = self.manifest["objects"]
         return sorted(o for o, e in objs.items() if split is None or e.get("split") == split)
 
-    def sequences(self, split: str | None = None) -> list[str]:
-        """Sequence ids (sorted), optionally of one split."""
+    def sequences(self, split: str | None = None, *, every: int = 1) -> list[str]:
+        """Sequence ids (sorted), optionally of one split; ``every``: every K-th of them (ids are
+        grouped by object, so the subset spreads over the objects, as the benches take it)."""
         self._check_split(split)
+        if not isinstance(every, int) or every < 1:
+            raise GshoiError(f"every must be an integer >= 1, got {every!r}")
         seqs = self.manifest["sequences"]
-        return sorted(s for s, e in seqs.items() if split is None or e.get("split") == split)
+        return sorted(s for s, e in seqs.items() if split is None or e.get("split") == split)[::every]
 
     def object_of(self, sid: str) -> str:
         try:

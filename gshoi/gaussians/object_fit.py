@@ -319,7 +319,8 @@ def _fit(
     for it in bar:
         idx = torch.randperm(views, generator=gen)[: cfg.batch_views]
         bg = torch.rand(3, generator=gen)
-        out = rasterize(*_activated(params), train[idx], background=bg)
+        act = _activated(params)
+        out = rasterize(*act, train[idx], background=bg)
         a_gt = gt["alpha"][idx]
         target = gt["rgb"][idx] + (1.0 - a_gt[..., None]) * bg
         loss = (out.rgb - target).abs().mean() + cfg.alpha_weight * (out.alpha - a_gt).abs().mean()
@@ -331,7 +332,7 @@ def _fit(
         if cfg.distortion_weight > 0:
             loss = loss + cfg.distortion_weight * out.distortion.mean() / radius**2
         if cfg.opacity_weight > 0:
-            o = torch.sigmoid(params["opacity_logits"]).clamp(1e-6, 1 - 1e-6)
+            o = act[3].clamp(1e-6, 1 - 1e-6)
             loss = loss - cfg.opacity_weight * (o * o.log() + (1 - o) * (1 - o).log()).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -124,3 +124,12 @@ def test_summary_counts_kinds_families_and_motion(tmp_path, capsys):
     assert out["sequences_per_kind"] == {"power": 2, "pinch": 1, "hook": 1}
     assert out["sequences_per_family"] == {"box": 3, "can": 1, "cup": 0}
     assert out["object_motion"] == {"sequences": 4, "median_mm": 70.0, "moved_5cm_fraction": 0.75}
+
+
+def test_every_kth_sequence_in_id_order(tmp_path):
+    _write(tmp_path)
+    ds = Dataset.open(tmp_path)
+    ids = ds.sequences()
+    assert ds.sequences(every=1) == ids and ds.sequences(every=2) == ids[::2] and len(ids) == 2
+    with pytest.raises(GshoiError, match="every"):
+        ds.sequences(every=0)
