@@ -90,6 +90,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ckpt-every", type=int, default=t.ckpt_every)
     p.add_argument("--log-every", type=int, default=t.log_every)
     p.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
+    p.add_argument("--init", metavar="CKPT",
+                   help="fine-tune: start from this checkpoint's weights (a directory or shipped:NAME; "
+                        "same network sizes), with a fresh optimiser and schedule")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--summary-json", help="write the training summary here ('{rank}' is replaced)")
     p.add_argument("--max-seconds", type=float, default=None,
@@ -163,6 +166,7 @@ def _train(args: argparse.Namespace, deadline) -> int:
         val_every=args.val_every, val_windows=args.val_windows, ckpt_every=args.ckpt_every,
         log_every=args.log_every, seed=args.seed, threads=args.threads,
         patience=args.patience if noise else 0, val_t0=args.val_t0, val_steps=args.val_steps,
+        init=str(_init_dir(args.init)) if args.init else None,
     )  # fmt: skip
     if args.device not in (None, "cpu", "cuda") and not str(args.device).startswith("cuda:"):
         raise GshoiError(f"--device must be cpu or cuda, got {args.device!r}")
@@ -194,6 +198,17 @@ def _train(args: argparse.Namespace, deadline) -> int:
             f"(loss {summary['final_loss']}, val {val}); checkpoint: {args.out}"
         )
     return 0
+
+
+def _init_dir(text: str) -> Path:
+    from gshoi.denoiser import resolve_checkpoint
+
+    path = resolve_checkpoint(text)
+    if not (path / "config.json").is_file() or not (path / "model.safetensors").is_file():
+        raise GshoiError(
+            f"--init {text}: {path} is not a checkpoint directory (config.json, model.safetensors)"
+        )
+    return path
 
 
 def _prefit() -> dict:

@@ -112,6 +112,7 @@ class TrainConfig:
     seed: int = 0
     threads: int | None = None  # None: torch's default alone, cores // world_size under DDP
     normalize: bool = True
+    init: str | None = None  # a checkpoint directory whose weights (and data scales) start a fresh run
 
     def __post_init__(self) -> None:
         if self.schedule not in ("cosine", "constant"):

@@ -35,7 +35,14 @@ from gshoi.errors import GshoiError, ShapeError, Stopped
 from gshoi.io import atomic_write, remove_stale_temps
 from gshoi.versions import installed_versions
 
-from .checkpoint import load_train_state, read_config, read_train_state, save_checkpoint
+from .checkpoint import (
+    _load_into,
+    _read_tensors,
+    load_train_state,
+    read_config,
+    read_train_state,
+    save_checkpoint,
+)
 from .model import DenoiserNet, ModelConfig
 from .schedule import GaussianDiffusion
 
@@ -297,12 +304,15 @@ def _train(
         model.set_normalization(*channel_stats(train_x if isinstance(train_x, Tensor) else train_x["cond"]))
         if model_cfg.conditional:  # one length for all three axes: the RMS of a correction component
             model.set_residual_scale(float(train_x["x"].double().pow(2).mean().sqrt()))
+    resuming = resume and ((out / "train_state.safetensors").is_file() or (out / "state.json").is_file())
+    if cfg.init and not resuming:
+        _init_from(model, Path(cfg.init), model_cfg)
     model = model.to(dev)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(_decay_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.999))
 
     start, wall_before, history, recent = 0, 0.0, [], []
-    if resume and ((out / "train_state.safetensors").is_file() or (out / "state.json").is_file()):
+    if resuming:
         old = read_train_state(out)
         if "model" not in old:  # checkpoints before the state carried the network config
             old = {**read_config(out), **old}
@@ -494,6 +504,21 @@ def _train(
             result=summary,
         )
     return summary
+
+
+def _init_from(model: nn.Module, path: Path, model_cfg: ModelConfig) -> None:
+    """Start from the inference weights of the checkpoint directory ``path`` (fine-tuning).
+
+    Its data scales (``x_mean``/``x_std``, ``res_std``) come with the weights, which were trained
+    under them; the optimiser, schedule and step count start afresh."""
+    theirs = read_config(path).get("model")
+    if theirs != model_cfg.to_dict():
+        raise GshoiError(
+            f"--init {path} holds a different network ({theirs}); fine-tuning needs the same sizes "
+            f"({model_cfg.to_dict()})"
+        )
+    _load_into(model, _read_tensors(path / "model.safetensors"), path / "model.safetensors")
+    log.info("starting from the weights of %s", path)
 
 
 def _should_stop(deadline: Deadline, env: _Dist) -> bool:

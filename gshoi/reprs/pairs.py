@@ -4,7 +4,8 @@ Issue 15, item 1. The first denoiser was trained to remove i.i.d. N(0, 1) noise 
 (frame, joint, anchor, channel) feature, but a misplaced joint shifts every anchor's feature the
 same way, so that noise was unlike anything it met at inference. Here every clean training
 track is corrupted ``corruptions`` times with the dataset's own noise models (``paper`` and/or
-``tracker``, as written in its manifest, each draw from its own seed), and every window is then
+``tracker``, as written in its manifest, each draw from its own seed; ``clean`` leaves the track
+as it is, so the network also learns to leave a clean window alone), and every window is then
 built exactly as at inference: the context (anchors, J2GS surface points) from the *noisy*
 joints, and ``cond = encode(noisy joints, ctx)``, what the network sees. What it must return is
 the joint correction clean − noisy (:func:`training_pairs`; the conditional network diffuses in
@@ -34,6 +35,7 @@ from gshoi.reprs.base import window_starts
 from gshoi.reprs.cache import _hash, _load, _window_seed
 
 __all__ = [
+    "CLEAN",
     "PAIRS_VERSION",
     "build_pairs",
     "dataset_noise_models",
@@ -46,17 +48,21 @@ log = logging.getLogger(__name__)
 
 PAIRS_VERSION = 2
 NOISE_KINDS = ("paper", "tracker")
+CLEAN = "clean"  # an identity "corruption": the pair (clean, clean), correction zero
 
 
 def dataset_noise_models(ds, kinds: tuple[str, ...] = NOISE_KINDS) -> list:
-    """The noise models the dataset's manifest records, in ``kinds`` order."""
+    """The noise models the dataset's manifest records, in ``kinds`` order (``None`` for ``clean``)."""
     from gshoi.data.noise import noise_from_dict
 
     noise = ds.manifest.get("noise") or {}
     models = []
     for kind in kinds:
+        if kind == CLEAN:
+            models.append(None)
+            continue
         if kind not in NOISE_KINDS:
-            raise GshoiError(f"unknown noise kind {kind!r}; use {', '.join(NOISE_KINDS)}")
+            raise GshoiError(f"unknown noise kind {kind!r}; use {', '.join((*NOISE_KINDS, CLEAN))}")
         entry = noise.get(kind)
         if not isinstance(entry, dict):
             raise GshoiError(f"{ds.root}: the manifest records no {kind!r} noise model; rebuild the dataset")
@@ -101,7 +107,9 @@ def build_pairs(
     """Noisy/clean feature pairs of every window of the sequences ``sids`` (module docstring).
 
     Corruption k of a sequence uses ``noise[k % len(noise)]``; its seed comes from (seed, sid, k),
-    so a rebuild draws the same noise. ``tag`` only names the cache file. ``prefit`` (the
+    so a rebuild draws the same noise. A kind may repeat (``paper,tracker,paper,tracker,clean``
+    with 5 corruptions: one clean copy in five), and corruption k of a list draws what it draws
+    in any other list where it is the same kind. ``tag`` only names the cache file. ``prefit`` (the
     settings of a :class:`~gshoi.hand.fit.Smoothness` plus ``iterations``): every noisy track is
     first replaced by the denoiser's pose fit of it, so the network learns to correct what that
     smoothing leaves (the denoiser then runs the same fit before the network).
@@ -118,7 +126,8 @@ def build_pairs(
         raise GshoiError(f"{data_dir}: no sequences to build {tag} pairs from")
     ds = Dataset.open(data_dir)
     models = dataset_noise_models(ds, tuple(noise))
-    key = {"version": PAIRS_VERSION, "repr": repr.config, "noise": [m.to_dict() for m in models],
+    noise_key = [m.to_dict() if m is not None else {"kind": CLEAN} for m in models]
+    key = {"version": PAIRS_VERSION, "repr": repr.config, "noise": noise_key,
            "prefit": prefit,
            "corruptions": corruptions, "window": window, "stride": stride, "seed": seed,
            "sequences": list(sids)}  # fmt: skip
@@ -141,7 +150,8 @@ def build_pairs(
         if not starts:
             log.warning("sequence %s has %d frames < window %d; skipped", sid, clean.shape[0], window)
         for k in range(corruptions):
-            noisy = apply_noise(gt, models[k % len(models)], _window_seed(seed, sid, -1, k))
+            model = models[k % len(models)]
+            noisy = gt if model is None else apply_noise(gt, model, _window_seed(seed, sid, -1, k))
             if prefit is not None:
                 noisy = prefit_track(noisy, prefit)
             nkp = torch.as_tensor(noisy.keypoints, dtype=torch.float32)

@@ -170,3 +170,29 @@ def test_cli_trains_the_conditional_denoiser_on_pairs_and_the_denoiser_runs_it(t
     track = ds.load_track("s0", "gt")
     res = den(track, ds.object_gaussians("ball0"))
     assert res.joints.shape == (14, 21, 3) and np.isfinite(res.joints).all()
+
+
+def test_init_starts_from_a_checkpoints_weights_and_refuses_another_network(tmp_path):
+    train, val = _pairs(32, 3), _pairs(8, 4)
+    base = dict(batch=8, warmup=1, val_every=5, val_windows=8, log_every=5, threads=1, val_timesteps=2,
+                val_t0=999, val_steps=1)  # fmt: skip
+    mc = ModelConfig(**TINY, conditional=True)
+    kw = dict(model_cfg=mc, repr_config={"name": "test"}, progress=False)
+    train_diffusion(train, val, TrainConfig(steps=40, lr=3e-3, ckpt_every=40, **base), tmp_path / "a", **kw)
+    first, _ = load_checkpoint(tmp_path / "a")
+    # lr so small that the fine-tuned weights stay where they started, to float precision
+    s = train_diffusion(train, val, TrainConfig(steps=1, lr=1e-12, ckpt_every=1, init=str(tmp_path / "a"),
+                                                **base), tmp_path / "b", **kw)  # fmt: skip
+    tuned, cfg = load_checkpoint(tmp_path / "b")
+    assert cfg["train"]["init"] == str(tmp_path / "a") and s["step"] == 1
+    for (k, v), w in zip(first.state_dict().items(), tuned.state_dict().values(), strict=True):
+        torch.testing.assert_close(w, v, rtol=1e-5, atol=1e-6, msg=k)
+    fresh = DenoiserNet(mc)
+    pairs = zip(fresh.state_dict().values(), first.state_dict().values(), strict=True)
+    assert any(not torch.allclose(a, b) for a, b in pairs)  # the 40 steps did move the weights
+    other = ModelConfig(**{**TINY, "width": 16}, conditional=True)
+    with pytest.raises(GshoiError, match="different network"):
+        cfg = TrainConfig(steps=1, ckpt_every=1, init=str(tmp_path / "a"), **base)
+        train_diffusion(
+            train, val, cfg, tmp_path / "c", model_cfg=other, repr_config={"name": "t"}, progress=False
+        )

@@ -96,3 +96,21 @@ def test_prefit_pairs_hold_the_pose_fit_of_the_noisy_track(tmp_path, hand):
         return float((kp[:, 2:] - 2 * kp[:, 1:-1] + kp[:, :-2]).norm(dim=-1).mean())
 
     assert jitter(fitted["noisy"]) < 0.5 * jitter(raw["noisy"])  # the fit smooths the noise
+
+
+def test_clean_pairs_ask_for_no_correction_and_leave_the_other_draws_alone(tmp_path, hand):
+    tiny_hand_dataset(tmp_path, hand)
+    rep = get_representation("anchor", n_anchors=6)
+    kw = dict(window=8, stride=3, progress=False)
+    mixed = build_pairs(tmp_path, ["s0"], rep, noise=("tracker", "clean"), corruptions=4, **kw)
+    only = build_pairs(tmp_path, ["s0"], rep, noise=("tracker",), corruptions=4, **kw)
+    for k in range(4):
+        m, o = mixed["corruption"] == k, only["corruption"] == k
+        if k % 2:  # the clean copies: the input is the answer, the correction is zero
+            torch.testing.assert_close(mixed["noisy"][m], mixed["joints"][m], rtol=0, atol=0)
+            assert float(training_pairs(mixed)["x"][m].abs().max()) == 0.0
+        else:  # corruption k draws the same noise in both lists
+            assert torch.equal(mixed["noisy"][m], only["noisy"][o])
+            assert float((mixed["noisy"][m] - mixed["joints"][m]).abs().max()) > 1e-3
+    with pytest.raises(GshoiError, match=r"unknown noise kind 'dirty'.*clean"):
+        build_pairs(tmp_path, ["s0"], rep, noise=("dirty",), corruptions=1, **kw)
