@@ -122,6 +122,7 @@ def _train(args: argparse.Namespace, deadline) -> int:
     from gshoi.reprs.cache import load_training_data
     from gshoi.reprs.pairs import load_pair_data
 
+    init = str(_init_dir(args.init)) if args.init else None  # before the (slow) data: fail fast
     noise = () if args.noise.strip().lower() == "none" else tuple(k.strip() for k in args.noise.split(","))
     if noise and args.train_cache:
         raise GshoiError("--train-cache holds clean windows: use it with --noise none")
@@ -166,7 +167,7 @@ def _train(args: argparse.Namespace, deadline) -> int:
         val_every=args.val_every, val_windows=args.val_windows, ckpt_every=args.ckpt_every,
         log_every=args.log_every, seed=args.seed, threads=args.threads,
         patience=args.patience if noise else 0, val_t0=args.val_t0, val_steps=args.val_steps,
-        init=str(_init_dir(args.init)) if args.init else None,
+        init=init,
     )  # fmt: skip
     if args.device not in (None, "cpu", "cuda") and not str(args.device).startswith("cuda:"):
         raise GshoiError(f"--device must be cpu or cuda, got {args.device!r}")

@@ -196,3 +196,13 @@ def test_init_starts_from_a_checkpoints_weights_and_refuses_another_network(tmp_
         train_diffusion(
             train, val, cfg, tmp_path / "c", model_cfg=other, repr_config={"name": "t"}, progress=False
         )
+
+
+def test_cli_init_must_name_a_checkpoint(tmp_path):
+    from gshoi.cli.main import build_parser
+
+    (tmp_path / "empty").mkdir()
+    args = build_parser().parse_args(["train", "--data", str(tmp_path), "--out", str(tmp_path / "o"),
+                                      "--init", str(tmp_path / "empty")])  # fmt: skip
+    with pytest.raises(GshoiError, match="not a checkpoint directory"):
+        args.func(args)
