@@ -108,13 +108,13 @@ def register(subparsers) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from gshoi.deadline import Deadline, stop_on_signals
+    from gshoi.deadline import Deadline
 
-    with stop_on_signals(Deadline(args.max_seconds)) as deadline:
-        return _train(args, deadline)
+    return _train(args, Deadline(args.max_seconds))
 
 
 def _train(args: argparse.Namespace, deadline) -> int:
+    from gshoi.deadline import stop_on_signals
     from gshoi.diffusion.model import ModelConfig
     from gshoi.diffusion.train import TrainConfig, train_diffusion
     from gshoi.errors import Stopped
@@ -182,12 +182,15 @@ def _train(args: argparse.Namespace, deadline) -> int:
             path = Path(args.summary_json.replace("{rank}", str(summary["rank"])))
             atomic_write(path, json.dumps(summary, indent=1))
 
+    # SIGTERM stops training cleanly after a step (checkpointed, resumable); while the data is
+    # still being built it kills the process as usual (nothing is lost: the caches are atomic).
     try:
-        summary = train_diffusion(
-            train_x, val_x, tc, args.out, model_cfg=mc, repr_config=rc, diffusion_cfg={"T": args.T},
-            resume=not args.no_resume, device=args.device, progress=not args.no_progress,
-            command="gshoi " + shlex.join(sys.argv[1:]) if sys.argv else None, deadline=deadline,
-        )  # fmt: skip
+        with stop_on_signals(deadline):
+            summary = train_diffusion(
+                train_x, val_x, tc, args.out, model_cfg=mc, repr_config=rc, diffusion_cfg={"T": args.T},
+                resume=not args.no_resume, device=args.device, progress=not args.no_progress,
+                command="gshoi " + shlex.join(sys.argv[1:]) if sys.argv else None, deadline=deadline,
+            )  # fmt: skip
     except Stopped as exc:
         write_summary(exc.result or {"rank": 0, "stopped": True})
         raise
