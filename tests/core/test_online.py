@@ -122,7 +122,9 @@ def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
     assert (shipped_checkpoint(name) / "model.safetensors").stat().st_size < 20 << 20  # ≤ 20 MB each
     if name == "anchor_v2":  # trained on benchmark v2 with both noise models (README, docs/denoise.md)
         pairs = cfg["representation"]["pairs"]
-        assert pairs["noise"] == ["paper", "tracker"] and len(pairs["train_sequences"]) == 598
+        # fine-tuned with one clean copy in five (the clean round trip) from the 14,000-step run
+        assert pairs["noise"] == ["paper", "tracker", "paper", "tracker", "clean"]
+        assert len(pairs["train_sequences"]) == 598 and cfg["train"]["init"]
     if name == "anchor_causal":
         out = OnlineDenoiser(ball, f"shipped:{name}").run(_track(3))
         assert out.shape == (3, 21, 3) and np.isfinite(out).all()
