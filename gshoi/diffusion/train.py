@@ -35,14 +35,7 @@ from gshoi.errors import GshoiError, ShapeError, Stopped
 from gshoi.io import atomic_write, remove_stale_temps
 from gshoi.versions import installed_versions
 
-from .checkpoint import (
-    _load_into,
-    _read_tensors,
-    load_train_state,
-    read_config,
-    read_train_state,
-    save_checkpoint,
-)
+from .checkpoint import load_checkpoint, load_train_state, read_config, read_train_state, save_checkpoint
 from .model import DenoiserNet, ModelConfig
 from .schedule import GaussianDiffusion
 
@@ -517,7 +510,7 @@ def _init_from(model: nn.Module, path: Path, model_cfg: ModelConfig) -> None:
             f"--init {path} holds a different network ({theirs}); fine-tuning needs the same sizes "
             f"({model_cfg.to_dict()})"
         )
-    _load_into(model, _read_tensors(path / "model.safetensors"), path / "model.safetensors")
+    model.load_state_dict(load_checkpoint(path)[0].state_dict())  # checked: header, shapes, finite
     log.info("starting from the weights of %s", path)
 
 
