@@ -5,7 +5,7 @@ Breakdown: representation (anchor selection + J2GS depth maps + unprojection), d
 the few-step DDIM sampler and the full DDPM chain from t0. ``fit_alone``: the pose fit of
 the window on its own, with the autodiff (JVP, the old) and the analytic Jacobian, and with
 the legacy and the metric smoothness, timed in this process (ratios are what to compare).
-``online``: the live model (:class:`gshoi.online.OnlineDenoiser`, the shipped ``anchor``
+``online``: the live model (:class:`gshoi.online.OnlineDenoiser`, the online default
 checkpoint or ``--online-checkpoint``) frame by frame over the demo track:
 median and p99 milliseconds per frame (goal ≤ 10 ms on 1 thread).
 The window is the first 10 frames of the bundled demo sequence (gshoi/assets/demo) when it
@@ -76,7 +76,7 @@ def main() -> None:
     p.add_argument("--checkpoint")
     p.add_argument("--repr", default="j2gs")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--online-checkpoint", help="checkpoint for the online timing (default: shipped:anchor)")
+    p.add_argument("--online-checkpoint", help="online timing checkpoint (default: shipped:anchor_v2)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--ddim-steps", type=int, default=None, help="default: the checkpoint's")
     p.add_argument("--t0", type=int, default=None, help="default: the checkpoint's")

@@ -2,7 +2,7 @@
 
     python bench/denoise_table.py --data DIR [--split test] [--source noisy|tracker] \
         --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--gain G] [--every K] \
-        [--fit-shape track|joints] [--out FILE.json]
+        [--fit-shape track|joints] [--stride S] [--seeds K] [--close] [--out FILE.json]
 
 ``--every K`` takes every K-th sequence of the split in id order (ids are grouped by object, so
 the subset spreads over the objects and families of a large split).
@@ -18,6 +18,8 @@ For every sequence of the split and the chosen noisy track (``noisy``: the paper
 * ``fitonly_<NAME>_<source>``: that pose fit of the input keypoints themselves
   (``gshoi.baselines.fit_baseline``), then GDP (no network);
 * ``<NAME>_<source>`` and ``<NAME>_<source>_gdp``: each checkpoint's denoiser before / after GDP;
+* with ``--close``, ``<NAME>_<source>_close``: that GDP track after contact closing
+  (``Denoiser.close_contacts``, the denoiser's fitted track as the contact estimate);
 
 and reports the mean MPJPE (mm) over the split of the input, of each baseline and, per
 checkpoint, of the network's joints alone (before the fit), after the fit and after GDP, with
@@ -62,11 +64,17 @@ def main() -> None:
     p.add_argument("--gain", type=float, default=None, help="DenoiseConfig.gain for every checkpoint")
     p.add_argument("--every", type=int, default=1, help="every K-th sequence of the split (id order)")
     p.add_argument(
+        "--stride", type=int, default=None,
+        help="DenoiseConfig.stride (frames between window starts) for every checkpoint; default W // 2",
+    )  # fmt: skip
+    p.add_argument(
         "--fit-shape",
         default="track",
         choices=FIT_SHAPES,
         help="DenoiseConfig.fit_shape for every checkpoint (and so for the baselines' fit)",
     )
+    p.add_argument("--seeds", type=int, default=1, help="DenoiseConfig.seeds for every checkpoint")
+    p.add_argument("--close", action="store_true", help="also a contact-closing row per checkpoint")
     p.add_argument("--out")
     p.add_argument(
         "--baselines-only",
@@ -79,12 +87,14 @@ def main() -> None:
     for spec in a.checkpoint:
         name, _, path = spec.partition("=")
         check_name(name, "--checkpoint NAME")
-        models[name] = Denoiser(path or None, config=DenoiseConfig(gain=a.gain, fit_shape=a.fit_shape))
+        cfg = DenoiseConfig(gain=a.gain, fit_shape=a.fit_shape, stride=a.stride, seeds=a.seeds)
+        models[name] = Denoiser(path or None, config=cfg)
     ds = Dataset.open(a.data)
     sids = ds.sequences(a.split, every=a.every)
     base = next(iter(models.values()), None) or Denoiser()
     fit_tag = next(iter(models), "default")  # the baselines use the first checkpoint's pose fit
     rows: dict[str, list[float]] = {}
+    counts: dict[str, int] = {}  # contact closing's finger counts over the split (--close)
     t0 = time.perf_counter()
     for sid in tqdm(sids, desc=f"{a.split}/{a.source}", unit="seq"):
         track = ds.load_track(sid, a.source)
@@ -109,11 +119,20 @@ def main() -> None:
             rows.setdefault(f"{name}: network joints", []).append(_mpjpe(res.joints, gt))
             rows.setdefault(f"{name}: + fit", []).append(_mpjpe(res.diffused.keypoints, gt))
             rows.setdefault(f"{name}: + fit + GDP", []).append(_mpjpe(res.track.keypoints, gt))
+            if a.close:
+                closed, cst = den.close_contacts(res.track, res.diffused, g)
+                ds.save_track(sid, f"{name}_{a.source}_close", closed)
+                rows.setdefault(f"{name}: + fit + GDP + closing", []).append(_mpjpe(closed.keypoints, gt))
+                for k, v in [("candidates", cst["candidates"]), ("closed", cst["closed"])] + [
+                    (f"stopped_by_{w}", n) for w, n in cst["stopped_by"].items()
+                ]:
+                    counts[k] = counts.get(k, 0) + int(v)
     result = {
         "benchmark": "denoiser stages against baselines (MPJPE mm, mean over sequences)",
         "data": a.data, "split": a.split, "source": a.source, "sequences": len(sids), "every": a.every,
         "mpjpe_mm": {k: round(float(np.mean(v)), 3) for k, v in rows.items()},
         "models": {n: d.describe() for n, d in models.items()},
+        **({"closing_fingers": counts} if a.close else {}),
         "seconds": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
     text = json.dumps(with_versions(result), indent=1, default=float)

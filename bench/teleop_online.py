@@ -1,7 +1,11 @@
 """The teleop loop's online denoising against One Euro, replayed through the live loop; ONE JSON object.
 
     python bench/teleop_online.py --data DIR [--source tracker] [--servo sim|none] \
-        [--checkpoint DIR|shipped:anchor] [--limit N] [--out FILE.json]
+        [--checkpoint [NAME=]DIR|shipped:NAME ...] [--limit N] [--every K] [--tune-every K] [--out FILE.json]
+
+``--checkpoint`` repeats: one online row per checkpoint (default ``shipped:anchor``).
+``--every K`` / ``--tune-every K`` take every K-th sequence of the test / tuning split (id order,
+so a large split's subset still spreads over its objects).
 
 1. **Tune One Euro on the train split only.** Each train track (``--source`` noise) goes frame by
    frame through the loop's streaming IK, as in the loop; a grid of One Euro parameters
@@ -74,14 +78,14 @@ def one_euro(kp: np.ndarray, fps: float, mc: float, bw: float, bf: float) -> np.
     return np.asarray([f(k, i / fps) for i, k in enumerate(kp)])
 
 
-def tune(ds, split: str, source: str) -> dict:
+def tune(ds, split: str, source: str, every: int = 1) -> dict:
     """Grid-search One Euro on ``split``'s IK keypoints (module docstring, step 1)."""
     from tqdm import tqdm
 
     from gshoi.eval.metrics import mpjpe
 
     data = []
-    for sid in tqdm(ds.sequences(split), desc=f"IK {split}", unit="seq"):
+    for sid in tqdm(ds.sequences(split, every=every), desc=f"IK {split}", unit="seq"):
         tr = ds.load_track(sid, source)
         gt = np.asarray(ds.load_track(sid, "gt").keypoints)
         data.append((ik_keypoints(tracker_keypoints(tr), tr.side), gt, float(tr.fps)))
@@ -91,6 +95,7 @@ def tune(ds, split: str, source: str) -> dict:
     best = min(grid, key=grid.get)
     return {
         "split": split,
+        "every": every,
         "sequences": len(data),
         "grid": {"min_cutoff": MIN_CUTOFF, "beta_wrist": BETA, "beta_fingers": BETA},
         "best": {"min_cutoff": best[0], "beta_wrist": best[1], "beta_fingers": best[2]},
@@ -193,15 +198,17 @@ def main() -> None:
     p.add_argument("--tune-split", default="train")
     p.add_argument("--split", default="test")
     p.add_argument("--servo", default="sim", choices=["sim", "none"])
-    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--checkpoint", action="append", default=[], help="[NAME=]DIR (repeatable)")
     p.add_argument("--limit", type=int, default=0, help="only the first N test sequences")
+    p.add_argument("--every", type=int, default=1, help="every K-th test sequence (id order)")
+    p.add_argument("--tune-every", type=int, default=1, help="every K-th tuning sequence (id order)")
     p.add_argument("--out")
     a = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
     t_all = time.perf_counter()
     ds = Dataset.open(a.data)
-    tuned = tune(ds, a.tune_split, a.source)
+    tuned = tune(ds, a.tune_split, a.source, a.tune_every)
     b = tuned["best"]
     methods = {
         "ik only": TeleopConfig(),
@@ -210,25 +217,32 @@ def main() -> None:
             filter="oneeuro", oneeuro_min_cutoff=b["min_cutoff"], oneeuro_beta_wrist=b["beta_wrist"],
             oneeuro_beta_fingers=b["beta_fingers"],
         ),
-        "online denoiser": TeleopConfig(denoise="online"),
     }  # fmt: skip
-    sids = ds.sequences(a.split)[: a.limit or None]
+    online_of: dict[str, str] = {}  # method → checkpoint
+    specs = a.checkpoint or ["shipped:anchor"]
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        name, path = (name, path) if sep else (spec, spec)
+        method = f"online denoiser ({name})" if len(specs) > 1 else "online denoiser"
+        methods[method], online_of[method] = TeleopConfig(denoise="online"), path
+    sids = ds.sequences(a.split, every=a.every)[: a.limit or None]
     rows: dict[str, dict[str, list]] = {m: {} for m in methods}
     hand = hand_gaussians_for("right")
-    live: dict[str, OnlineDenoiser] = {}
+    live: dict[tuple[str, str], OnlineDenoiser] = {}
     for sid in tqdm(sids, desc=f"loop {a.split}/{a.source}", unit="seq"):
         oid = ds.object_of(sid)
         track = ds.load_track(sid, a.source)
         gt = np.asarray(ds.load_track(sid, "gt").keypoints, dtype=np.float64)
         mesh = ds.object_mesh(oid)
         mesh_path = str(ds.root / "objects" / oid / "mesh.obj") if a.servo == "sim" else None
-        if oid not in live:
-            live[oid] = OnlineDenoiser(ds.object_gaussians(oid), a.checkpoint)
         for name, cfg in methods.items():
             fn = None
             if cfg.denoise == "online":
-                live[oid].reset()
-                fn = make_online_fn(live[oid])  # the benchmark's tracks are in the object's frame
+                key = (oid, online_of[name])
+                if key not in live:
+                    live[key] = OnlineDenoiser(ds.object_gaussians(oid), online_of[name])
+                live[key].reset()
+                fn = make_online_fn(live[key])  # the benchmark's tracks are in the object's frame
             kp, tick_mpjpe, st = replay_live(track, gt, cfg, make_servo(a.servo, mesh_path), fn)
             r = rows[name]
             r.setdefault("mpjpe_ticks_mm", []).append(tick_mpjpe)
@@ -269,7 +283,7 @@ def main() -> None:
     result = {
         "benchmark": "teleop loop: online denoising against One Euro, live replay of benchmark tracks",
         "data": a.data, "split": a.split, "source": a.source, "servo": a.servo, "sequences": len(sids),
-        "checkpoint": str(next(iter(live.values())).checkpoint) if live else None,
+        "every": a.every, "checkpoints": {m: str(c) for m, c in online_of.items()},
         "one_euro_tuning": tuned,
         "methods": summary,
         "notes": "per-track means; *_p99_ms: the 99th percentile over the tracks' own p99s; pd_max_mm: max",

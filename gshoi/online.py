@@ -22,15 +22,19 @@ later frames either. Per frame it:
    the same MPJPE (8.58 against 8.61 mm) at twice the jitter (5.2 against 2.4 m/s²).
 
 ``gain`` (default: the checkpoint's ``inference.online_gain``, else 1) scales the correction.
-A network trained on strong noise over-corrects a milder one: the shipped ``anchor`` (trained
-on paper and tracker noise) has 0.6, chosen on its validation tracks with tracker noise by
-``python bench/online_gain.py --write`` (8.17 mm at gain 1, 7.49 at 0.6, the IK alone 8.68).
+A network trained on strong noise over-corrects a milder one: the v1 ``anchor`` (trained on
+paper and tracker noise) has 0.6, chosen on its validation tracks with tracker noise by
+``python bench/online_gain.py --write`` (8.17 mm at gain 1, 7.49 at 0.6, the IK alone 8.68);
+``anchor_v2`` has 1.0.
 
-The default checkpoint is the shipped bidirectional ``anchor``: used this way it beat the
-causally trained ``anchor_causal`` (``gshoi train --causal``, each frame attending only to
-itself and earlier ones) by 0.9 mm on those tracks (8.61 against 9.54 mm; the input is 9.02):
-a causal mask takes from the present frame what the earlier frames learned from the frames
-after them inside the window. docs/teleop.md has the measurement.
+The default checkpoint (:data:`ONLINE_DEFAULT`) is the shipped ``anchor_v2``, trained on
+benchmark v2: replayed live through the teleop loop on 64 of v2's test tracks with tracker
+noise it gave 10.88 mm against 14.82 for the v1 ``anchor`` and 15.90 for a One Euro filter
+tuned on the train split (``bench/teleop_online.py``, docs/teleop.md). Both are bidirectional:
+used this way the v1 ``anchor`` beat the causally trained ``anchor_causal`` (``gshoi train
+--causal``, each frame attending only to itself and earlier ones) by 0.9 mm on its validation
+tracks (8.61 against 9.54 mm; the input is 9.02): a causal mask takes from the present frame
+what the earlier frames learned from the frames after them inside the window.
 
 There is no pose fit and no GDP here: the teleop loop's streaming IK and its own safety layers
 come after it. ``bench/denoise.py`` measures the per-frame time.
@@ -48,7 +52,10 @@ import torch
 
 from gshoi.errors import GshoiError, ShapeError
 
-__all__ = ["OnlineDenoiser"]
+__all__ = ["ONLINE_DEFAULT", "OnlineDenoiser"]
+
+#: The shipped checkpoint the online mode uses when none is given (module docstring).
+ONLINE_DEFAULT = "anchor_v2"
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +63,7 @@ log = logging.getLogger(__name__)
 class OnlineDenoiser:
     """Causal per-frame denoising near one object (module docstring).
 
-    >>> live = OnlineDenoiser(object_gaussians)            # the shipped anchor checkpoint
+    >>> live = OnlineDenoiser(object_gaussians)            # the shipped anchor_v2 checkpoint
     >>> clean = live.step(noisy_keypoints)                  # [21, 3] in → [21, 3] out
     """
 
@@ -76,13 +83,13 @@ class OnlineDenoiser:
         from gshoi.diffusion import load_diffusion
         from gshoi.reprs import get_representation
 
-        path = resolve_checkpoint(checkpoint, "anchor")
+        path = resolve_checkpoint(checkpoint, ONLINE_DEFAULT)
         self.device = torch.device(device)
         self.model, self.diffusion, cfg = load_diffusion(path, device=self.device)
         if not getattr(self.model, "conditional", False):
             raise GshoiError(
                 f"{path} is an unconditional prior; online denoising needs a conditional checkpoint "
-                "(the default, shipped:anchor, or one from `gshoi train --noise ...`)"
+                f"(the default, shipped:{ONLINE_DEFAULT}, or one from `gshoi train --noise ...`)"
             )
         rcfg = dict(cfg.get("representation", {}))
         self.repr = get_representation(**rcfg.get("config", {"name": rcfg.get("name")}))

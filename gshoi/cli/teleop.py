@@ -471,7 +471,8 @@ def register(subparsers) -> None:
         "whose world is the robot palm frame, the same pose places it relative to the palm",
     )
     p.add_argument(
-        "--checkpoint", help="denoiser checkpoint dir or shipped:NAME (default: shipped j2gs; online: anchor)"
+        "--checkpoint",
+        help="denoiser checkpoint dir or shipped:NAME (default: shipped j2gs; online: anchor_v2)",
     )
     p.add_argument("--denoise", choices=("off", "trigger", "online"), default=None, help="default off")
     p.add_argument("--filter", choices=("off", "oneeuro"), default=None, help="default off")

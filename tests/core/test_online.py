@@ -125,14 +125,10 @@ def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
         # fine-tuned with one clean copy in five (the clean round trip) from the 14,000-step run
         assert pairs["noise"] == ["paper", "tracker", "paper", "tracker", "clean"]
         assert len(pairs["train_sequences"]) == 598 and cfg["train"]["init"]
-    if name == "anchor_causal":
+    if name.startswith("anchor") and net.conditional:  # the cheap representation: run end to end
         out = OnlineDenoiser(ball, f"shipped:{name}").run(_track(3))
         assert out.shape == (3, 21, 3) and np.isfinite(out).all()
-    elif name == "anchor":
-        out = OnlineDenoiser(ball).run(_track(3))  # the online default
-        assert (
-            out.shape == (3, 21, 3) and np.isfinite(out).all()
-        )  # the cheap representation: run one window end to end
+    if name == "anchor":
         from gshoi.data.track import PoseTrack
         from gshoi.denoiser_config import DenoiseConfig
 
@@ -143,6 +139,16 @@ def test_every_shipped_checkpoint_loads_and_is_what_it_says(name, ball):
         track = PoseTrack(z, np.zeros((10, 15, 3)), z, np.zeros(21), kp)
         res = den(track, ball)
         assert np.isfinite(res.joints).all() and np.abs(res.joints - kp).max() > 1e-4
+
+
+def test_the_online_default_is_the_v2_checkpoint_with_its_own_gain(ball):
+    from gshoi.denoiser import shipped_checkpoint
+    from gshoi.online import ONLINE_DEFAULT
+
+    live = OnlineDenoiser(ball)
+    assert ONLINE_DEFAULT == "anchor_v2" and live.checkpoint == shipped_checkpoint("anchor_v2")
+    assert live.gain == 1.0  # its inference.online_gain (bench/online_gain.py on its validation tracks)
+    assert OnlineDenoiser(ball, "shipped:anchor").gain == 0.6
 
 
 def test_the_gain_scales_the_correction(tmp_path, ball):
