@@ -14,7 +14,6 @@ denoiser its per-frame time (ms, 1 thread).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ def main() -> None:
     from gshoi.data.dataset import Dataset
     from gshoi.eval.metrics import jitter, mpjpe
     from gshoi.online import OnlineDenoiser
-    from gshoi.versions import with_versions
+    from gshoi.versions import emit_report
     from hardware.teleop.config import TeleopConfig
     from hardware.teleop.oneeuro import HandOneEuro
 
@@ -85,10 +84,7 @@ def main() -> None:
         "online_ms_per_frame_p99": round(float(np.percentile(pf, 99)) * 1e3, 3),
         "threads": 1, "seconds": round(time.perf_counter() - t_all, 1),
     }  # fmt: skip
-    text = json.dumps(with_versions(result), indent=1)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    emit_report(result, a.out)
 
 
 if __name__ == "__main__":

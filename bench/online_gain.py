@@ -188,16 +188,13 @@ def _fit_search(base, kept, sources, gain) -> dict:
 def _finish(a, cfg: dict, cfg_path: Path, result: dict, key: str, how: str) -> None:
     """With ``--write``, store the best gain as ``inference.KEY`` (and how it was chosen); print
     (and with ``--out`` save) the JSON."""
-    from gshoi.versions import with_versions
+    from gshoi.versions import emit_report
 
     if a.write:
         cfg.setdefault("inference", {})[key] = result["best_gain"]
         cfg["inference"][f"{key}_chosen_on"] = how
         cfg_path.write_text(json.dumps(cfg, indent=1) + "\n")
-    text = json.dumps(with_versions(result), indent=1)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    emit_report(result, a.out)
 
 
 if __name__ == "__main__":

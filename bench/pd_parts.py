@@ -14,7 +14,6 @@ out of its reach: this measures how much of PD that is.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -39,7 +38,7 @@ def main() -> None:
     from gshoi.eval.metrics import hand_points, penetration_depth
     from gshoi.hand.topology import MANO_JOINT_NAMES
     from gshoi.mesh import signed_distance
-    from gshoi.versions import with_versions
+    from gshoi.versions import emit_report
 
     names = [check_name(n.strip(), "--tracks") for n in a.tracks.split(",") if n.strip()]
     ds = Dataset.open(a.data)
@@ -87,10 +86,7 @@ def main() -> None:
         "data": a.data, "split": a.split, "every": a.every, "sequences": len(sids), "tracks": out,
         "seconds": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
-    text = json.dumps(with_versions(result), indent=1)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    emit_report(result, a.out)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import functools
 import itertools
-import json
 import logging
 import os
 import sys
@@ -188,7 +187,7 @@ def main() -> None:
     from gshoi.eval.dataset import hand_gaussians_for
     from gshoi.eval.metrics import jitter, mpjpe
     from gshoi.online import OnlineDenoiser
-    from gshoi.versions import with_versions
+    from gshoi.versions import emit_report
     from hardware.teleop.config import TeleopConfig
     from hardware.teleop.denoise import make_online_fn
 
@@ -290,10 +289,7 @@ def main() -> None:
         "load_average": os.getloadavg(),
         "seconds": round(time.perf_counter() - t_all, 1),
     }  # fmt: skip
-    text = json.dumps(with_versions(result), indent=1)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    emit_report(result, a.out)
 
 
 if __name__ == "__main__":

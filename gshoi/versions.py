@@ -52,3 +52,15 @@ def version_line() -> str:
 def with_versions(report: dict) -> dict:
     """``report`` with :func:`installed_versions` under ``"versions"`` (what every JSON report carries)."""
     return {**report, "versions": installed_versions()}
+
+
+def emit_report(report: dict, out: str | None = None) -> str:
+    """Print a benchmark's JSON report (with versions) to stdout and, if ``out``, write it there."""
+    import json
+    from pathlib import Path
+
+    text = json.dumps(with_versions(report), indent=1, default=float)
+    if out:
+        Path(out).write_text(text + "\n")
+    print(text)
+    return text
