@@ -20,7 +20,6 @@ initialised network of the default size is timed (latency does not depend on the
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from gshoi.versions import with_versions
+from gshoi.versions import emit_report
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -126,10 +125,7 @@ def main() -> None:
     result["online"] = _online(a.online_checkpoint, gaussians)
     result["goal_end_to_end_s"] = 1.0
     result["ddim_meets_goal"] = result["samplers"]["ddim"]["total_s"] <= 1.0
-    text = json.dumps(with_versions(result), indent=1, default=float)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    emit_report(result, a.out)
 
 
 def _online(checkpoint, gaussians) -> dict:

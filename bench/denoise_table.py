@@ -30,7 +30,6 @@ the checkpoint's inference settings. The physical metrics of the same tracks com
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 import time
@@ -42,7 +41,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gshoi.versions import with_versions
+from gshoi.versions import emit_report
 
 log = logging.getLogger("bench.denoise_table")
 
@@ -123,9 +122,8 @@ def main() -> None:
                 closed, cst = den.close_contacts(res.track, res.diffused, g)
                 ds.save_track(sid, f"{name}_{a.source}_close", closed)
                 rows.setdefault(f"{name}: + fit + GDP + closing", []).append(_mpjpe(closed.keypoints, gt))
-                for k, v in [("candidates", cst["candidates"]), ("closed", cst["closed"])] + [
-                    (f"stopped_by_{w}", n) for w, n in cst["stopped_by"].items()
-                ]:
+                stopped = {f"stopped_by_{w}": n for w, n in cst["stopped_by"].items()}
+                for k, v in {"candidates": cst["candidates"], "closed": cst["closed"], **stopped}.items():
                     counts[k] = counts.get(k, 0) + int(v)
     result = {
         "benchmark": "denoiser stages against baselines (MPJPE mm, mean over sequences)",
@@ -135,10 +133,7 @@ def main() -> None:
         **({"closing_fingers": counts} if a.close else {}),
         "seconds": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
-    text = json.dumps(with_versions(result), indent=1, default=float)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    emit_report(result, a.out)
 
 
 if __name__ == "__main__":

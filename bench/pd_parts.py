@@ -43,7 +43,7 @@ def main() -> None:
     names = [check_name(n.strip(), "--tracks") for n in a.tracks.split(",") if n.strip()]
     ds = Dataset.open(a.data)
     sids = ds.sequences(a.split, every=a.every)
-    hands: dict[str, object] = {}
+    hands: dict[str, tuple] = {}
     depth_sum = {n: np.zeros(len(MANO_JOINT_NAMES)) for n in names}
     inside = {n: np.zeros(len(MANO_JOINT_NAMES), dtype=np.int64) for n in names}
     pd_seq: dict[str, list[float]] = {n: [] for n in names}
@@ -53,10 +53,10 @@ def main() -> None:
         verts, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
         for n in names:
             track = ds.load_track(sid, n)
-            if track.side not in hands:
-                hands[track.side] = hand_gaussians_for(track.side)
-            hg = hands[track.side]
-            part = hg.weights.detach().cpu().numpy().argmax(1)  # [N] joint that skins each point most
+            if track.side not in hands:  # the hand's points and the joint that skins each most [N]
+                hg = hand_gaussians_for(track.side)
+                hands[track.side] = hg, hg.weights.detach().cpu().numpy().argmax(1)
+            hg, part = hands[track.side]
             pts = hand_points(track, hg)  # [F, N, 3]
             sdf = signed_distance(pts.reshape(-1, 3), verts, faces).reshape(pts.shape[:2])
             pd_seq[n].append(penetration_depth(sdf)["pd_mean_mm"])

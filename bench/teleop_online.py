@@ -3,7 +3,8 @@
     python bench/teleop_online.py --data DIR [--source tracker] [--servo sim|none] \
         [--checkpoint [NAME=]DIR|shipped:NAME ...] [--limit N] [--every K] [--tune-every K] [--out FILE.json]
 
-``--checkpoint`` repeats: one online row per checkpoint (default ``shipped:anchor``).
+``--checkpoint`` repeats: one online row per checkpoint (default: the loop's own,
+``gshoi.online.ONLINE_DEFAULT``).
 ``--every K`` / ``--tune-every K`` take every K-th sequence of the test / tuning split (id order,
 so a large split's subset still spreads over its objects).
 
@@ -186,7 +187,7 @@ def main() -> None:
     from gshoi.data.dataset import Dataset
     from gshoi.eval.dataset import hand_gaussians_for
     from gshoi.eval.metrics import jitter, mpjpe
-    from gshoi.online import OnlineDenoiser
+    from gshoi.online import ONLINE_DEFAULT, OnlineDenoiser
     from gshoi.versions import emit_report
     from hardware.teleop.config import TeleopConfig
     from hardware.teleop.denoise import make_online_fn
@@ -218,7 +219,7 @@ def main() -> None:
         ),
     }  # fmt: skip
     online_of: dict[str, str] = {}  # method → checkpoint
-    specs = a.checkpoint or ["shipped:anchor"]
+    specs = a.checkpoint or [f"shipped:{ONLINE_DEFAULT}"]
     for spec in specs:
         name, sep, path = spec.partition("=")
         name, path = (name, path) if sep else (spec, spec)

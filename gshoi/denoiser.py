@@ -62,11 +62,12 @@ class DenoiseResult:
 
 
 #: The checkpoints shipped in the package (gshoi/assets/denoiser/<name>/, docs/denoise.md):
-#: "j2gs" and "anchor" the conditional denoisers (the defaults), "anchor_causal" the live model
-#: (gshoi.online), "j2gs_prior" and "anchor_prior" the first, unconditional priors (the ablation),
-#: "anchor_v2" the conditional anchor denoiser trained on benchmark v2's full build and fine-tuned
-#: with clean copies (not yet the default anchor, which the demo and the v1 tables use; README
-#: "Benchmark v2, full build").
+#: "j2gs" and "anchor" the conditional denoisers (the window defaults), "anchor_causal" the
+#: causally trained live model (measured behind the bidirectional ones, gshoi.online),
+#: "j2gs_prior" and "anchor_prior" the first, unconditional priors (the ablation), "anchor_v2"
+#: the conditional anchor denoiser trained on benchmark v2's full build and fine-tuned with clean
+#: copies (the online default, gshoi.online.ONLINE_DEFAULT; not yet the window default anchor,
+#: which the demo and the v1 tables use; README "Benchmark v2, full build").
 SHIPPED = ("j2gs", "anchor", "anchor_causal", "j2gs_prior", "anchor_prior", "anchor_v2")
 
 
