@@ -2,7 +2,7 @@
 
     python bench/denoise_table.py --data DIR [--split test] [--source noisy|tracker] \
         --checkpoint NAME=DIR [--checkpoint NAME=DIR ...] [--gain G] [--every K] \
-        [--fit-shape track|joints] [--stride S] [--seeds K] [--close] [--out FILE.json]
+        [--fit-shape track|joints] [--stride S] [--seeds K] [--no-push] [--close] [--out FILE.json]
 
 ``--every K`` takes every K-th sequence of the split in id order (ids are grouped by object, so
 the subset spreads over the objects and families of a large split).
@@ -18,7 +18,10 @@ For every sequence of the split and the chosen noisy track (``noisy``: the paper
 * ``fitonly_<NAME>_<source>``: that pose fit of the input keypoints themselves
   (``gshoi.baselines.fit_baseline``), then GDP (no network);
 * ``<NAME>_<source>`` and ``<NAME>_<source>_gdp``: each checkpoint's denoiser before / after GDP;
-* with ``--close``, ``<NAME>_<source>_close``: that GDP track after contact closing
+* unless ``--no-push``, ``<NAME>_<source>_push`` and ``lowpass_<NAME>_<source>_push``: those GDP
+  tracks after the hand push (``Denoiser.push_out``; the denoiser's default output is the
+  first), the baseline pushed too so that the push is not credited to the network;
+* with ``--close``, ``<NAME>_<source>_close``: the last of those tracks after contact closing
   (``Denoiser.close_contacts``, the denoiser's fitted track as the contact estimate);
 
 and reports the mean MPJPE (mm) over the split of the input, of each baseline and, per
@@ -73,6 +76,7 @@ def main() -> None:
         help="DenoiseConfig.fit_shape for every checkpoint (and so for the baselines' fit)",
     )
     p.add_argument("--seeds", type=int, default=1, help="DenoiseConfig.seeds for every checkpoint")
+    p.add_argument("--no-push", action="store_true", help="no hand-push rows (gshoi.gdp.push)")
     p.add_argument("--close", action="store_true", help="also a contact-closing row per checkpoint")
     p.add_argument("--out")
     p.add_argument(
@@ -86,7 +90,8 @@ def main() -> None:
     for spec in a.checkpoint:
         name, _, path = spec.partition("=")
         check_name(name, "--checkpoint NAME")
-        cfg = DenoiseConfig(gain=a.gain, fit_shape=a.fit_shape, stride=a.stride, seeds=a.seeds)
+        # push off inside the call: the table pushes the GDP track itself, for its own row
+        cfg = DenoiseConfig(gain=a.gain, fit_shape=a.fit_shape, stride=a.stride, seeds=a.seeds, push=False)
         models[name] = Denoiser(path or None, config=cfg)
     ds = Dataset.open(a.data)
     sids = ds.sequences(a.split, every=a.every)
@@ -94,6 +99,7 @@ def main() -> None:
     fit_tag = next(iter(models), "default")  # the baselines use the first checkpoint's pose fit
     rows: dict[str, list[float]] = {}
     counts: dict[str, int] = {}  # contact closing's finger counts over the split (--close)
+    pushes: dict[str, int] = {}  # the hand push's frame counts over the split
     t0 = time.perf_counter()
     for sid in tqdm(sids, desc=f"{a.split}/{a.source}", unit="seq"):
         track = ds.load_track(sid, a.source)
@@ -111,6 +117,10 @@ def main() -> None:
             ds.save_track(sid, f"{name}_{fit_tag}_{a.source}", out)
             rows.setdefault(f"{name} + fit", []).append(_mpjpe(fitted.keypoints, gt))
             rows.setdefault(f"{name} + fit + GDP", []).append(_mpjpe(out.keypoints, gt))
+            if name == "lowpass" and not a.no_push:
+                pushed = base.push_out(out, g)[0]
+                ds.save_track(sid, f"{name}_{fit_tag}_{a.source}_push", pushed)
+                rows.setdefault(f"{name} + fit + GDP + push", []).append(_mpjpe(pushed.keypoints, gt))
         for name, den in models.items() if not a.baselines_only else ():
             res = den(track, g)
             ds.save_track(sid, f"{name}_{a.source}", res.diffused)
@@ -118,10 +128,19 @@ def main() -> None:
             rows.setdefault(f"{name}: network joints", []).append(_mpjpe(res.joints, gt))
             rows.setdefault(f"{name}: + fit", []).append(_mpjpe(res.diffused.keypoints, gt))
             rows.setdefault(f"{name}: + fit + GDP", []).append(_mpjpe(res.track.keypoints, gt))
+            last = res.track
+            if not a.no_push:
+                last, pst = den.push_out(res.track, g)
+                ds.save_track(sid, f"{name}_{a.source}_push", last)
+                rows.setdefault(f"{name}: + fit + GDP + push", []).append(_mpjpe(last.keypoints, gt))
+                for k in ("frames", "frames_pushed", "frames_held"):
+                    pushes[k] = pushes.get(k, 0) + int(pst[k])
             if a.close:
-                closed, cst = den.close_contacts(res.track, res.diffused, g)
+                closed, cst = den.close_contacts(last, res.diffused, g)
                 ds.save_track(sid, f"{name}_{a.source}_close", closed)
-                rows.setdefault(f"{name}: + fit + GDP + closing", []).append(_mpjpe(closed.keypoints, gt))
+                rows.setdefault(f"{name}: + fit + GDP{'' if a.no_push else ' + push'} + closing", []).append(
+                    _mpjpe(closed.keypoints, gt)
+                )
                 stopped = {f"stopped_by_{w}": n for w, n in cst["stopped_by"].items()}
                 for k, v in {"candidates": cst["candidates"], "closed": cst["closed"], **stopped}.items():
                     counts[k] = counts.get(k, 0) + int(v)
@@ -130,6 +149,7 @@ def main() -> None:
         "data": a.data, "split": a.split, "source": a.source, "sequences": len(sids), "every": a.every,
         "mpjpe_mm": {k: round(float(np.mean(v)), 3) for k, v in rows.items()},
         "models": {n: d.describe() for n, d in models.items()},
+        **({"push_frames": pushes} if pushes else {}),
         **({"closing_fingers": counts} if a.close else {}),
         "seconds": round(time.perf_counter() - t0, 1),
     }  # fmt: skip

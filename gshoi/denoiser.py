@@ -12,7 +12,9 @@ ones; windows overlap by half, joints are averaged where they do):
    denoised features are decoded as surface points plus predicted offsets, averaged over anchors;
 4. fit the hand pose to the denoised joints (:func:`gshoi.hand.fit.fit_pose`), warm-started
    from the input pose, with per-group temporal smoothness (``DenoiseConfig.fit_smoothness``);
-5. geometry-aware de-penetration (:mod:`gshoi.gdp`), ``gdp="fast"`` by default.
+5. geometry-aware de-penetration (:mod:`gshoi.gdp`), ``gdp="fast"`` by default, then the
+   hand push (:mod:`gshoi.gdp.push`, ``push=True``: the whole hand translated out of the object,
+   for the palm GDP cannot re-bend) and, when asked, contact closing (``close=True``).
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ __all__ = [
 
 @dataclass
 class DenoiseResult:
-    track: PoseTrack  # the final output (after GDP, if on)
+    track: PoseTrack  # the final output (after GDP, the push and closing, those that are on)
     diffused: PoseTrack  # the pose fitted to the denoised joints, before GDP
     joints: np.ndarray  # [F, 21, 3] denoised joints (before the pose fit)
     timings: dict[str, float] = field(default_factory=dict)
@@ -136,7 +138,7 @@ class Denoiser:
         self.inference = {"t0": int(inf.get("t0", DEFAULT_T0)), "steps": int(inf.get("steps", DEFAULT_STEPS)),
                           "fit": fit, "gain": float(inf.get("gain", 1.0))}  # fmt: skip
         self._hand = hand
-        self._hand_gaussians: dict[tuple[int, str], Any] = {}  # contact closing's skin, per hand
+        self._hand_gaussians: dict[tuple[int, str], Any] = {}  # the skin pushing/closing test
 
     @property
     def gain(self) -> float:
@@ -306,20 +308,43 @@ class Denoiser:
         )  # fmt: skip
         return out, dict(res.stats)
 
-    def close_contacts(self, track: PoseTrack, estimate: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
-        """Step 6 (contact closing, :mod:`gshoi.gdp.close`): ``track`` after GDP, ``estimate`` the
-        fitted track before it (which fingers should touch)."""
+    def _skin_for(self, track: PoseTrack):
+        """The hand Gaussians whose centres are the skin that pushing and closing test (built once
+        per hand, as the evaluation builds them: gshoi.eval.dataset)."""
         from gshoi.gaussians.hand import HandGaussians
-        from gshoi.gdp.close import close_contacts
 
         hand = self._hand_for(track)
         key = (id(hand), hand.side)
-        if key not in self._hand_gaussians:  # as the evaluation builds them (gshoi.eval.dataset)
+        if key not in self._hand_gaussians:
             self._hand_gaussians[key] = HandGaussians(hand, num=4000, seed=0)
+        return self._hand_gaussians[key]
+
+    def push_out(self, track: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
+        """Step 5b (the hand push, :mod:`gshoi.gdp.push`): translate the hand so its skin leaves
+        the object where GDP's finger bending cannot reach (the palm, the thumb base)."""
+        from gshoi.gdp.push import push_out
+
+        hand = self._hand_for(track)
+        shape = torch.as_tensor(track.shape).float()
+        trans, stats = push_out(
+            self._skin_for(track), track.pose.float(), torch.as_tensor(track.trans).float(), shape, gaussians
+        )
+        out = PoseTrack.from_pose(
+            hand, track.pose.float(), trans, shape, object_id=track.object_id, fps=track.fps,
+            hand_model=track.hand_model,
+        )  # fmt: skip
+        return out, stats
+
+    def close_contacts(self, track: PoseTrack, estimate: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
+        """Step 6 (contact closing, :mod:`gshoi.gdp.close`): ``track`` after GDP, ``estimate`` the
+        fitted track before it (which fingers should touch)."""
+        from gshoi.gdp.close import close_contacts
+
+        hand = self._hand_for(track)
         shape = torch.as_tensor(track.shape).float()
         trans = torch.as_tensor(track.trans).float()
         pose, stats = close_contacts(
-            self._hand_gaussians[key], track.pose.float(), trans, shape, gaussians, estimate.pose.float(),
+            self._skin_for(track), track.pose.float(), trans, shape, gaussians, estimate.pose.float(),
             torch.as_tensor(estimate.trans).float(),
         )  # fmt: skip
         out = PoseTrack.from_pose(
@@ -360,6 +385,10 @@ class Denoiser:
         t = time.perf_counter()
         out, gstats = self.depenetrate(fitted, gaussians)
         times["gdp_s"] = time.perf_counter() - t
+        if self.config.push:
+            t = time.perf_counter()
+            out, gstats["push"] = self.push_out(out, gaussians)
+            times["push_s"] = time.perf_counter() - t
         if self.config.close:
             t = time.perf_counter()
             out, gstats["close"] = self.close_contacts(out, fitted, gaussians)

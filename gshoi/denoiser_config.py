@@ -33,6 +33,9 @@ class DenoiseConfig:
     window: int | None = None
     stride: int | None = None
     gdp: str = "fast"
+    # The hand push after GDP (gshoi.gdp.push): translate the hand out of the object where GDP's
+    # finger bending cannot (palm, thumb base); chosen on the validation split (docs/denoise.md).
+    push: bool = True
     # Contact closing after GDP (gshoi.gdp.close): curl the fingers the fitted estimate says
     # touch, and that end within 5 mm of the object, back onto it (docs/denoise.md).
     close: bool = False

@@ -33,6 +33,10 @@ def add_denoiser_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seeds", type=int, default=d.seeds, help="average over this many noise draws")
     p.add_argument("--gdp", default=d.gdp, choices=GDP_METHODS, help="geometry-aware de-penetration")
+    p.add_argument(
+        "--no-push", action="store_true",
+        help="skip the hand push after GDP (gshoi.gdp.push: the hand translated out of the object)",
+    )  # fmt: skip
     p.add_argument("--close", action="store_true", help="contact closing after GDP (gshoi.gdp.close)")
     p.add_argument(
         "--gain",
@@ -63,6 +67,7 @@ def make_denoiser(args: argparse.Namespace):
         steps=args.steps,
         seeds=args.seeds,
         gdp=args.gdp,
+        push=not args.no_push,
         close=args.close,
         gain=args.gain,
         seed=args.seed,

@@ -23,7 +23,7 @@ from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
 
-ROWS = ("noisy input", "J2GS + diffusion", "+ GDP", "ground truth")
+ROWS = ("noisy input", "J2GS + diffusion", "+ GDP", "ground truth")  # row 3 names the steps that ran
 COLUMNS = ("mpjpe_mm", "pd_mean_mm", "pd_all_mm", "pd_max_mm", "contact_iou", "contact_f1", "psnr", "ssim")
 
 
@@ -97,9 +97,12 @@ def run_demo(
     gt, noisy = PoseTrack.load(src / "gt.npz"), PoseTrack.load(src / "noisy.npz")
     den = denoiser or Denoiser()
     res = den(noisy, gaussians, seed=seed)
-    tracks = {ROWS[0]: noisy, ROWS[1]: res.diffused, ROWS[2]: res.track, ROWS[3]: gt}
-    if den.config.gdp == "off":
-        tracks.pop(ROWS[2])
+    steps = [n for n, on in (("GDP", den.config.gdp != "off"), ("push", den.config.push),
+                             ("closing", den.config.close)) if on]  # fmt: skip
+    tracks = {ROWS[0]: noisy, ROWS[1]: res.diffused}
+    if steps:  # "+ GDP + push" by default
+        tracks["+ " + " + ".join(steps)] = res.track
+    tracks[ROWS[3]] = gt
 
     hg = hand_gaussians_for(gt.side)
     cfg = MetricConfig(views=views, size=size, render_frames=1)

@@ -132,13 +132,14 @@ def test_cli_one_track(scene, tmp_path):
 
 def test_gdp_alone_keeps_non_penetrating_input(scene):
     """Without diffusion the input goes straight to GDP: an open hand above the box is unchanged,
-    a grasp that closes into the box has its fingers re-posed."""
+    a grasp that closes into the box has its fingers re-posed (the hand push, which moves the
+    wrist, off: tests/core/gdp/test_push.py has it)."""
     mesh, g, track, ckpt = scene
     hand = OpenHand()
     top = float(mesh.bounds[1, 2])
     trans = torch.tensor([[-0.03, 0.0, top + 0.05]]).repeat(4, 1)
     hover = PoseTrack.from_pose(hand, torch.zeros(4, 16, 3), trans)
-    den = Denoiser(ckpt, config=DenoiseConfig(diffusion=False, gdp="fast"))
+    den = Denoiser(ckpt, config=DenoiseConfig(diffusion=False, gdp="fast", push=False))
     res = den(hover, g)
     np.testing.assert_array_equal(res.track.keypoints, hover.keypoints)
     assert res.gdp["fingers_fixed"] == 0

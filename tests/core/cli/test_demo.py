@@ -15,7 +15,8 @@ def test_demo_runs_and_improves_on_its_input(tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["versions"]["gshoi"] == gshoi.__version__ and report["versions"]["torch"] != "not installed"
     m = report["metrics"]
-    noisy, final, gt = m["noisy input"], m["+ GDP"], m["ground truth"]
+    assert list(m) == ["noisy input", "J2GS + diffusion", "+ GDP + push", "ground truth"]
+    noisy, final, gt = m["noisy input"], m["+ GDP + push"], m["ground truth"]
     # The denoiser must beat its own input on joint error; GDP must not leave deeper penetration.
     assert final["mpjpe_mm"] < noisy["mpjpe_mm"]
     assert final["pd_max_mm"] <= noisy["pd_max_mm"] + 1e-6
