@@ -306,7 +306,7 @@ class Denoiser:
             hand, res.pose.detach(), res.trans.detach(), shape,
             object_id=track.object_id, fps=track.fps, hand_model=track.hand_model,
         )  # fmt: skip
-        return out, dict(res.stats)
+        return out.with_object_motion(track), dict(res.stats)
 
     def _skin_for(self, track: PoseTrack):
         """The hand Gaussians whose centres are the skin that pushing and closing test (built once
@@ -333,7 +333,7 @@ class Denoiser:
             hand, track.pose.float(), trans, shape, object_id=track.object_id, fps=track.fps,
             hand_model=track.hand_model,
         )  # fmt: skip
-        return out, stats
+        return out.with_object_motion(track), stats
 
     def close_contacts(self, track: PoseTrack, estimate: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
         """Step 6 (contact closing, :mod:`gshoi.gdp.close`): ``track`` after GDP, ``estimate`` the
@@ -350,7 +350,7 @@ class Denoiser:
         out = PoseTrack.from_pose(
             hand, pose, trans, shape, object_id=track.object_id, fps=track.fps, hand_model=track.hand_model
         )
-        return out, stats
+        return out.with_object_motion(track), stats
 
     def __call__(self, track: PoseTrack, gaussians, *, seed: int | None = None) -> DenoiseResult:
         """Denoise a pose track near object Gaussians (expressed in the object's frame)."""

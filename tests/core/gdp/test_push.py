@@ -165,6 +165,12 @@ def test_the_denoiser_step_cuts_the_evaluations_pd_on_the_demo():
     from gshoi.mesh import signed_distance
 
     noisy = PoseTrack.load(f"{DEMO}/noisy.npz").frames(slice(14, 34))
+    lift = np.linspace(0, 0.1, len(noisy))[:, None] * [0.0, 0.0, 1.0]  # the object carried up
+    noisy = PoseTrack.from_pose(
+        hand_gaussians_for(noisy.side).hand, noisy.pose.float(), torch.as_tensor(noisy.trans).float(),
+        torch.as_tensor(noisy.shape).float(), object_id=noisy.object_id, fps=noisy.fps,
+        object_trans=lift, phase=[2] * len(noisy),
+    )  # fmt: skip
     g = read_ply(f"{DEMO}/gaussians.ply")
     mesh = trimesh.load(f"{DEMO}/mesh.obj", force="mesh", process=False)
     hg = hand_gaussians_for(noisy.side)
@@ -173,6 +179,12 @@ def test_the_denoiser_step_cuts_the_evaluations_pd_on_the_demo():
     pushed = den.with_config(push=True)(noisy, g)
     assert torch.equal(plain.track.pose, pushed.track.pose)
     assert "push" in pushed.gdp and "push_s" in pushed.timings
+    # the object's motion and phases survive the step, called on its own too
+    alone = den.push_out(plain.track, g)[0]
+    for t in (pushed.track, alone):
+        np.testing.assert_array_equal(t.object_trans, noisy.object_trans)
+        np.testing.assert_array_equal(t.phase, noisy.phase)
+    np.testing.assert_array_equal(alone.trans, pushed.track.trans)
 
     def pd(track) -> float:
         p = hand_points(track, hg)
