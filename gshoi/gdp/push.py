@@ -34,6 +34,7 @@ were chosen on the benchmark's validation split (docs/denoise.md has the sweep).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -47,6 +48,8 @@ from gshoi.hand.topology import MANO_JOINT_NAMES
 
 __all__ = ["PushConfig", "push_out", "surfel_sdf"]
 
+log = logging.getLogger(__name__)
+_INWARD = 0.35  # below this share of outward-facing surfels the normals are taken as inward
 _HOLD = 1e3  # tether of a held frame (against ~1 for a frame's mean residual): δ stays ~0
 _TOL = 1e-6  # m of summed depth: a frame deeper than this after the push counts as made worse
 
@@ -172,6 +175,22 @@ def push_out(
     normals = gaussians.normals.detach().double().cpu().numpy().reshape(-1, 3)
     if len(centres) == 0:
         raise GshoiError("push_out: the object has no Gaussians")
+    # Outward normals are assumed. On closed objects nearly all surfels face away from the
+    # centroid (the benchmark's: 0.78–1.0), thin-walled vessels about half (cups, mugs, wine
+    # glasses: 0.49–0.56); far fewer means normals that point inward, and a push would go in.
+    facing = np.einsum("nc,nc->n", normals, centres - centres.mean(0))
+    facing = facing[np.abs(facing) > 1e-4 * float(np.ptp(centres, axis=0).max())]  # not edge-on
+    outward = float((facing > 0).mean()) if len(facing) else 1.0  # a flat patch: no evidence
+    if outward < _INWARD:
+        log.warning(
+            "push_out: only %.0f %% of the object's surfel normals face outward; the hand push needs "
+            "outward normals (flip them, e.g. negate the PLY's rotation column 2) and was skipped",
+            100 * outward,
+        )
+        return trans.clone(), {
+            "frames": F, "skipped": "normals point inward", "outward_share": round(outward, 3),
+            "frames_pushed": 0, "frames_held": 0, "time_s": time.perf_counter() - t0, "config": asdict(cfg),
+        }  # fmt: skip
     tree = cKDTree(centres)
     owner = hand_gaussians.weights.argmax(1).cpu().numpy()
     sel = torch.as_tensor(np.nonzero(np.isin(owner, cfg.joint_ids))[0])
@@ -232,6 +251,7 @@ def push_out(
         # summed depth (mm) of the inside points by the surfel distance, before / after the push
         "depth_mm_before": round(1e3 * float(depth0.sum()), 3),
         "depth_mm_after": round(1e3 * float(depth.sum()), 3),
+        "outward_share": round(outward, 3),
         "frames_pushed": int((mag > 1e-3).sum()),
         "frames_held": int(blocked.sum()),
         "push_mm_mean": round(float(mag.mean()), 3) if F else 0.0,

@@ -83,6 +83,33 @@ def test_the_pose_is_kept_bit_for_bit_and_a_hand_off_the_object_does_not_move(sc
     assert stats["frames_pushed"] == 0 and stats["depth_mm_before"] == 0.0
 
 
+def cube(centre: np.ndarray, h: float) -> Gaussians:
+    """Surfels on the six faces of the cube of half-size h around centre [3], normals outward."""
+    faces = []
+    for axis in range(3):
+        for side in (-1, 1):
+            c = centre.copy()
+            c[axis] += side * h
+            faces.append(plane(c[axis], c, up=side > 0, axis=axis, half=h))
+    return union(*faces)
+
+
+def test_inward_normals_skip_the_push_with_a_warning(scene, caplog):
+    hg, pose, trans, shape = scene
+    pts = skin(hg, pose, trans, shape)
+    low = pts[0, np.argmin(pts[0, :, 2])]
+    h = 0.03
+    box = cube(np.array([low[0], low[1], low[2] + 3e-3 - h]), h)  # the lowest skin 3 mm into its top
+    inward = Gaussians.from_points(box.means, -box.normals)
+    with caplog.at_level("WARNING", logger="gshoi.gdp.push"):
+        out, stats = push_out(hg, pose, trans, shape, inward)
+    assert torch.equal(out, trans) and stats["skipped"] == "normals point inward"
+    assert stats["outward_share"] < 0.35 and "outward normals" in caplog.text
+    out, stats = push_out(hg, pose, trans, shape, box)  # the same box, outward: it pushes
+    assert "skipped" not in stats and stats["outward_share"] > 0.9
+    assert stats["frames_pushed"] == len(pose) and stats["depth_mm_after"] < stats["depth_mm_before"]
+
+
 def test_the_cap_bounds_a_deep_push(scene):
     hg, pose, trans, shape = scene
     pts = skin(hg, pose, trans, shape)
@@ -96,20 +123,23 @@ def test_the_cap_bounds_a_deep_push(scene):
 
 
 def test_a_hand_pinched_between_two_walls_is_never_made_deeper(scene):
-    """Facing walls on both sides of the hand (along y), one pressed 8 mm in, the other 4 mm:
-    the least-squares push leaves the deep one and presses into the other, which has more
-    points inside (measured: 564 → 584 mm of summed depth without the hold). Whatever the solve
-    does, no frame may end with more summed depth than it began."""
+    """Two slabs on both sides of the hand (along y), one pressed 8 mm in, the other 4 mm: the
+    least-squares push leaves the deep one and presses into the other, which has more points
+    inside (measured: 564 → 584 mm of summed depth without the hold). Whatever the solve does,
+    no frame may end with more summed depth than it began."""
     hg, pose, trans, shape = scene
     pts = skin(hg, pose, trans, shape)
     lo, hi, c = float(pts[0, :, 1].min()), float(pts[0, :, 1].max()), pts[0].mean(0)
-    g = union(plane(lo + 8e-3, c, up=True, axis=1), plane(hi - 4e-3, c, up=False, axis=1))
+    g = union(
+        plane(lo + 8e-3, c, up=True, axis=1), plane(lo - 0.05, c, up=False, axis=1),  # slab below
+        plane(hi - 4e-3, c, up=False, axis=1), plane(hi + 0.05, c, up=True, axis=1),  # slab above
+    )  # fmt: skip
 
-    def depth(t: torch.Tensor) -> np.ndarray:  # [F] analytic summed depth in both half-spaces
+    def depth(t: torch.Tensor) -> np.ndarray:  # [F] analytic summed depth in both slabs
         p = skin(hg, pose, t, shape)[..., 1]
         return np.clip(lo + 8e-3 - p, 0, None).sum(1) + np.clip(p - (hi - 4e-3), 0, None).sum(1)
 
-    cfg = PushConfig(margin_mm=0.0, near_mm=50.0)  # every point is tested
+    cfg = PushConfig(margin_mm=0.0, near_mm=40.0)  # every point near a wall is tested
     out, stats = push_out(hg, pose, trans, shape, g, config=cfg)
     assert (depth(out) <= depth(trans) + 1e-9).all()
     assert stats["frames_held"] > 0
