@@ -8,8 +8,11 @@ curls those fingers back onto the surface when the denoised contact estimate say
 * the skin of a finger is the hand Gaussians whose largest skinning weight is on one of its
   three joints (:class:`gshoi.gaussians.hand.HandGaussians`, posed by linear blend skinning as
   the evaluation does);
-* a point's distance to the object is its distance to the nearest object Gaussian centre
-  (surfel centres sit on or just inside the surface, so this reads slightly long);
+* a point's distance to the object is its signed surfel distance (:func:`gshoi.gdp.push.surfel_sdf`,
+  negative inside; the unsigned distance to the nearest surfel centre where the surfels cannot
+  tell, far off or on a thin wall); the first version used that unsigned distance everywhere
+  (``distance="centre"``), blind to skin already inside: after the hand push it cost 0.24 mm
+  of PD where the signed one costs 0.06 (docs/denoise.md);
 * **want** (frame, finger): in the estimate (the denoiser's fitted track before GDP) the
   finger's skin comes within ``want_mm`` of the object;
 * **candidate**: the finger wants contact and its skin now ends within ``reach_mm`` of the
@@ -37,6 +40,7 @@ from torch import Tensor
 
 from gshoi.errors import GshoiError, ShapeError
 from gshoi.gdp.cameras import FINGER_JOINT_IDS
+from gshoi.gdp.push import surfel_sdf
 
 __all__ = ["CloseConfig", "close_contacts"]
 
@@ -54,6 +58,9 @@ class CloseConfig:
     contact_mm: a finger whose skin is this close to the object touches it.
     delta_z: flexion step of each of the finger's three joints.
     max_steps: steps per finger at most.
+    distance: "signed" (the surfel distance of :func:`gshoi.gdp.push.surfel_sdf`, negative
+        inside, so a finger whose skin went in stops) or "centre" (the unsigned distance to the
+        nearest surfel centre, the first version: blind to skin that is already inside).
     """
 
     want_mm: float = 4.0
@@ -61,6 +68,7 @@ class CloseConfig:
     contact_mm: float = 1.5
     delta_z: float = 0.01
     max_steps: int = 40
+    distance: str = "signed"
 
     def __post_init__(self) -> None:
         for name in ("want_mm", "reach_mm", "contact_mm", "delta_z"):
@@ -73,6 +81,8 @@ class CloseConfig:
             raise GshoiError(
                 f"CloseConfig.contact_mm ({self.contact_mm}) must be below reach_mm ({self.reach_mm})"
             )
+        if self.distance not in ("signed", "centre"):
+            raise GshoiError(f"CloseConfig.distance must be 'signed' or 'centre', got {self.distance!r}")
         if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
             raise GshoiError(f"CloseConfig.max_steps must be a positive integer, got {self.max_steps!r}")
 
@@ -114,7 +124,18 @@ def close_contacts(
             raise ShapeError(f"close_contacts: {name} must be {list(want)}, got {list(t.shape)}")
     t0 = time.perf_counter()
     hand = hand_gaussians.hand
-    tree = cKDTree(gaussians.means.detach().double().cpu().numpy())
+    centres = gaussians.means.detach().double().cpu().numpy().reshape(-1, 3)
+    normals = gaussians.normals.detach().double().cpu().numpy().reshape(-1, 3)
+    tree = cKDTree(centres)
+
+    def gap_of(pts: np.ndarray) -> np.ndarray:  # [..., 3] → [...] signed gap (m) of each point
+        flat = pts.reshape(-1, 3)
+        if cfg.distance == "centre":
+            return tree.query(flat)[0].reshape(pts.shape[:-1])
+        s, _, ok = surfel_sdf(flat, tree, centres, normals, neighbours=4, near=1e-3 * (cfg.reach_mm + 5.0))
+        d = tree.query(flat)[0]  # untestable points (far, or on a thin wall): their unsigned distance
+        return np.where(ok, s, d).reshape(pts.shape[:-1])
+
     owner = hand_gaussians.weights.argmax(1).cpu().numpy()
     members = [torch.as_tensor(np.nonzero(np.isin(owner, FINGER_JOINT_IDS[l]))[0]) for l in range(5)]
     p64, t64, s64 = pose.detach().double(), trans.detach().double(), shape.detach().double()
@@ -127,7 +148,7 @@ def close_contacts(
         out = np.empty((F, 5))
         for l in range(5):
             pts = _skin(T, canon[l], weights[l]).numpy()
-            out[:, l] = tree.query(pts.reshape(-1, 3))[0].reshape(F, -1).min(1)
+            out[:, l] = gap_of(pts).min(1)
         return out
 
     T_est = _transforms(hand, estimate_pose.detach().double(), estimate_trans.detach().double(), s64)
@@ -156,7 +177,7 @@ def close_contacts(
             cands[:, j] = hand.euler_to_pose(eul, p64[f, :1].expand(len(ks), -1))[:, j]
             T = _transforms(hand, cands, t64[f].expand(len(ks), -1), s64)
             pts = _skin(T, canon[l], weights[l])  # [K, n, 3]
-            gap = tree.query(pts.numpy().reshape(-1, 3))[0].reshape(len(ks), -1).min(1)
+            gap = gap_of(pts.numpy()).min(1)
             travel = (pts - start[None]).norm(dim=-1).amax(-1).numpy()
             at_top = (z >= top[None] - 1e-12).all(-1).numpy()
             why = None
