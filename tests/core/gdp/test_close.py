@@ -105,3 +105,33 @@ def test_the_denoiser_closes_after_gdp_when_asked(scene):
     diff = (closed.track.pose != plain.track.pose).any(-1)  # [F, 16]
     assert not diff[:, 0].any() and np.array_equal(closed.track.trans, plain.track.trans)
     assert int(diff.sum()) <= 3 * st["closed"]  # three finger joints per closed finger at most
+
+
+def test_a_finger_already_inside_is_not_closed_further_by_the_signed_distance(scene):
+    """A flat object whose surface lies 2.5 mm above the index finger's highest skin point: the
+    whole finger is inside. The unsigned distance to the surfel centres reads a 2.5 mm gap and
+    takes it for a finger to close; the signed distance reads −2.5 mm and leaves it alone."""
+    from gshoi.gaussians.core import Gaussians
+
+    gt, _, hg = scene
+    gt = gt.frames(slice(0, 1))
+    pts = hand_points(gt, hg)[0]
+    owner = hg.weights.argmax(1).numpy()
+    index = pts[np.isin(owner, FINGER_JOINT_IDS[1])]
+    top = float(index[:, 2].max()) + 2.5e-3
+    u = np.arange(-0.2, 0.2 + 1e-9, 1e-3)
+    x, y = (a.ravel() for a in np.meshgrid(index[:, 0].mean() + u, index[:, 1].mean() + u))
+    means = np.stack([x, y, np.full_like(x, top)], 1)
+    normals = np.zeros_like(means)
+    normals[:, 2] = 1.0  # solid below
+    g = Gaussians.from_points(torch.as_tensor(means).float(), torch.as_tensor(normals).float())
+    pose, trans, shape = gt.pose.float(), torch.as_tensor(gt.trans).float(), torch.as_tensor(gt.shape).float()
+    gap_centre = finger_gaps(gt, g, hg)[0, 1]
+    assert 1.5e-3 < gap_centre < 5e-3  # what the unsigned distance sees: a finger to close
+    _, centre = close_contacts(hg, pose, trans, shape, g, pose, trans, config=CloseConfig(distance="centre"))
+    out, signed = close_contacts(hg, pose, trans, shape, g, pose, trans)
+    assert centre["candidates"] >= 1
+    assert torch.equal(out[:, FINGER_JOINT_IDS[1]], pose[:, FINGER_JOINT_IDS[1]])
+    assert signed["candidates"] < centre["candidates"]
+    with pytest.raises(GshoiError, match="distance"):
+        CloseConfig(distance="mesh")
