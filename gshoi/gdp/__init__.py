@@ -7,7 +7,8 @@ GDP moves finger flexion only; the push translates the whole hand where the palm
 - :mod:`gshoi.gdp.cameras`: PeneDepth (bone cameras) and the per-finger kinematic chain;
 - :mod:`gshoi.gdp.problem`: settings, result, and the per-call problem both methods share;
 - :mod:`gshoi.gdp.push`: the hand push after GDP (beyond the paper; ``push_out``);
-- :mod:`gshoi.gdp.close`: contact closing after GDP (beyond the paper; ``close_contacts``).
+- :mod:`gshoi.gdp.close`: contact closing after GDP (beyond the paper; ``close_contacts``);
+- :mod:`gshoi.gdp.skin`: posing hand-Gaussian centres for those two steps.
 """
 
 from gshoi.gdp.problem import CAPS, METHODS, GDPConfig, GDPResult

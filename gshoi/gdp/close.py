@@ -41,6 +41,7 @@ from torch import Tensor
 from gshoi.errors import GshoiError, ShapeError
 from gshoi.gdp.cameras import FINGER_JOINT_IDS
 from gshoi.gdp.push import surfel_sdf
+from gshoi.gdp.skin import joint_transforms, skin_points
 
 __all__ = ["CloseConfig", "close_contacts"]
 
@@ -85,19 +86,6 @@ class CloseConfig:
             raise GshoiError(f"CloseConfig.distance must be 'signed' or 'centre', got {self.distance!r}")
         if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
             raise GshoiError(f"CloseConfig.max_steps must be a positive integer, got {self.max_steps!r}")
-
-
-def _transforms(hand, pose: Tensor, trans: Tensor, shape: Tensor) -> Tensor:
-    """The hand's joint transforms [B, 16, 4, 4] (float64) for poses [B, 16, 3]."""
-    with torch.no_grad():
-        return hand.forward(pose, trans, shape.expand(pose.shape[0], -1)).transforms.double()
-
-
-def _skin(T: Tensor, canon: Tensor, weights: Tensor) -> Tensor:
-    """Posed centres [B, n, 3] of hand Gaussians with canonical centres [n, 3] and skinning weights
-    [n, 16] under joint transforms T [B, 16, 4, 4] (linear blend skinning, as the evaluation)."""
-    A = torch.einsum("nj,bjmk->bnmk", weights, T)  # [B, n, 4, 4]
-    return torch.einsum("bnij,nj->bni", A[..., :3, :3], canon) + A[..., :3, 3]
 
 
 def close_contacts(
@@ -147,13 +135,13 @@ def close_contacts(
     def gaps(T: Tensor) -> np.ndarray:  # [F, 5] skin-to-object gap (m) of each finger
         out = np.empty((F, 5))
         for l in range(5):
-            pts = _skin(T, canon[l], weights[l]).numpy()
+            pts = skin_points(T, canon[l], weights[l]).numpy()
             out[:, l] = gap_of(pts).min(1)
         return out
 
-    T_est = _transforms(hand, estimate_pose.detach().double(), estimate_trans.detach().double(), s64)
+    T_est = joint_transforms(hand, estimate_pose.detach().double(), estimate_trans.detach().double(), s64)
     want = gaps(T_est) <= 1e-3 * cfg.want_mm
-    T_now = _transforms(hand, p64, t64, s64)
+    T_now = joint_transforms(hand, p64, t64, s64)
     now = gaps(T_now)
     cand = want & (now <= 1e-3 * cfg.reach_mm) & (now > 1e-3 * cfg.contact_mm)
     euler = hand.pose_to_euler(p64)  # [F, 15, 3]
@@ -166,7 +154,7 @@ def close_contacts(
         j = torch.as_tensor(FINGER_JOINT_IDS[l])
         z0 = euler[f, j - 1, 2].clone()
         top = torch.maximum(hi[j - 1], z0)
-        start = _skin(T_now[f][None], canon[l], weights[l])[0]
+        start = skin_points(T_now[f][None], canon[l], weights[l])[0]
         best, g_prev, why, chosen = 0, now[f, l], "steps", None
         for k0 in range(0, cfg.max_steps, _CHUNK):  # a few steps per batch; most fingers stop early
             ks = torch.arange(k0 + 1, min(k0 + _CHUNK, cfg.max_steps) + 1, dtype=torch.float64)
@@ -175,8 +163,8 @@ def close_contacts(
             eul[:, j - 1, 2] = z
             cands = p64[f].expand(len(ks), -1, -1).clone()
             cands[:, j] = hand.euler_to_pose(eul, p64[f, :1].expand(len(ks), -1))[:, j]
-            T = _transforms(hand, cands, t64[f].expand(len(ks), -1), s64)
-            pts = _skin(T, canon[l], weights[l])  # [K, n, 3]
+            T = joint_transforms(hand, cands, t64[f].expand(len(ks), -1), s64)
+            pts = skin_points(T, canon[l], weights[l])  # [K, n, 3]
             gap = gap_of(pts.numpy()).min(1)
             travel = (pts - start[None]).norm(dim=-1).amax(-1).numpy()
             at_top = (z >= top[None] - 1e-12).all(-1).numpy()

@@ -44,6 +44,7 @@ import torch
 from torch import Tensor
 
 from gshoi.errors import GshoiError, ShapeError
+from gshoi.gdp.skin import joint_transforms, skin_points
 from gshoi.hand.topology import MANO_JOINT_NAMES
 
 __all__ = ["PushConfig", "push_out", "surfel_sdf"]
@@ -161,8 +162,6 @@ def push_out(
     → (trans [F, 3] in the input dtype, stats). The pose is not changed."""
     from scipy.spatial import cKDTree
 
-    from gshoi.gdp.close import _skin, _transforms
-
     cfg = config or PushConfig()
     F = int(pose.shape[0])
     for name, t, want in (("pose", pose, (F, 16, 3)), ("trans", trans, (F, 3))):
@@ -198,8 +197,8 @@ def push_out(
         canon = hand_gaussians.canonical(shape.detach().float()).means.reshape(-1, 3).double()[sel]
     weights = hand_gaussians.weights.double()[sel]
     t64 = trans.detach().double()
-    T = _transforms(hand_gaussians.hand, pose.detach().double(), t64, shape.detach().double())
-    P0 = _skin(T, canon, weights).numpy()  # [F, n, 3]
+    T = joint_transforms(hand_gaussians.hand, pose.detach().double(), t64, shape.detach().double())
+    P0 = skin_points(T, canon, weights).numpy()  # [F, n, 3]
     n = P0.shape[1]
     # Points never within near + cap of the object cannot be reached by any allowed push.
     d0 = tree.query(P0.reshape(-1, 3), distance_upper_bound=1e-3 * (cfg.near_mm + cfg.cap_mm))[0]
