@@ -302,11 +302,16 @@ class Denoiser:
             hand, track.pose.float(), torch.as_tensor(track.trans).float(), gaussians,
             shape=shape, method=self.config.gdp,
         )  # fmt: skip
+        return self._rebuilt(track, res.pose.detach(), res.trans.detach()), dict(res.stats)
+
+    def _rebuilt(self, track: PoseTrack, pose: Tensor, trans: Tensor) -> PoseTrack:
+        """``track``'s hand (shape, object, fps, model, object motion) at a new pose [F, 16, 3] and
+        translation [F, 3]: what the steps after the fit return."""
         out = PoseTrack.from_pose(
-            hand, res.pose.detach(), res.trans.detach(), shape,
+            self._hand_for(track), pose, trans, torch.as_tensor(track.shape).float(),
             object_id=track.object_id, fps=track.fps, hand_model=track.hand_model,
         )  # fmt: skip
-        return out.with_object_motion(track), dict(res.stats)
+        return out.with_object_motion(track)
 
     def _skin_for(self, track: PoseTrack):
         """The hand Gaussians whose centres are the skin that pushing and closing test (built once
@@ -324,33 +329,24 @@ class Denoiser:
         the object where GDP's finger bending cannot reach (the palm, the thumb base)."""
         from gshoi.gdp.push import push_out
 
-        hand = self._hand_for(track)
         shape = torch.as_tensor(track.shape).float()
         trans, stats = push_out(
             self._skin_for(track), track.pose.float(), torch.as_tensor(track.trans).float(), shape, gaussians
         )
-        out = PoseTrack.from_pose(
-            hand, track.pose.float(), trans, shape, object_id=track.object_id, fps=track.fps,
-            hand_model=track.hand_model,
-        )  # fmt: skip
-        return out.with_object_motion(track), stats
+        return self._rebuilt(track, track.pose.float(), trans), stats
 
     def close_contacts(self, track: PoseTrack, estimate: PoseTrack, gaussians) -> tuple[PoseTrack, dict]:
         """Step 6 (contact closing, :mod:`gshoi.gdp.close`): ``track`` after GDP, ``estimate`` the
         fitted track before it (which fingers should touch)."""
         from gshoi.gdp.close import close_contacts
 
-        hand = self._hand_for(track)
         shape = torch.as_tensor(track.shape).float()
         trans = torch.as_tensor(track.trans).float()
         pose, stats = close_contacts(
             self._skin_for(track), track.pose.float(), trans, shape, gaussians, estimate.pose.float(),
             torch.as_tensor(estimate.trans).float(),
         )  # fmt: skip
-        out = PoseTrack.from_pose(
-            hand, pose, trans, shape, object_id=track.object_id, fps=track.fps, hand_model=track.hand_model
-        )
-        return out.with_object_motion(track), stats
+        return self._rebuilt(track, pose, trans), stats
 
     def __call__(self, track: PoseTrack, gaussians, *, seed: int | None = None) -> DenoiseResult:
         """Denoise a pose track near object Gaussians (expressed in the object's frame)."""

@@ -23,7 +23,8 @@ from gshoi.versions import installed_versions
 
 log = logging.getLogger(__name__)
 
-ROWS = ("noisy input", "J2GS + diffusion", "+ GDP", "ground truth")  # row 3 names the steps that ran
+# The rows of the picture and the table; between the last two, "+ GDP + push" (the steps that ran).
+ROWS = ("noisy input", "J2GS + diffusion", "ground truth")
 COLUMNS = ("mpjpe_mm", "pd_mean_mm", "pd_all_mm", "pd_max_mm", "contact_iou", "contact_f1", "psnr", "ssim")
 
 
@@ -102,7 +103,7 @@ def run_demo(
     tracks = {ROWS[0]: noisy, ROWS[1]: res.diffused}
     if steps:  # "+ GDP + push" by default
         tracks["+ " + " + ".join(steps)] = res.track
-    tracks[ROWS[3]] = gt
+    tracks[ROWS[2]] = gt
 
     hg = hand_gaussians_for(gt.side)
     cfg = MetricConfig(views=views, size=size, render_frames=1)

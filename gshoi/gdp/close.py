@@ -121,8 +121,9 @@ def close_contacts(
         if cfg.distance == "centre":
             return tree.query(flat)[0].reshape(pts.shape[:-1])
         s, _, ok = surfel_sdf(flat, tree, centres, normals, neighbours=4, near=1e-3 * (cfg.reach_mm + 5.0))
-        d = tree.query(flat)[0]  # untestable points (far, or on a thin wall): their unsigned distance
-        return np.where(ok, s, d).reshape(pts.shape[:-1])
+        if not ok.all():  # untestable points (far, or on a thin wall): their unsigned distance
+            s[~ok] = tree.query(flat[~ok])[0]
+        return s.reshape(pts.shape[:-1])
 
     owner = hand_gaussians.weights.argmax(1).cpu().numpy()
     members = [torch.as_tensor(np.nonzero(np.isin(owner, FINGER_JOINT_IDS[l]))[0]) for l in range(5)]

@@ -57,7 +57,7 @@ _TOL = 1e-6  # m of summed depth: a frame deeper than this after the push counts
 
 @dataclass
 class PushConfig:
-    """Settings of the palm push (module docstring); distances in mm, weights dimensionless.
+    """Settings of the hand push (module docstring); distances in mm, weights dimensionless.
 
     parts: MANO joint names whose skin is tested (``gshoi.hand.topology.MANO_JOINT_NAMES``).
     neighbours: surfels averaged for a point's signed distance.
